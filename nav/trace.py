@@ -22,6 +22,14 @@ Standard series names that viz gives a special place (all optional):
 Everything else is drawn as a time series under the method's tab, grouped by
 the first part of its name. Angles are stored in radians; a series whose unit
 is ``rad`` or ``rad/s`` is shown in degrees by viz.
+
+Each series says what it is (:data:`ROLES`), and viz draws it by that, never
+by its name: an ``estimate`` as a line; its ``sd`` (``of`` = the estimate's
+name) as a +/-3 sd band around it; a ``truth`` (``of`` = the estimate) as a
+reference line beside it; a ``marker`` as points (rejected epochs, DZUPT
+updates); an ``error`` (estimate minus reference) as a line, with its ``sd``
+envelope when one names it; a ``statistic`` (NIS, NEES) as points, with its
+chi-square ``bounds`` as lines.
 """
 
 from __future__ import annotations
@@ -30,6 +38,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+#: what a series is, for viz (see the module docstring)
+ROLES = ("estimate", "sd", "truth", "marker", "error", "statistic")
 
 
 @dataclass
@@ -42,12 +53,18 @@ class Series:
     values : (N,) or (N, K) float
     unit : str, e.g. "m", "rad", "rad/s", "m/s"
     labels : component names for (N, K) values, e.g. ("north", "east")
+    role : one of ROLES: what the series is, for viz
+    of : for an ``sd`` or ``truth``, the name of the series it belongs to
+    bounds : for a ``statistic``, (lower, upper) consistency bounds (e.g. chi-square 2.5 %/97.5 %)
     """
 
     t_ns: np.ndarray
     values: np.ndarray
     unit: str = ""
     labels: tuple[str, ...] | None = None
+    role: str = "estimate"
+    of: str | None = None
+    bounds: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
@@ -56,6 +73,10 @@ class Series:
             raise ValueError(f"series has {self.t_ns.shape[0]} times but {self.values.shape[0]} values")
         if self.labels is not None and (self.values.ndim != 2 or self.values.shape[1] != len(self.labels)):
             raise ValueError("labels must name each column of a 2-D series")
+        if self.role not in ROLES:
+            raise ValueError(f"role {self.role!r} is not one of {', '.join(ROLES)}")
+        if self.of is not None and self.role not in ("sd", "truth"):
+            raise ValueError(f"only an sd or truth series belongs to another ('of'), not a {self.role}")
 
 
 @dataclass
@@ -83,8 +104,10 @@ class Trace:
     #: scalar results (JSON-able), e.g. runtime_s, filled by the method and evaluate
     summary: dict[str, float | int | str | None] = field(default_factory=dict)
 
-    def add(self, name: str, t_ns, values, unit: str = "", labels: Sequence[str] | None = None) -> Series:
-        s = Series(t_ns, values, unit, None if labels is None else tuple(labels))
+    def add(self, name: str, t_ns, values, unit: str = "", labels: Sequence[str] | None = None, *,
+            role: str = "estimate", of: str | None = None, bounds: tuple[float, float] | None = None) -> Series:
+        s = Series(t_ns, values, unit, None if labels is None else tuple(labels), role, of,
+                   None if bounds is None else (float(bounds[0]), float(bounds[1])))
         self.series[name] = s
         return s
 
