@@ -109,10 +109,11 @@ def test_every_field_is_documented(proto):
 
 def test_units_are_in_the_names_or_comments():
     """Numeric fields name their unit (suffix) or are counts/flags documented as such."""
-    suffixes = ("_ns", "_m", "_rad", "_rad_s", "_deg", "_mps", "_c", "_s", "_ppb", "_hz", "_bytes")
+    suffixes = ("_ns", "_m", "_rad", "_rad_s", "_deg", "_mps", "_c", "_s", "_ppb", "_hz", "_bytes", "_ppt")
     unitless = {"sequence", "status", "satellites", "hdop", "gps_week", "scale_error", "bytes", "messages",
                 "parse_errors", "checksum_errors", "unknown_sentences", "reconnects", "dropped", "samples",
-                "quality", "x", "y", "z", "w", "id"}
+                "quality", "x", "y", "z", "w", "id",
+                "ensemble", "beam_correlation", "beam_amplitude", "beam_percent_good"}  # counts, documented
     table = regenerate.field_table()
     bad = []
     for name, msg in table["messages"].items():
