@@ -564,7 +564,7 @@ def encode_ensemble(number: int, t_ns: int, *, bottom_velocity=None, ranges_m=(m
     fixed[58] = int(beam_angle_deg)
     var = bytearray(65)
     y, mo, d, h, mi, s, cs = _clock_fields(t_ns)
-    struct.pack_into("<HBBBBBBBB", var, 0, VARIABLE, number & 0xFFFF, y % 100, mo, d, h, mi, s, cs)
+    struct.pack_into("<HHBBBBBBB", var, 0, VARIABLE, number & 0xFFFF, y % 100, mo, d, h, mi, s, cs)
     var[11] = (number >> 16) & 0xFF
     struct.pack_into("<HHHhhhh", var, 14, int(round(speed_of_sound_mps)), int(round(transducer_depth_m * 10)),
                      int(round((heading_deg % 360.0) * 100)) % 36000, int(round(pitch_deg * 100)),
