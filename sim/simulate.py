@@ -308,6 +308,8 @@ def _dataset_info(sc: Scenario, seed: int, start_ns: int, end_ns: int, outage_ns
         sensors_info[dev] = {"model": cfg["model"], "rate_hz": float(cfg["rate_hz"]), "topic": topic}
         if dev == "depth":
             sensors_info[dev]["device"] = "dvl"
+        elif dev == "dvl" and d["wire"]["dvl_protocol"] != "nmea":
+            sensors_info[dev]["protocol"] = d["wire"]["dvl_protocol"]
         elif dev == "imu":
             mounting[dev] = {"lever_arm_m": [0.0, 0.0, 0.0], "misalignment_deg": [0.0, 0.0, 0.0]}
         else:

@@ -1,4 +1,4 @@
-"""Wire formats of the virtual devices: NMEA 0183 sentences and IMU binary frames.
+"""Wire formats of the virtual devices: NMEA 0183 sentences, IMU binary frames, PD0 ensembles.
 
 The same encoders serve the simulator (:func:`trial_wire` turns a SimResult
 into each device's byte stream, for ``sim.devices`` to play into pseudo
@@ -34,6 +34,8 @@ XDR       pitch (bow up +) and roll (starboard down +) 0.001 deg, type A,
 DPT       depth below the transducer 0.01 m; offset to the waterline
           0.01 m (positive); maximum range 0.1 m
 DBT       depth below the transducer in feet 0.01, metres 0.01, fathoms 0.01
+PD0       Teledyne RDI ensembles (``[wire] dvl_protocol = "pd0"``): see
+          :func:`dvl_pd0_wire`
 IMU       schemas/imu_frame.md: rates 1e-7 rad/s, specific force 1e-6 m/s^2,
           temperature 0.01 degC, time of week 1 us
 ========  ==============================================================
@@ -334,6 +336,68 @@ def dvl_wire(result, latency_s: float = 0.05, baud: float = 115200, talker: str 
     return b.stream()
 
 
+def dvl_pd0_wire(result, latency_s: float = 0.05, baud: float = 115200, coordinates: str = "instrument") -> WireStream:
+    """One Teledyne PD0 ensemble per ping (recorder.protocols.pd0.encode_ensemble), as a Navigator sends it.
+
+    Bottom track and reference layer carry the simulated d-frame velocities
+    (negated, as PD0 sends the bottom's velocity) in ``coordinates``
+    ("instrument": d is the instrument frame, beam 3 forward; "ship": the
+    same velocities declared ship coordinates, the device's alignment being
+    the mounting); the four beam ranges are the altitude; heading, pitch and
+    roll come from the gyrocompass and FOG streams when the trial has them.
+    Precision: velocity 1 mm/s, range 1 cm, angles 0.01 deg, RTC 0.01 s.
+    """
+    from recorder.protocols.pd0 import encode_ensemble, from_message_frame
+
+    if coordinates not in ("instrument", "ship"):
+        raise ValueError(f"dvl PD0 coordinates must be 'instrument' or 'ship', not {coordinates!r}")
+    s = result.streams["dvl"]
+    b = _Builder(latency_s, baud)
+    t_all = s["t_ns"]
+    head = result.streams.get("heading")
+    att = result.streams.get("attitude_ref")
+
+    def at(stream, key):
+        if not stream or not len(stream["t_ns"]):
+            return np.zeros(len(t_all))
+        x = stream[key]
+        if key == "heading_rad":  # unwrap before interpolating an angle
+            return np.mod(np.interp(t_all, stream["t_ns"], np.unwrap(x)), 2 * np.pi)
+        return np.interp(t_all, stream["t_ns"], x)
+
+    hdg, pitch, roll = (np.rad2deg(at(head, "heading_rad")), np.rad2deg(at(att, "pitch_rad")),
+                        np.rad2deg(at(att, "roll_rad")))
+    v, vw = s["v_d"].tolist(), s["water_v_d"].tolist()
+    lock, wlock, alt = s["bottom_lock"].tolist(), s["water_lock"].tolist(), s["depth_m"].tolist()
+    for i, t in enumerate(t_all.tolist()):
+        bt = (*from_message_frame(v[i], coordinates), math.nan) if lock[i] else (math.nan,) * 4
+        ref = (*from_message_frame(vw[i], coordinates), math.nan) if wlock[i] else None
+        rng = (alt[i],) * 4 if lock[i] and math.isfinite(alt[i]) else (math.nan,) * 4
+        b.epoch(t, i, [("PD0", encode_ensemble(i + 1, t, bottom_velocity=bt, ranges_m=rng, reference_velocity=ref,
+                                                coordinates=coordinates, heading_deg=float(hdg[i]),
+                                                pitch_deg=float(pitch[i]), roll_deg=float(roll[i]),
+                                                correlation=(250,) * 4 if lock[i] else (0,) * 4,
+                                                percent_good=(100,) * 4 if lock[i] else (0,) * 4))])
+    return b.stream()
+
+
+DVL_PROTOCOLS = ("nmea", "pd0")
+
+
+def dvl_protocol(scenario) -> str:
+    """The scenario's ``wire.dvl_protocol``, checked (ScenarioError names the bad value)."""
+    from sim.errors import ScenarioError
+
+    w = scenario["wire"]
+    proto = w["dvl_protocol"]
+    if proto not in DVL_PROTOCOLS:
+        raise ScenarioError(f"{scenario.name}: wire.dvl_protocol: expected one of {', '.join(DVL_PROTOCOLS)}, got {proto!r}")
+    if w["dvl_pd0_coordinates"] not in ("instrument", "ship"):
+        raise ScenarioError(f"{scenario.name}: wire.dvl_pd0_coordinates: expected instrument or ship, "
+                            f"got {w['dvl_pd0_coordinates']!r}")
+    return proto
+
+
 def gyrocompass_wire(result, latency_s: float = 0.01, baud: float = 38400, talker: str = "HE") -> WireStream:
     """HDT then ROT for every heading sample."""
     s = result.streams["heading"]
@@ -370,7 +434,10 @@ def trial_wire(result) -> dict[str, WireStream]:
     if "imu" in result.streams:
         out["imu"] = imu_wire(result, w["imu_latency_s"], w["imu_baud"])
     if "dvl" in result.streams:
-        out["dvl"] = dvl_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_talker"], w["depth_talker"])
+        if dvl_protocol(sc) == "pd0":
+            out["dvl"] = dvl_pd0_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_pd0_coordinates"])
+        else:
+            out["dvl"] = dvl_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_talker"], w["depth_talker"])
     if "heading" in result.streams:
         out["gyrocompass"] = gyrocompass_wire(result, w["gyrocompass_latency_s"], w["gyrocompass_baud"],
                                               w["gyrocompass_talker"])
@@ -380,6 +447,6 @@ def trial_wire(result) -> dict[str, WireStream]:
 
 
 __all__ = [
-    "WireStream", "checksum_ok", "dbt", "ddmm", "dpt", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
+    "WireStream", "checksum_ok", "dbt", "ddmm", "dpt", "dvl_pd0_wire", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
     "hdt", "hhmmss", "imu_wire", "rmc", "rot", "trial_wire", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
 ]

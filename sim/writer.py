@@ -4,7 +4,9 @@ Every stream becomes its contract channel (DESIGN.md), messages in time
 order, ``log_time = publish_time = time of validity`` (a simulated device has
 no receive latency). ``/gnss/fix`` is mirrored to ``/gnss/location`` by the
 writer. The ``seatrial.dataset`` metadata is ``SimResult.info``; the scenario
-TOML travels as the ``config.toml`` attachment.
+TOML travels as the ``config.toml`` attachment. With ``[wire] dvl_protocol =
+"pd0"`` the DVL's PD0 ensembles go on ``/raw/dvl`` (log time: when sent) and
+``/dvl`` is what ``recorder.protocols.pd0`` decodes from them.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from schemas.messages import (
     Annotation, Attitude, AttitudeErrorState, Depth, Dvl, DvlErrorState, GnssErrorState, GnssFix, GnssVelocity,
     Heading, HeadingErrorState, Imu, ImuErrorState, TruthPose,
 )
+from schemas.recorder_pb2 import RawBytes
 from sim.simulate import TOPIC_OF, SimResult
+from sim.wire import dvl_pd0_wire, dvl_protocol
 
 
 def _vec(target, row) -> None:
@@ -230,6 +234,32 @@ def _fix_messages(s: dict):
 WINDOW_NS = 60 * 10**9
 
 
+def _pd0_dvl_streams(result: SimResult) -> list:
+    """/raw/dvl (the PD0 ensembles, logged when sent) and /dvl decoded from them by recorder.protocols.pd0.
+
+    The decoder runs as the recorder's does (receive time minus the device
+    latency), so /dvl has the times of validity and the values to PD0's
+    precision that a recording of this DVL would hold.
+    """
+    from recorder.protocols import Context, decoder
+
+    w = result.scenario["wire"]
+    wire = dvl_pd0_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_pd0_coordinates"])
+    latency_ns = int(round(w["dvl_latency_s"] * 1e9))
+    dec = decoder("pd0", Context(device="dvl", latency_ns=latency_ns))
+    raw, dvl_t, dvl = [], [], []
+    for k, (t, payload) in enumerate(zip(wire.t_ns.tolist(), wire.payloads)):
+        raw.append(RawBytes(time_ns=t, device="dvl", data=payload, monotonic_ns=t, sequence=k).SerializeToString())
+        for topic, m in dec.feed(payload, t, t):
+            if topic == "/dvl":
+                dvl_t.append(m.time_ns)
+                dvl.append(m.SerializeToString())
+    raw_cols = {"t_ns": wire.t_ns, "row": np.arange(len(raw))}
+    dvl_cols = {"t_ns": np.array(dvl_t, dtype=np.int64), "row": np.arange(len(dvl))}
+    return [("/dvl", Dvl, lambda p: [dvl[i] for i in p["row"].tolist()], dvl_cols),
+            ("/raw/dvl", RawBytes, lambda p: [raw[i] for i in p["row"].tolist()], raw_cols)]
+
+
 def write_trial(result: SimResult, path: str | os.PathLike, *,
                 progress: Callable[[str, float], None] | None = None) -> dict[str, int]:
     """Write a simulated trial to an MCAP dataset; returns message counts per topic.
@@ -246,6 +276,8 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
         s = result.streams.get(group)
         if s and len(s["t_ns"]):
             streams.append((TOPIC_OF[group], cls, fn, s))
+    if result.streams.get("dvl") and len(result.streams["dvl"]["t_ns"]) and dvl_protocol(result.scenario) == "pd0":
+        streams = [x for x in streams if x[0] != TOPIC_OF["dvl"]] + _pd0_dvl_streams(result)
     fix = result.streams.get("gnss_fix")
     if fix and len(fix["t_ns"]):
         streams.append(("/gnss/fix", GnssFix, None, fix))

@@ -1,0 +1,59 @@
+"""The simulator's DVL speaking Teledyne PD0: ``[wire] dvl_protocol = "pd0"``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas.dataset import DatasetReader
+from sim import simulate, write_trial
+from sim.errors import ScenarioError
+from sim.wire import trial_wire
+from tests._protocol_harness import decode_reads
+
+
+@pytest.mark.parametrize("coordinates", ["instrument", "ship"])
+def test_simulated_pd0_dvl_round_trip(tmp_path, coordinates):
+    """simulate -> PD0 bytes (/raw/dvl) -> recorder.protocols.pd0 -> /dvl equals the simulated DVL to PD0 precision."""
+    result = simulate("tokyo-bay", 3, 40.0, overrides={"wire.dvl_protocol": "pd0",
+                                                       "wire.dvl_pd0_coordinates": coordinates})
+    s = result.streams["dvl"]
+    out = tmp_path / "t.mcap"
+    write_trial(result, out)
+    dvl, raw = [], b""
+    for topic, msg, _rec in DatasetReader(out).decoded(["/dvl", "/raw/dvl"]):
+        if topic == "/dvl":
+            dvl.append(msg)
+        else:
+            raw += msg.data
+    assert len(dvl) == len(s["t_ns"]) == 40
+    assert [m.time_ns for m in dvl] == s["t_ns"].tolist()  # receive time minus the latency: the time of validity
+    lock = np.array([m.bottom_lock for m in dvl])
+    assert lock.tolist() == s["bottom_lock"].tolist() and lock.any()
+    frame = 0 if coordinates == "instrument" else 1
+    assert {m.velocity_frame for m in dvl} == {frame}
+    v = np.array([[m.bottom_velocity_d.x, m.bottom_velocity_d.y, m.bottom_velocity_d.z] for m in dvl])
+    assert np.max(np.abs(v[lock] - s["v_d"][lock])) <= 0.0005 + 1e-12  # 1 mm/s counts
+    wl = np.array([m.water_lock for m in dvl])
+    assert wl.tolist() == s["water_lock"].tolist()
+    vw = np.array([[m.water_velocity_d.x, m.water_velocity_d.y, m.water_velocity_d.z] for m in dvl])
+    assert np.max(np.abs(vw[wl] - s["water_v_d"][wl]), initial=0) <= 0.0005 + 1e-12
+    depth = np.array([m.depth_m for m in dvl])
+    assert np.max(np.abs(depth[lock] - s["depth_m"][lock])) <= 0.005 + 1e-9  # 1 cm
+    head = result.streams["heading"]
+    h = np.interp(s["t_ns"], head["t_ns"], np.unwrap(head["heading_rad"])) % (2 * np.pi)
+    dh = np.angle(np.exp(1j * (np.array([m.heading_rad for m in dvl]) - h)))
+    assert np.max(np.abs(dh)) <= np.radians(0.005) + 1e-12  # 0.01 deg
+    # the raw bytes are the wire stream, and decode again to the same messages
+    assert raw == trial_wire(result)["dvl"].data()
+    dec, again, _ = decode_reads("pd0", [raw[i : i + 100] for i in range(0, len(raw), 100)],
+                                 options={"time": "rtc"})
+    assert dec.counts()["checksum_errors"] == 0 and dec.counts()["garbage_bytes"] == 0
+    assert [m.ensemble for _t, m in again] == list(range(1, 41))
+    assert max(abs(m.time_ns - t) for (_t, m), t in zip(again, s["t_ns"].tolist())) <= 5_000_000  # RTC 0.01 s
+
+
+def test_unknown_dvl_protocol_is_one_clear_error(tmp_path):
+    result = simulate("tokyo-bay", 3, 5.0, overrides={"wire.dvl_protocol": "pd9"})
+    with pytest.raises(ScenarioError, match="wire.dvl_protocol: expected one of nmea, pd0, got 'pd9'"):
+        write_trial(result, tmp_path / "t.mcap")
