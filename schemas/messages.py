@@ -12,7 +12,7 @@ from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from schemas import recorder_pb2, sensors_pb2, truth_pb2
 from schemas.common_pb2 import Quaternion, Vector3
 from schemas.recorder_pb2 import Annotation, ClockModel, Diagnostics, DeviceStatus, RawBytes
-from schemas.sensors_pb2 import Attitude, Depth, Dvl, FixQuality, GnssFix, GnssVelocity, Heading, Imu
+from schemas.sensors_pb2 import Attitude, Depth, Dvl, DvlPosition, FixQuality, GnssFix, GnssVelocity, Heading, Imu
 from schemas.truth_pb2 import (
     AttitudeErrorState,
     DvlErrorState,
@@ -37,6 +37,7 @@ MESSAGE_TYPES[LocationFix.DESCRIPTOR.full_name] = LocationFix
 TOPICS = {
     "/imu": Imu,
     "/dvl": Dvl,
+    "/dvl/position": DvlPosition,
     "/gnss/fix": GnssFix,
     "/gnss/location": LocationFix,
     "/gnss/velocity": GnssVelocity,
@@ -71,7 +72,7 @@ def message_type_for_topic(topic: str):
 
 __all__ = [
     "Annotation", "Attitude", "AttitudeErrorState", "ClockModel", "Depth", "DeviceStatus",
-    "Diagnostics", "Dvl", "DvlErrorState", "FixQuality", "GnssErrorState", "GnssFix",
+    "Diagnostics", "Dvl", "DvlErrorState", "DvlPosition", "FixQuality", "GnssErrorState", "GnssFix",
     "GnssVelocity", "Heading", "HeadingErrorState", "Imu", "ImuErrorState", "LocationFix",
     "MESSAGE_TYPES", "NavSolution", "OUTAGE_START_LABEL", "Quaternion", "RawBytes",
     "SCHEMA_VERSION", "TOPICS", "TruthPose", "Vector3", "message_type_for_topic",
