@@ -57,7 +57,7 @@ def test_bad_lines_are_counted_never_raised():
             + b'{"type": "position_local", "x": 1}\n' + b"z" * 70_000 + VELOCITY)
     dec, out, _ = decode_reads("waterlinked", blocks(junk, 1000))
     c = dec.counts()
-    assert c["parse_errors"] == 3 and c["garbage_bytes"] >= 12 + 2 + 6 + 70_000
+    assert c["parse_errors"] == 3 and c["garbage_bytes"] == 11 + 2 + 6 + 70_000
     assert [t for t, _ in out] == ["/dvl"] and c["messages"] == 1
 
 
