@@ -6,12 +6,12 @@ from recorder.protocols import Context, decoder
 
 
 def decode_reads(protocol: str, reads, *, device: str = "dev", options=None, latency_ns: int = 0,
-                 t0_ns: int = 0, period_ns: int = 0, observe_time=None):
+                 t0_ns: int = 0, period_ns: int = 0, observe_time=None, rate_hz: float = 0.0):
     """Feed each read (bytes) to one decoder; returns (decoder, [(topic, message)], per-read message counts).
 
     Read k gets mono_ns = t_rx_ns = t0_ns + k * period_ns; ``flush()`` at the end, as at a device's end.
     """
-    dec = decoder(protocol, Context(device=device, latency_ns=latency_ns, observe_time=observe_time,
+    dec = decoder(protocol, Context(device=device, latency_ns=latency_ns, observe_time=observe_time, rate_hz=rate_hz,
                                     options=dict(options or {})))
     out, per_read = [], []
     for k, data in enumerate(reads):

@@ -51,7 +51,7 @@ from typing import Any
 COUNT_KEYS = ("checksum_errors", "parse_errors", "unknown", "garbage_bytes", "dropped", "messages")
 
 #: modules that register a protocol, imported on the first lookup
-_MODULES: list[str] = ["pd0", "pd6", "waterlinked"]
+_MODULES: list[str] = ["pd0", "pd6", "waterlinked", "xsens"]
 
 
 @dataclass(frozen=True)
