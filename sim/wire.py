@@ -34,6 +34,8 @@ XDR       pitch (bow up +) and roll (starboard down +) 0.001 deg, type A,
 DPT       depth below the transducer 0.01 m; offset to the waterline
           0.01 m (positive); maximum range 0.1 m
 DBT       depth below the transducer in feet 0.01, metres 0.01, fathoms 0.01
+MTData2   Xsens MTi messages (``[wire] imu_protocol = "xsens"``): see
+          :func:`imu_xsens_wire`
 PD0       Teledyne RDI ensembles (``[wire] dvl_protocol = "pd0"``): see
           :func:`dvl_pd0_wire`
 IMU       schemas/imu_frame.md: rates 1e-7 rad/s, specific force 1e-6 m/s^2,
@@ -300,6 +302,39 @@ def gnss_wire(result, latency_s: float = 0.03, baud: float = 115200, talker: str
     return b.stream()
 
 
+def imu_xsens_wire(result, latency_s: float = 0.001) -> WireStream:
+    """One Xsens MTData2 message per IMU sample (recorder.protocols.xsens.encode_mtdata2, ENU, float32).
+
+    PacketCounter is the sample counter's low 16 bits; UtcTime is flagged
+    invalid where the simulated IMU was not GNSS-synchronized; the StatusWord
+    is 0 (Xsens's bits have no counterpart in the simulated status).
+    Precision: float32 (about 1e-7 relative).
+    """
+    from recorder.protocols.xsens import encode_mtdata2
+    from schemas.imu_frame import STATUS_TIME_NOT_SYNCED
+
+    s = result.streams["imu"]
+    t_valid = s["t_ns"].astype(np.int64)
+    synced = (s["status"] & STATUS_TIME_NOT_SYNCED) == 0
+    payloads = [encode_mtdata2(int(q), t if ok else None, w, f, temperature_c=temp,
+                               sample_time_fine=(t // 100_000) & 0xFFFFFFFF)
+                for q, t, ok, w, f, temp in zip(s["sequence"].tolist(), t_valid.tolist(), synced.tolist(),
+                                                s["omega_ib_b"].tolist(), s["f_ib_b"].tolist(),
+                                                s["temperature_c"].tolist())]
+    return WireStream(t_valid + int(round(latency_s * 1e9)), payloads, t_valid, ["MTData2"] * len(payloads),
+                      np.arange(len(payloads), dtype=np.int64))
+
+
+def imu_protocol(scenario) -> str:
+    """The scenario's ``wire.imu_protocol``, checked."""
+    from sim.errors import ScenarioError
+
+    proto = scenario["wire"]["imu_protocol"]
+    if proto not in ("frame", "xsens"):
+        raise ScenarioError(f"{scenario.name}: wire.imu_protocol: expected frame or xsens, got {proto!r}")
+    return proto
+
+
 def imu_wire(result, latency_s: float = 0.001, baud: float = 921600) -> WireStream:
     """One binary frame (schemas/imu_frame.md) per IMU sample."""
     s = result.streams["imu"]
@@ -432,7 +467,10 @@ def trial_wire(result) -> dict[str, WireStream]:
     if "gnss_fix" in result.streams:
         out["gnss"] = gnss_wire(result, w["gnss_latency_s"], w["gnss_baud"], sc.get("gnss.talker"))
     if "imu" in result.streams:
-        out["imu"] = imu_wire(result, w["imu_latency_s"], w["imu_baud"])
+        if imu_protocol(sc) == "xsens":
+            out["imu"] = imu_xsens_wire(result, w["imu_latency_s"])
+        else:
+            out["imu"] = imu_wire(result, w["imu_latency_s"], w["imu_baud"])
     if "dvl" in result.streams:
         if dvl_protocol(sc) == "pd0":
             out["dvl"] = dvl_pd0_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_pd0_coordinates"])
@@ -448,5 +486,5 @@ def trial_wire(result) -> dict[str, WireStream]:
 
 __all__ = [
     "WireStream", "checksum_ok", "dbt", "ddmm", "dpt", "dvl_pd0_wire", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
-    "hdt", "hhmmss", "imu_wire", "rmc", "rot", "trial_wire", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
+    "hdt", "hhmmss", "imu_protocol", "imu_wire", "imu_xsens_wire", "rmc", "rot", "trial_wire", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
 ]

@@ -6,7 +6,8 @@ no receive latency). ``/gnss/fix`` is mirrored to ``/gnss/location`` by the
 writer. The ``seatrial.dataset`` metadata is ``SimResult.info``; the scenario
 TOML travels as the ``config.toml`` attachment. With ``[wire] dvl_protocol =
 "pd0"`` the DVL's PD0 ensembles go on ``/raw/dvl`` (log time: when sent) and
-``/dvl`` is what ``recorder.protocols.pd0`` decodes from them.
+``/dvl`` is what ``recorder.protocols.pd0`` decodes from them; likewise
+``imu_protocol = "xsens"``: ``/raw/imu`` and ``/imu`` through ``recorder.protocols.xsens``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from schemas.messages import (
 )
 from schemas.recorder_pb2 import RawBytes
 from sim.simulate import TOPIC_OF, SimResult
-from sim.wire import dvl_pd0_wire, dvl_protocol
+from sim.wire import dvl_pd0_wire, dvl_protocol, imu_protocol, imu_xsens_wire
 
 
 def _vec(target, row) -> None:
@@ -234,6 +235,30 @@ def _fix_messages(s: dict):
 WINDOW_NS = 60 * 10**9
 
 
+def _decoded_streams(device: str, protocol: str, wire, latency_s: float, topic: str, cls) -> list:
+    """/raw/<device> (the wire's payloads, logged when sent) and ``topic`` as the protocol's decoder reads them."""
+    from recorder.protocols import Context, decoder
+
+    dec = decoder(protocol, Context(device=device, latency_ns=int(round(latency_s * 1e9))))
+    raw, msg_t, msgs = [], [], []
+    for k, (t, payload) in enumerate(zip(wire.t_ns.tolist(), wire.payloads)):
+        raw.append(RawBytes(time_ns=t, device=device, data=payload, monotonic_ns=t, sequence=k).SerializeToString())
+        for tp, m in dec.feed(payload, t, t):
+            if tp == topic:
+                msg_t.append(m.time_ns)
+                msgs.append(m.SerializeToString())
+    raw_cols = {"t_ns": wire.t_ns, "row": np.arange(len(raw))}
+    cols = {"t_ns": np.array(msg_t, dtype=np.int64), "row": np.arange(len(msgs))}
+    return [(topic, cls, lambda p: [msgs[i] for i in p["row"].tolist()], cols),
+            (f"/raw/{device}", RawBytes, lambda p: [raw[i] for i in p["row"].tolist()], raw_cols)]
+
+
+def _xsens_imu_streams(result: SimResult) -> list:
+    """/raw/imu (Xsens MTData2) and /imu decoded from it by recorder.protocols.xsens."""
+    w = result.scenario["wire"]
+    return _decoded_streams("imu", "xsens", imu_xsens_wire(result, w["imu_latency_s"]), w["imu_latency_s"], "/imu", Imu)
+
+
 def _pd0_dvl_streams(result: SimResult) -> list:
     """/raw/dvl (the PD0 ensembles, logged when sent) and /dvl decoded from them by recorder.protocols.pd0.
 
@@ -241,23 +266,9 @@ def _pd0_dvl_streams(result: SimResult) -> list:
     latency), so /dvl has the times of validity and the values to PD0's
     precision that a recording of this DVL would hold.
     """
-    from recorder.protocols import Context, decoder
-
     w = result.scenario["wire"]
     wire = dvl_pd0_wire(result, w["dvl_latency_s"], w["dvl_baud"], w["dvl_pd0_coordinates"])
-    latency_ns = int(round(w["dvl_latency_s"] * 1e9))
-    dec = decoder("pd0", Context(device="dvl", latency_ns=latency_ns))
-    raw, dvl_t, dvl = [], [], []
-    for k, (t, payload) in enumerate(zip(wire.t_ns.tolist(), wire.payloads)):
-        raw.append(RawBytes(time_ns=t, device="dvl", data=payload, monotonic_ns=t, sequence=k).SerializeToString())
-        for topic, m in dec.feed(payload, t, t):
-            if topic == "/dvl":
-                dvl_t.append(m.time_ns)
-                dvl.append(m.SerializeToString())
-    raw_cols = {"t_ns": wire.t_ns, "row": np.arange(len(raw))}
-    dvl_cols = {"t_ns": np.array(dvl_t, dtype=np.int64), "row": np.arange(len(dvl))}
-    return [("/dvl", Dvl, lambda p: [dvl[i] for i in p["row"].tolist()], dvl_cols),
-            ("/raw/dvl", RawBytes, lambda p: [raw[i] for i in p["row"].tolist()], raw_cols)]
+    return _decoded_streams("dvl", "pd0", wire, w["dvl_latency_s"], "/dvl", Dvl)
 
 
 def write_trial(result: SimResult, path: str | os.PathLike, *,
@@ -278,6 +289,8 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
             streams.append((TOPIC_OF[group], cls, fn, s))
     if result.streams.get("dvl") and len(result.streams["dvl"]["t_ns"]) and dvl_protocol(result.scenario) == "pd0":
         streams = [x for x in streams if x[0] != TOPIC_OF["dvl"]] + _pd0_dvl_streams(result)
+    if result.streams.get("imu") and len(result.streams["imu"]["t_ns"]) and imu_protocol(result.scenario) == "xsens":
+        streams = [x for x in streams if x[0] != TOPIC_OF["imu"]] + _xsens_imu_streams(result)
     fix = result.streams.get("gnss_fix")
     if fix and len(fix["t_ns"]):
         streams.append(("/gnss/fix", GnssFix, None, fix))

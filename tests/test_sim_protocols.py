@@ -1,4 +1,4 @@
-"""The simulator's DVL speaking Teledyne PD0: ``[wire] dvl_protocol = "pd0"``."""
+"""The simulator's devices speaking vendor protocols: ``[wire] dvl_protocol = "pd0"``, ``imu_protocol = "xsens"``."""
 
 from __future__ import annotations
 
@@ -56,4 +56,35 @@ def test_simulated_pd0_dvl_round_trip(tmp_path, coordinates):
 def test_unknown_dvl_protocol_is_one_clear_error(tmp_path):
     result = simulate("tokyo-bay", 3, 5.0, overrides={"wire.dvl_protocol": "pd9"})
     with pytest.raises(ScenarioError, match="wire.dvl_protocol: expected one of nmea, pd0, got 'pd9'"):
+        write_trial(result, tmp_path / "t.mcap")
+
+
+def test_simulated_xsens_imu_round_trip(tmp_path):
+    """simulate -> Xsens MTData2 (/raw/imu) -> recorder.protocols.xsens -> /imu equals the simulated IMU to float32."""
+    result = simulate("tokyo-bay", 4, 20.0, overrides={"wire.imu_protocol": "xsens"})
+    s = result.streams["imu"]
+    out = tmp_path / "t.mcap"
+    write_trial(result, out)
+    imu, raw = [], b""
+    for topic, msg, _rec in DatasetReader(out).decoded(["/imu", "/raw/imu"]):
+        if topic == "/imu":
+            imu.append(msg)
+        else:
+            raw += msg.data
+    assert len(imu) == len(s["t_ns"]) == 2000
+    assert [m.time_ns for m in imu] == s["t_ns"].tolist()
+    assert [m.sequence for m in imu] == (s["sequence"] & 0xFFFF).tolist()
+    w = np.array([[m.angular_velocity_b.x, m.angular_velocity_b.y, m.angular_velocity_b.z] for m in imu])
+    f = np.array([[m.specific_force_b.x, m.specific_force_b.y, m.specific_force_b.z] for m in imu])
+    assert np.allclose(w, s["omega_ib_b"], rtol=6e-8, atol=1e-12)
+    assert np.allclose(f, s["f_ib_b"], rtol=6e-8, atol=1e-12)
+    assert np.allclose([m.temperature_c for m in imu], s["temperature_c"], rtol=6e-8)
+    assert raw == trial_wire(result)["imu"].data()
+    dec, again, _ = decode_reads("xsens", [raw[i : i + 500] for i in range(0, len(raw), 500)])
+    assert len(again) == 2000 and dec.counts()["dropped"] == 0 and dec.counts()["checksum_errors"] == 0
+
+
+def test_unknown_imu_protocol_is_one_clear_error(tmp_path):
+    result = simulate("tokyo-bay", 3, 2.0, overrides={"wire.imu_protocol": "vn100"})
+    with pytest.raises(ScenarioError, match="wire.imu_protocol: expected frame or xsens, got 'vn100'"):
         write_trial(result, tmp_path / "t.mcap")
