@@ -22,6 +22,7 @@ from google.protobuf.message import DecodeError
 
 from schemas.dataset import DATASET_METADATA, CorruptDatasetError, DatasetReader, decode_metadata_values
 from schemas.messages import OUTAGE_START_LABEL
+from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_NED as _DVL_NED
 
 
 class Stream(dict):
@@ -77,7 +78,9 @@ _EXTRACT: dict[str, tuple[str, dict[str, tuple[Any, Any]]]] = {
     }),
     "/dvl": ("dvl", {
         "v_d": ((np.float64, 3), lambda m: _vec(m.bottom_velocity_d)),          # m/s, DVL frame
-        "bottom_lock": (np.bool_, lambda m: m.bottom_lock),
+        # earth-frame velocities (PD0/PD6 set to earth coordinates) are not a body velocity: no lock for the methods
+        "bottom_lock": (np.bool_, lambda m: m.bottom_lock and m.velocity_frame != _DVL_NED),
+        "velocity_frame": (np.int64, lambda m: m.velocity_frame),
         "water_v_d": ((np.float64, 3), lambda m: _vec(m.water_velocity_d)),
         "water_lock": (np.bool_, lambda m: m.water_lock),
         "depth_m": (np.float64, lambda m: m.depth_m),

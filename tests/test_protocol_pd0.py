@@ -312,3 +312,15 @@ if __name__ == "__main__":
     for name in FILES:
         r = agreement(name)
         print(name, {k: v for k, v in r.items() if k not in ("missing",)})
+
+
+@needs_data
+def test_nav_reads_earth_frame_velocities_as_no_body_velocity(tmp_path):
+    """nav.dataset gives the methods no DVL lock for earth-frame (NED) velocities, a lock for ship-frame ones."""
+    from nav.dataset import load
+    earth, ship = tmp_path / "e.mcap", tmp_path / "s.mcap"
+    import_files("pd0", [DATA / "RDI_withBT.000"], earth)
+    import_files("pd0", [DATA / "winriver01.PD0"], ship)
+    e, s = load(earth).dvl, load(ship).dvl
+    assert set(e["velocity_frame"].tolist()) == {DVL_VELOCITY_FRAME_NED} and not e["bottom_lock"].any()
+    assert set(s["velocity_frame"].tolist()) == {DVL_VELOCITY_FRAME_SHIP} and s["bottom_lock"].sum() == 262  # every ensemble has bottom lock
