@@ -156,28 +156,28 @@ def test_agrees_with_dolfyn(name):
 
 @needs_data
 def test_the_winriver_bottom_track_is_the_boats_velocity():
-    """The sign: -BT (ship frame) turned by the heading follows the GPS fixes' track (WinRiver file)."""
+    """The sign and frame: -BT (ship frame) turned by the compass heading follows the GPS track (WinRiver file).
+
+    The file's heading is magnetic (no EB variation set); the local declination
+    (Bay of Fundy, about 17 deg W) and the compass error leave some degrees
+    between the tracks, a wrong sign would leave 180, a swapped x/y 90.
+    """
     _, out = decode_file("winriver01.PD0")
     dvl = [m for t, m in out if t == "/dvl" and m.bottom_lock]
     fixes = [m for t, m in out if t == "/gnss/fix"]
-    t = np.array([m.time_ns for m in dvl]) / 1e9
     h = np.array([m.heading_rad for m in dvl])
     v = np.array([[m.bottom_velocity_d.x, m.bottom_velocity_d.y] for m in dvl])
     vn = v[:, 0] * np.cos(h) - v[:, 1] * np.sin(h)
     ve = v[:, 0] * np.sin(h) + v[:, 1] * np.cos(h)
-    tf = np.array([m.time_ns for m in fixes]) / 1e9
     lat = np.radians([m.latitude_deg for m in fixes])
     lon = np.radians([m.longitude_deg for m in fixes])
-    north = (lat - lat[0]) * 6_371_000.0
-    east = (lon - lon[0]) * 6_371_000.0 * np.cos(lat[0])
-    # displacement from the DVL over the fixes' span, RTC time shifted onto GPS time by their mean offset
-    off = np.median(tf - np.interp(tf, tf, tf)) if len(tf) else 0.0
-    dt = np.gradient(t)
-    span = (t - t[0] >= 0) & (t <= t[0] + (tf[-1] - tf[0]) + off)
-    dn, de = np.sum((vn * dt)[span]), np.sum((ve * dt)[span])
-    gn, ge = north[-1] - north[0], east[-1] - east[0]
-    assert math.hypot(gn, ge) > 50.0  # the boat moved
-    assert dn * gn + de * ge > 0.8 * math.hypot(dn, de) * math.hypot(gn, ge)  # same direction (cos > 0.8)
+    gn, ge = (lat[-1] - lat[0]) * 6_371_000.0, (lon[-1] - lon[0]) * 6_371_000.0 * np.cos(lat[0])
+    span_s = (fixes[-1].time_ns - fixes[0].time_ns) / 1e9
+    assert math.hypot(gn, ge) > 500.0  # the boat moved
+    dn, de = float(np.mean(vn)), float(np.mean(ve))
+    angle = math.degrees(math.atan2(dn * ge - de * gn, dn * gn + de * ge))
+    assert 5.0 < abs(angle) < 35.0  # the declination's few tens of degrees, not 90 or 180
+    assert abs(math.hypot(dn, de) / (math.hypot(gn, ge) / span_s) - 1.0) < 0.1  # same speed within 10 %
 
 
 @needs_data
