@@ -405,8 +405,8 @@ def dvl_pd0_wire(result, latency_s: float = 0.05, baud: float = 115200, coordina
     v, vw = s["v_d"].tolist(), s["water_v_d"].tolist()
     lock, wlock, alt = s["bottom_lock"].tolist(), s["water_lock"].tolist(), s["depth_m"].tolist()
     for i, t in enumerate(t_all.tolist()):
-        bt = (*from_message_frame(v[i], coordinates), math.nan) if lock[i] else (math.nan,) * 4
-        ref = (*from_message_frame(vw[i], coordinates), math.nan) if wlock[i] else None
+        bt = (*from_message_frame(v[i]), math.nan) if lock[i] else (math.nan,) * 4
+        ref = (*from_message_frame(vw[i]), math.nan) if wlock[i] else None
         rng = (alt[i],) * 4 if lock[i] and math.isfinite(alt[i]) else (math.nan,) * 4
         b.epoch(t, i, [("PD0", encode_ensemble(i + 1, t, bottom_velocity=bt, ranges_m=rng, reference_velocity=ref,
                                                 coordinates=coordinates, heading_deg=float(hdg[i]),

@@ -228,7 +228,7 @@ def test_encoder_round_trip(coordinates, frame):
     for k in range(30):
         v_d = rng.normal(0, 2, 3)
         lock = k % 5 != 4
-        sent = pd0.from_message_frame(v_d, coordinates) if lock else (math.nan,) * 3
+        sent = pd0.from_message_frame(v_d) if lock else (math.nan,) * 3
         ranges = rng.uniform(5, 900, 4)
         ranges[1] = math.nan if k % 7 == 0 else ranges[1]
         t = t0 + k * 200_000_000 + 3_000_000

@@ -311,16 +311,23 @@ def beam_to_instrument(beam, beam_angle_deg: float, convex: bool = True) -> tupl
             d * (b1 + b2 - b3 - b4) if err_valid else math.nan)
 
 
-def to_message_frame(xyz_e, coordinates: str) -> tuple[tuple[float, float, float], int]:
-    """The DVL's velocity (negated: PD0 sends the bottom's) in the message frame, and that frame.
+#: the Dvl message frame of each PD0 coordinate setting (beam velocities are solved into instrument ones)
+MESSAGE_FRAME = {"beam": DVL_VELOCITY_FRAME_D, "instrument": DVL_VELOCITY_FRAME_D, "ship": DVL_VELOCITY_FRAME_SHIP,
+                 "earth": DVL_VELOCITY_FRAME_NED}
 
-    ``xyz_e``: the four components as sent, in ``coordinates`` other than beam.
+
+def to_message_frame(xyz) -> tuple[float, float, float]:
+    """The DVL's velocity in the message frame from PD0's x, y, z of the bottom (negated).
+
+    Instrument and ship (starboard, forward, up) -> forward, starboard, down;
+    earth (east, north, up) -> north, east, down: (-y, -x, z) for all of them.
     """
-    x, y, z = xyz_e[0], xyz_e[1], xyz_e[2]
-    if coordinates == "earth":
-        return (-y, -x, z), DVL_VELOCITY_FRAME_NED  # (east, north, up) -> north, east, down; negated
-    frame = DVL_VELOCITY_FRAME_SHIP if coordinates == "ship" else DVL_VELOCITY_FRAME_D
-    return (-y, -x, z), frame  # (starboard, forward, up) -> forward, starboard, down; negated
+    return (-xyz[1], -xyz[0], xyz[2])
+
+
+def from_message_frame(v) -> tuple[float, float, float]:
+    """Inverse of :func:`to_message_frame`: the DVL's velocity to PD0's x, y, z of the bottom."""
+    return (-v[1], -v[0], v[2])
 
 
 def _solve(vel, fixed: Fixed) -> tuple[float, float, float, float]:
@@ -464,8 +471,7 @@ class Pd0Decoder:
                 roll_rad=math.radians(ens.roll_deg), temperature_c=ens.temperature_c,
                 speed_of_sound_mps=ens.speed_of_sound_mps, salinity_ppt=ens.salinity_ppt,
                 transducer_depth_m=ens.transducer_depth_m, depth_m=math.nan)
-        coordinates = "instrument" if fixed.coordinates == "beam" else fixed.coordinates
-        m.velocity_frame = to_message_frame((0.0, 0.0, 0.0), coordinates)[1]
+        m.velocity_frame = MESSAGE_FRAME[fixed.coordinates]
         bt = ens.bottom
         if bt is None:
             return m
@@ -477,14 +483,14 @@ class Pd0Decoder:
         m.depth_m = sum(valid) / len(valid) if valid else math.nan
         vel = _solve(bt.velocity, fixed)
         if not any(math.isnan(v) for v in vel[:3]):
-            (m.bottom_velocity_d.x, m.bottom_velocity_d.y, m.bottom_velocity_d.z), _ = to_message_frame(vel, coordinates)
+            m.bottom_velocity_d.x, m.bottom_velocity_d.y, m.bottom_velocity_d.z = to_message_frame(vel)
             m.bottom_lock = True
             if not math.isnan(vel[3]):
                 m.error_velocity_mps = vel[3]
                 m.has_error_velocity = True
         ref = _solve(bt.reference_velocity, fixed)
         if not any(math.isnan(v) for v in ref[:3]):
-            (m.water_velocity_d.x, m.water_velocity_d.y, m.water_velocity_d.z), _ = to_message_frame(ref, coordinates)
+            m.water_velocity_d.x, m.water_velocity_d.y, m.water_velocity_d.z = to_message_frame(ref)
             m.water_lock = True
         return m
 
@@ -608,14 +614,8 @@ def encode_ensemble(number: int, t_ns: int, *, bottom_velocity=None, ranges_m=(m
     return bytes(frame)
 
 
-def from_message_frame(v_d, coordinates: str) -> tuple[float, float, float]:
-    """Inverse of :func:`to_message_frame`: the DVL's velocity (x, y, z) to PD0's x, y, z of the bottom."""
-    a, b, c = v_d
-    return (-b, -a, c)
-
-
 register(Protocol("pd0", Pd0Decoder, "Teledyne RDI PD0 binary ensembles (Workhorse, Navigator; WinRiver, VmDas)",
                   import_name="pd0", time_source=False))
 
-__all__ = ["Ensemble", "Fixed", "Pd0Decoder", "Pd0Error", "beam_to_instrument", "checksum", "encode_ensemble",
+__all__ = ["MESSAGE_FRAME", "Ensemble", "Fixed", "Pd0Decoder", "Pd0Error", "beam_to_instrument", "checksum", "encode_ensemble",
            "from_message_frame", "frame_ok", "parse_ensemble", "to_message_frame"]
