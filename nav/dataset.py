@@ -80,7 +80,6 @@ _EXTRACT: dict[str, tuple[str, dict[str, tuple[Any, Any]]]] = {
         "v_d": ((np.float64, 3), lambda m: _vec(m.bottom_velocity_d)),          # m/s, DVL frame
         # earth-frame velocities (PD0/PD6 set to earth coordinates) are not a body velocity: no lock for the methods
         "bottom_lock": (np.bool_, lambda m: m.bottom_lock and m.velocity_frame != _DVL_NED),
-        "velocity_frame": (np.int64, lambda m: m.velocity_frame),
         "water_v_d": ((np.float64, 3), lambda m: _vec(m.water_velocity_d)),
         "water_lock": (np.bool_, lambda m: m.water_lock),
         "depth_m": (np.float64, lambda m: m.depth_m),

@@ -321,6 +321,9 @@ def test_nav_reads_earth_frame_velocities_as_no_body_velocity(tmp_path):
     earth, ship = tmp_path / "e.mcap", tmp_path / "s.mcap"
     import_files("pd0", [DATA / "RDI_withBT.000"], earth)
     import_files("pd0", [DATA / "winriver01.PD0"], ship)
+    frames = {p: {m.velocity_frame for _t, m, _r in DatasetReader(p).decoded(["/dvl"])} for p in (earth, ship)}
+    assert frames == {earth: {DVL_VELOCITY_FRAME_NED}, ship: {DVL_VELOCITY_FRAME_SHIP}}
+    locked = sum(m.bottom_lock for _t, m, _r in DatasetReader(earth).decoded(["/dvl"]))
     e, s = load(earth).dvl, load(ship).dvl
-    assert set(e["velocity_frame"].tolist()) == {DVL_VELOCITY_FRAME_NED} and not e["bottom_lock"].any()
-    assert set(s["velocity_frame"].tolist()) == {DVL_VELOCITY_FRAME_SHIP} and s["bottom_lock"].sum() == 262  # every ensemble has bottom lock
+    assert locked == 901 and not e["bottom_lock"].any()
+    assert s["bottom_lock"].sum() == 262  # every ensemble of the ship-frame file has bottom lock
