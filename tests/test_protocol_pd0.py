@@ -119,6 +119,13 @@ def agreement(name: str) -> dict:
         res["longitude"] = _maxabs([m.longitude_deg for m in f], ref["longitude_gps"][:n])
         res["latlon_ulps"] = max(_ulps([m.latitude_deg for m in f], ref["latitude_gps"][:n]),
                                  _ulps([m.longitude_deg for m in f], ref["longitude_gps"][:n]))
+        if "avg_speed_gps" in ref:
+            vel = [m for t, m in out if t == "/gnss/velocity"][:n]
+            res["velocities"] = len(vel)
+            res["avg_speed"] = _maxabs([m.speed_mps for m in vel], ref["avg_speed_gps"][:n])
+            res["avg_dir"] = _maxabs([math.degrees(m.course_rad) for m in vel], ref["avg_dir_gps"][:n])
+            res["avg_speed_dir_ulps"] = max(_ulps([m.speed_mps for m in vel], ref["avg_speed_gps"][:n]),
+                                            _ulps([math.degrees(m.course_rad) for m in vel], ref["avg_dir_gps"][:n]))
         if "fix_gps" in ref:
             res["fix_quality"] = int(np.max(np.abs(np.array([m.quality for m in f]) - ref["fix_gps"][:n])))
             res["satellites"] = int(np.max(np.abs(np.array([m.satellites for m in f]) - ref["n_sat_gps"][:n])))
@@ -150,6 +157,8 @@ def test_agrees_with_dolfyn(name):
     if r["dolfyn_fixes"]:
         assert r["latlon_ulps"] <= 1.0
         assert r["fix_time_s"] <= (1e-3 if name.endswith(".ENX") else 2e-6)
+        if "avg_speed" in r:
+            assert r["velocities"] == r["fixes"] and r["avg_speed_dir_ulps"] <= 1.0
         if "fix_quality" in r:
             assert r["fix_quality"] == 0 and r["satellites"] == 0 and r["hdop"] <= 1e-6
 

@@ -16,7 +16,8 @@ offsets), data types found by their 16-bit ID at those offsets, and a
          correlation, evaluation amplitude, percent good; the reference
          layer (water-mass) velocity
 0x2000   VmDas navigation (ENX/ENS/ENR): UTC date and time of the last fix,
-         its latitude and longitude
+         its latitude and longitude; the average speed and true track since
+         the previous ping (``/gnss/velocity``)
 0x2022   WinRiver II NMEA block, GGA (spid 4/104): time, position, quality,
          satellites, HDOP, altitude, geoid separation, correction age
 =======  ===================================================================
@@ -56,7 +57,7 @@ import struct
 from dataclasses import dataclass, field
 
 from recorder.protocols import COUNT_KEYS, Context, Protocol, register
-from schemas.messages import Dvl, FixQuality, GnssFix
+from schemas.messages import Dvl, FixQuality, GnssFix, GnssVelocity
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D, DVL_VELOCITY_FRAME_NED, DVL_VELOCITY_FRAME_SHIP
 
 FIXED, VARIABLE, VELOCITY, CORRELATION, ECHO, PERCENT_GOOD, STATUS = 0x0000, 0x0080, 0x0100, 0x0200, 0x0300, 0x0400, 0x0500
@@ -68,6 +69,7 @@ SKIPPED = {0x0001, 0x0081, 0x0101, 0x0201, 0x0301, 0x0401, 0x0501, 0x0010, 0x011
 INVALID = -32768
 COORDINATES = ("beam", "instrument", "ship", "earth")
 BAM32 = 180.0 / 2**31  # degrees per count of a 32-bit binary angle
+BAM16 = 180.0 / 2**15
 _EPOCH = _dt.datetime(1970, 1, 1)
 _DAY_NS = 86_400 * 10**9
 _MAX_DATA_TYPES = 64
@@ -126,6 +128,8 @@ class NavFix:
     altitude_m: float = math.nan
     geoid_separation_m: float = math.nan
     correction_age_s: float = math.nan
+    speed_mps: float = math.nan  # VmDas: average speed and true track since the previous ping
+    course_deg: float = math.nan
 
 
 @dataclass
@@ -214,7 +218,11 @@ def _parse_vmdas(b: memoryview, o: int, n: int) -> NavFix | None:
     if year == 0 or (lat == 0 and lon == 0):
         return None
     date_ns = _clock_ns(year, month, day, 0, 0, 0, 0)
-    return NavFix(lat * BAM32, lon * BAM32, time_ns=date_ns + tod * 100_000)
+    fix = NavFix(lat * BAM32, lon * BAM32, time_ns=date_ns + tod * 100_000)
+    if n >= 38:
+        fix.speed_mps = _u16(b, o + 34) * 0.001
+        fix.course_deg = _u16(b, o + 36) * BAM16
+    return fix
 
 
 def _parse_winriver(b: memoryview, o: int, n: int) -> NavFix | None:
@@ -355,6 +363,7 @@ class Pd0Decoder:
         self.navigation = bool(opts.get("navigation", True))
         self.dvl_topic = context.topic_prefix + "/dvl"
         self.fix_topic = context.topic_prefix + "/gnss/fix"
+        self.velocity_topic = context.topic_prefix + "/gnss/velocity"
         self._buf = bytearray()
         self._fixed: Fixed | None = None
         self._last_fix_ns: int | None = None
@@ -461,6 +470,8 @@ class Pd0Decoder:
                 self._last_fix_ns = fix.time_ns
                 counts["fixes"] += 1
                 out.append((self.fix_topic, fix))
+                if math.isfinite(ens.nav.speed_mps):
+                    out.append((self.velocity_topic, self.velocity_message(ens.nav, fix.time_ns)))
 
     def dvl_message(self, ens: Ensemble, t_ns: int) -> Dvl:
         """The ``Dvl`` message of a decoded ensemble."""
@@ -508,6 +519,15 @@ class Pd0Decoder:
                        quality=FixQuality.Value(FixQuality.Name(quality)), satellites=nav.satellites, hdop=nav.hdop,
                        sd_north_m=math.nan, sd_east_m=math.nan, sd_down_m=math.nan,
                        geoid_separation_m=nav.geoid_separation_m, correction_age_s=nav.correction_age_s)
+
+
+    def velocity_message(self, nav: NavFix, t_ns: int) -> GnssVelocity:
+        """The ``GnssVelocity`` of a VmDas block (its average speed and true track since the previous ping)."""
+        course = math.radians(nav.course_deg) % (2 * math.pi)
+        m = GnssVelocity(time_ns=t_ns, frame_id=self.context.device, speed_mps=nav.speed_mps, course_rad=course,
+                         speed_sd_mps=math.nan)
+        m.v_n.x, m.v_n.y, m.v_n.z = nav.speed_mps * math.cos(course), nav.speed_mps * math.sin(course), 0.0
+        return m
 
 
 def _nearest_day(tod_ns: int, around_ns: int) -> int:
