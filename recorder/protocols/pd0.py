@@ -28,7 +28,11 @@ decoded. A frame that is not an ensemble (``7F 79``, the Workhorse's waves
 and other records) with a good checksum is counted as ``unknown``.
 
 Velocities: PD0 sends the velocity of the bottom (and of the reference
-layer's water) relative to the instrument; the ``Dvl`` message carries the
+layer's water) relative to the instrument (Teledyne's Pathfinder DVL Guide,
+"Special Output Data Formats": PD0 "assumes that the instrument is
+stationary and the bottom is moving": beam 3 going forward gives a negative
+Y, beam 2 forward a negative X, the bottom coming toward a down-facing face
+a positive Z; PD4/5/6/13 the opposite); the ``Dvl`` message carries the
 DVL's velocity over ground (through the water), i.e. the negative, in the
 frame :data:`DvlVelocityFrame` names. Instrument and ship coordinates (x
 starboard, y forward, z up for a down-looking unit with beam 3 forward)

@@ -12,7 +12,9 @@ Data Format", PD6), each ``:XX,`` fields, CR LF, no checksum::
     :WD / :BD,±E,±N,±U,RANGE,TIME                 earth distance made good (m), range to the
                                                   bottom (water-mass centre) m, s since last good
 
-PD6 velocities are the DVL's movement (unlike PD0's bottom velocity):
+PD6 velocities are the DVL's movement (unlike PD0's bottom velocity; the
+Pathfinder DVL Guide: beam 3 going forward gives a positive Y, beam 2 a
+positive X, the bottom coming toward a down-facing face a negative Z):
 ``+X``/``+T`` starboard, ``+Y``/``+L`` forward, ``+Z``/``+N`` away from the
 bottom, so the message frame gets (Y, X, -Z) (d or ship) or (N, E, -U)
 (NED). -32768 is invalid. Which one reaches ``bottom_velocity_d``: the
