@@ -1,4 +1,4 @@
-"""recorder.protocols.pd6: Teledyne PD6 lines (the manual's example ping), errors, and the encoder."""
+"""recorder.protocols.pd6: a ping laid out as the Pathfinder DVL Guide's PD6 table, errors, and the encoder."""
 
 from __future__ import annotations
 
@@ -11,21 +11,23 @@ from recorder.protocols import pd6
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D, DVL_VELOCITY_FRAME_NED, DVL_VELOCITY_FRAME_SHIP
 from tests._protocol_harness import blocks, decode_reads
 
-# a ping as the Workhorse manual's PD6 example prints it (padded fields, water track invalid)
+# a ping with the lines of Table 50 of the Pathfinder DVL Guide (PD6) in its order, padded fields, water
+# track invalid, and a Pathfinder health-monitor line (values made up in the format's widths)
 PING = (b":SA, -2.31, +1.28, 279.58\r\n"
         b":TS,04081111563644,35.0,+21.0,   0.0,1524.0,  0\r\n"
         b":WI,-32768,-32768,-32768,-32768,V\r\n"
-        b":BI,   +24,   -47,   -22,    -7,A\r\n"
         b":WS,-32768,-32768,-32768,V\r\n"
-        b":BS,   +42,   +30,   -22,A\r\n"
         b":WE,-32768,-32768,-32768,V\r\n"
-        b":BE,   +25,   -47,   -22,A\r\n"
         b":WD,+00000000.00,+00000000.00,+00000000.00,   0.00,000.00\r\n"
-        b":BD,+00000000.00,+00000000.00,+00000000.00,  48.29,  0.00\r\n")
+        b":BI,   +24,   -47,   -22,    -7,A\r\n"
+        b":BS,   +42,   +30,   -22,A\r\n"
+        b":BE,   +25,   -47,   -22,A\r\n"
+        b":BD,+00000000.00,+00000000.00,+00000000.00,  48.29,  0.00\r\n"
+        b":HM,G,G,0000,0000,24.000,0.512,00.000\r\n")
 
 
 @pytest.mark.parametrize("size", [1, 5, 1000])
-def test_the_manuals_ping(size):
+def test_a_ping_in_the_manuals_layout(size):
     dec, out, per = decode_reads("pd6", blocks(PING, size), options={"time": "rtc"})
     assert len(out) == 1 and per[-1] >= 0
     topic, m = out[0]
@@ -40,7 +42,7 @@ def test_the_manuals_ping(size):
     assert math.degrees(m.roll_rad) == pytest.approx(1.28)
     assert m.salinity_ppt == 35.0 and m.temperature_c == 21.0 and m.speed_of_sound_mps == 1524.0
     assert m.depth_m == pytest.approx(48.29)
-    assert dec.counts()["parse_errors"] == 0 and dec.counts()["messages"] == 1
+    assert dec.counts()["parse_errors"] == 0 and dec.counts()["messages"] == 1 and dec.counts()["unknown"] == 0
 
 
 def test_ship_and_earth_lines_alone():

@@ -1,7 +1,10 @@
 """Teledyne RDI PD6: the ASCII output of Workhorse and Navigator DVLs.
 
-One ping is a group of lines (Teledyne's "Workhorse Commands and Output
-Data Format", PD6), each ``:XX,`` fields, CR LF, no checksum::
+One ping is a group of lines (Teledyne's PD6, e.g. Table 50 of the
+Pathfinder DVL Guide, April 2018; the Workhorse manual has the same), each
+``:XX,`` fields, CR LF, no checksum, in the order SA, TS, WI, WS, WE, WD,
+BI, BS, BE, BD (a Pathfinder adds HM, its health monitor, recognised and not
+decoded)::
 
     :SA,±PP.PP,±RR.RR,HHH.HH                      pitch, roll, heading (deg)
     :TS,YYMMDDHHmmsshh,SS.S,±TT.T,DDDD.D,CCCC.C,BBB  time, salinity ppt, temperature C,
@@ -42,6 +45,7 @@ INVALID = -32768
 _FRAME_OF = {"I": DVL_VELOCITY_FRAME_D, "S": DVL_VELOCITY_FRAME_SHIP, "E": DVL_VELOCITY_FRAME_NED}
 _PREFERENCE = "ISE"
 KNOWN = {b"SA", b"TS", b"WI", b"BI", b"WS", b"BS", b"WE", b"BE", b"WD", b"BD"}
+IGNORED = {b"HM"}  # recognised, not decoded
 
 
 class Pd6Error(ValueError):
@@ -145,7 +149,8 @@ class Pd6Decoder:
         fields = text.split(b",")
         tag = fields[0]
         if tag not in KNOWN:
-            self._counts["unknown"] += 1
+            if tag not in IGNORED:
+                self._counts["unknown"] += 1
             return
         try:
             self._field(tag, fields[1:], t_rx_ns, out)
