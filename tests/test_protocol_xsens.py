@@ -100,3 +100,34 @@ def test_encoder_round_trip(ned, float64, delta_v):
         assert np.allclose([m.angular_velocity_b.x, m.angular_velocity_b.y, m.angular_velocity_b.z], w, rtol=rtol, atol=0)
         got = [m.specific_force_b.x, m.specific_force_b.y, m.specific_force_b.z]
         assert np.allclose(got, f, rtol=rtol if not delta_v else 2e-7, atol=0)
+
+
+# MTData2 payloads an MTi-300 sent, recorded with Xsens MT Manager, and MT Manager's own decoding of them
+# (Scottapotamas/xsens-mti, docs/mtmanager_packets.md, examples 4 and 5: at rest on its side; a hard shake)
+GOLDEN = [
+    ("10 20 02 91 8D 10 60 04 01 36 3F A6 20 10 10 3F 35 E0 42 3F 31 CD 15 BD 9F 49 DB BD A9 38 CF 40 20 0C BD 63 5A 90"
+     " 41 1D 08 D4 3E 5F AA 50 40 10 0C B9 11 68 00 3C C9 01 00 3A 0F 7D 00 40 30 0C BC 3B 29 80 3C 35 FC 00 3C A4 6E"
+     " 00 80 20 0C 3C AE A2 41 BB 56 D8 00 BA D5 AC 01 80 30 10 3F 80 00 00 37 DF 88 01 B6 89 80 00 B6 08 C0 00 C0 20"
+     " 0C BE FB FB F2 3F 33 C4 85 BF A0 A2 C1 08 10 04 42 16 80 00 30 10 04 00 01 86 E1 E0 20 04 00 40 00 03",
+     37261, (-0.05550629, 9.81465530, 0.21842313), (0.02131760, -0.00327826, -0.00163019), 37.625, 0x00400003),
+    ("10 20 02 FB 85 10 60 04 01 A4 98 DE 20 10 10 3F 2A 14 63 BE D7 EF A7 3C DE E5 08 3F 1D CE C9 40 20 0C C1 F2 46 C3"
+     " C1 EC E0 76 C2 8F 85 3F 40 10 0C BD 93 2C CC BD 92 0A 16 BE 3A 6E EC 40 30 0C 42 51 94 64 C2 7B 5A 5A C1 CC C0"
+     " AE 80 20 0C 40 85 4D 6D C1 25 55 9E C0 90 8E 1F 80 30 10 3F 7F F8 98 3B AA 9E E5 BC 53 9E C0 BB B9 06 0C C0 20"
+     " 0C 3E DC 74 39 BE 75 2B 48 3F AF 9A 3F 30 10 04 00 01 86 DE E0 20 04 00 48 14 01",
+     64389, (-30.28455162, -29.60960007, -71.76024628), (4.16570139, -10.33340263, -4.51734877), None, 0x00481401),
+]
+
+
+def test_mt_manager_golden_packets():
+    frames = [_mtdata2(bytes.fromhex(hex_)) for hex_, *_ in GOLDEN]
+    dec, out, _ = decode_reads("xsens", [b"".join(frames)])
+    assert len(out) == 2 and dec.counts()["parse_errors"] == 0 and dec.counts()["unknown"] == 0
+    for (_, m), (_hex, counter, acc, gyr, temp, status) in zip(out, GOLDEN):
+        assert m.sequence == counter and m.status == status
+        # MT Manager prints the sensor frame (ENU setting: x, y left, z up); the message is in b (FRD)
+        got_f = (m.specific_force_b.x, -m.specific_force_b.y, -m.specific_force_b.z)
+        got_w = (m.angular_velocity_b.x, -m.angular_velocity_b.y, -m.angular_velocity_b.z)
+        assert np.allclose(got_f, acc, rtol=0, atol=6e-8 * max(1.0, max(map(abs, acc))))
+        assert np.allclose(got_w, gyr, rtol=0, atol=6e-8 * max(1.0, max(map(abs, gyr))))
+        if temp is not None:
+            assert m.temperature_c == temp
