@@ -68,7 +68,7 @@ def test_dropped_frames_bad_checksums_and_garbage():
     stream = b"\x00\xfa\x01" + msgs[0] + msgs[1] + b"junk" + msgs[2] + bytes(broken) + msgs[4] + b"\xfa"
     dec, out, _ = decode_reads("xsens", blocks(stream, 7), rate_hz=0.0)
     c = dec.counts()
-    assert [m.sequence for _, m in out] == [65534, 65535, 0, 4]
+    assert [m.sequence for _, m in out] == [65534, 65535, 65536, 65540]  # unwrapped
     assert c["dropped"] == 3  # 1, 2 never sent; 3 arrived broken
     assert c["checksum_errors"] == 1 and c["garbage_bytes"] >= 3 + 4
 

@@ -73,7 +73,8 @@ def test_simulated_xsens_imu_round_trip(tmp_path):
             raw += msg.data
     assert len(imu) == len(s["t_ns"]) == 2000
     assert [m.time_ns for m in imu] == s["t_ns"].tolist()
-    assert [m.sequence for m in imu] == (s["sequence"] & 0xFFFF).tolist()
+    seq = np.array([m.sequence for m in imu], dtype=np.int64)  # the 16-bit PacketCounter, unwrapped
+    assert np.array_equal(seq - seq[0], s["sequence"] - s["sequence"][0])
     w = np.array([[m.angular_velocity_b.x, m.angular_velocity_b.y, m.angular_velocity_b.z] for m in imu])
     f = np.array([[m.specific_force_b.x, m.specific_force_b.y, m.specific_force_b.z] for m in imu])
     assert np.allclose(w, s["omega_ib_b"], rtol=6e-8, atol=1e-12)

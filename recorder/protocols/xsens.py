@@ -6,7 +6,8 @@ modulo 256. MTData2 (MID 0x36) data is a list of ``XDI (2 bytes) size (1)
 value`` items, big-endian. Decoded items:
 
 ========  ==============================================================
-0x1020    PacketCounter (u16): ``Imu.sequence``; a jump is ``dropped``
+0x1020    PacketCounter (u16): ``Imu.sequence`` (unwrapped past 2^16); a jump
+          is ``dropped``
 0x1060    SampleTimeFine (u32, 10 kHz ticks): timing between UTC stamps
 0x1010    UtcTime (ns u32, year, month, day, hour, minute, second,
           flags; flags & 0x04: UTC valid): the time of validity
@@ -137,6 +138,7 @@ class XsensDecoder:
         self.period_ns = int(round(1e9 / context.rate_hz)) if context.rate_hz > 0 else 0
         self._buf = bytearray()
         self._counter: int | None = None
+        self._sequence = 0
         self._anchor: tuple[int, int] | None = None  # (SampleTimeFine, UTC ns) of the last valid UtcTime
         self._last_stf: int | None = None
         self._counts = dict.fromkeys(COUNT_KEYS, 0)
@@ -224,10 +226,14 @@ class XsensDecoder:
         m = Imu(time_ns=t, frame_id=self.context.device)
         counter = items.get(PACKET_COUNTER)
         if counter is not None:
-            if self._counter is not None:
-                self._counts["dropped"] += (counter - self._counter - 1) & 0xFFFF
+            if self._counter is None:
+                self._sequence = counter
+            else:
+                step = (counter - self._counter) & 0xFFFF
+                self._counts["dropped"] += (step - 1) & 0xFFFF
+                self._sequence += step
             self._counter = counter
-            m.sequence = counter
+            m.sequence = self._sequence & 0xFFFFFFFF  # the 16-bit counter unwrapped
         if RATE_OF_TURN in items:
             m.angular_velocity_b.x, m.angular_velocity_b.y, m.angular_velocity_b.z = _to_b(*items[RATE_OF_TURN])
         period = 0
