@@ -12,7 +12,9 @@ Each raw block is logged at the earliest time decoded from it (a block
 before the first decoded time waits for it), and every channel's log time
 is kept monotonic, so a reader in log-time order rebuilds the bytes in file
 order. Bad bytes are counted by the decoder, never raised: the counts come
-back in :class:`ImportResult` and go into the ``seatrial.import`` metadata.
+back in :class:`ImportResult` and go into the ``seatrial.import`` metadata,
+with what the decoder's ``import_notes()`` has to say (PD0: how far the
+instrument's clock is from its GPS fixes, ``gps_minus_rtc_s``).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ class ImportResult:
     raw_bytes: int = 0
     files: list[str] = field(default_factory=list)
     undecoded_tail_bytes: int = 0
+    notes: dict[str, Any] = field(default_factory=dict)
 
 
 def import_files(protocol: str, paths, output: str | os.PathLike, options: dict[str, Any] | None = None, *,
@@ -139,9 +142,11 @@ def import_files(protocol: str, paths, output: str | os.PathLike, options: dict[
             write_raw(data, 0)
         result.counts = {k: int(v) for k, v in dec.counts().items()}
         result.undecoded_tail_bytes = int(getattr(dec, "pending_bytes", 0))
+        notes = getattr(dec, "import_notes", None)
+        result.notes = dict(notes()) if notes is not None else {}
         w.add_metadata("seatrial.import", {"protocol": protocol, "files": result.files,
                                            **{k: result.counts.get(k, 0) for k in COUNT_KEYS},
-                                           "undecoded_tail_bytes": result.undecoded_tail_bytes})
+                                           "undecoded_tail_bytes": result.undecoded_tail_bytes, **result.notes})
         result.messages = {k: v for k, v in w.counts.items() if k != raw_topic}
     return result
 
