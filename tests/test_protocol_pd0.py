@@ -287,9 +287,12 @@ def test_import_files_writes_messages_and_the_raw_bytes(tmp_path):
             dvl.append(msg)
     assert raw == src.read_bytes()
     # WinRiver's RTC runs in local time (UTC-4) and about 26 s behind GPS: the import says so
-    assert abs(r.notes["gps_minus_rtc_s"] - (4 * 3600 + 26.0)) < 1.0 and r.notes["fixes"] == 34
-    meta = DatasetReader(out).metadata()["seatrial.import"]
-    assert float(meta["gps_minus_rtc_s"]) == r.notes["gps_minus_rtc_s"]
+    offset = r.notes["gps_minus_ensemble_time_s"]
+    assert abs(offset - (4 * 3600 + 26.0)) < 1.0 and r.notes["fixes"] == 34
+    assert float(DatasetReader(out).metadata()["seatrial.import"]["gps_minus_ensemble_time_s"]) == offset
+    # imported again with that offset, the ensembles are in UTC
+    again = import_files("pd0", [src], tmp_path / "utc.mcap", {"rtc_offset_s": offset})
+    assert abs(again.notes["gps_minus_ensemble_time_s"]) < 1e-6
     assert dvl[0].frame_id == "adcp" and dvl[0].ensemble == 224
     with pytest.raises(ImportFileError, match="no such file"):
         import_files("pd0", [tmp_path / "nope.000"], tmp_path / "x.mcap")

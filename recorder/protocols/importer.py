@@ -14,7 +14,7 @@ is kept monotonic, so a reader in log-time order rebuilds the bytes in file
 order. Bad bytes are counted by the decoder, never raised: the counts come
 back in :class:`ImportResult` and go into the ``seatrial.import`` metadata,
 with what the decoder's ``import_notes()`` has to say (PD0: how far the
-instrument's clock is from its GPS fixes, ``gps_minus_rtc_s``).
+ensembles' times are from their GPS fixes, ``gps_minus_ensemble_time_s``).
 """
 
 from __future__ import annotations

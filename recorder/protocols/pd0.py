@@ -371,7 +371,7 @@ class Pd0Decoder:
         self._buf = bytearray()
         self._fixed: Fixed | None = None
         self._last_fix_ns: int | None = None
-        self._fix_minus_rtc_ns: list[int] = []  # each fix's UTC minus its ensemble's RTC (the device clock's error)
+        self._fix_minus_t_ns: list[int] = []  # each fix's UTC minus its ensemble's time (the device clock's error)
         self._counts = dict.fromkeys(COUNT_KEYS, 0)
         self._counts.update(ensembles=0, fixes=0)
         self.last_error = ""
@@ -429,16 +429,16 @@ class Pd0Decoder:
         return dict(self._counts)
 
     def import_notes(self) -> dict:
-        """What an import should tell: how far the device clock is from its GPS fixes' UTC (median, s).
+        """What an import should tell: how far the ensembles' times are from their GPS fixes' UTC (median, s).
 
-        A navigation fix is the last one before the ping, so this is the RTC's
-        offset to within the fix interval; ``rtc_offset_s`` set to it times
-        the ensembles in UTC.
+        A navigation fix is the last one before the ping, so with ``time =
+        "rtc"`` this is the instrument clock's offset to within the fix
+        interval; ``rtc_offset_s`` set to it times the ensembles in UTC.
         """
-        d = sorted(self._fix_minus_rtc_ns)
+        d = sorted(self._fix_minus_t_ns)
         if not d:
             return {}
-        return {"gps_minus_rtc_s": d[len(d) // 2] / 1e9, "fixes": len(d)}
+        return {"gps_minus_ensemble_time_s": d[len(d) // 2] / 1e9, "fixes": len(d)}
 
     @property
     def pending_bytes(self) -> int:
@@ -486,8 +486,8 @@ class Pd0Decoder:
             if fix is not None and fix.time_ns != self._last_fix_ns:
                 self._last_fix_ns = fix.time_ns
                 counts["fixes"] += 1
-                if len(self._fix_minus_rtc_ns) < 100_000:
-                    self._fix_minus_rtc_ns.append(fix.time_ns - ens.rtc_ns)
+                if len(self._fix_minus_t_ns) < 100_000:
+                    self._fix_minus_t_ns.append(fix.time_ns - t_ns)
                 out.append((self.fix_topic, fix))
                 if math.isfinite(ens.nav.speed_mps):
                     out.append((self.velocity_topic, self.velocity_message(ens.nav, fix.time_ns)))
