@@ -258,12 +258,6 @@ def _parse_winriver(b: memoryview, o: int, n: int) -> NavFix | None:
                   geoid_separation_m=geoid, correction_age_s=age)
 
 
-def frame_ok(frame: bytes | bytearray | memoryview) -> bool:
-    """True when a whole frame (header to checksum) has its checksum right."""
-    n = _u16(frame, 2)
-    return len(frame) == n + 2 and checksum(frame[:n]) == _u16(frame, n)
-
-
 def parse_ensemble(frame: bytes | bytearray | memoryview, fixed: Fixed | None = None) -> Ensemble:
     """Decode one ensemble (checksum already verified). ``fixed``: the last fixed leader, for an ensemble without one.
 
@@ -454,6 +448,8 @@ class Pd0Decoder:
             return False
         if n - i < head:
             return True  # offsets not here yet: decided when they are
+        if (buf[i + 6] | (buf[i + 7] << 8)) != head:
+            return False  # the first data type follows the offsets table
         prev = head - 1
         for k in range(ndat):
             off = buf[i + 6 + 2 * k] | (buf[i + 7 + 2 * k] << 8)
@@ -657,4 +653,4 @@ register(Protocol("pd0", Pd0Decoder, "Teledyne RDI PD0 binary ensembles (Workhor
                   import_name="pd0", time_source=False))
 
 __all__ = ["MESSAGE_FRAME", "Ensemble", "Fixed", "Pd0Decoder", "Pd0Error", "beam_to_instrument", "checksum", "encode_ensemble",
-           "from_message_frame", "frame_ok", "parse_ensemble", "to_message_frame"]
+           "from_message_frame", "parse_ensemble", "to_message_frame"]
