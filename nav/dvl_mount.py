@@ -6,9 +6,10 @@ navigation methods want the velocity of the reference point (the IMU) in b:
     v_dvl_b = C_bd v_d                        misalignment, d to b
     v_imu_b = v_dvl_b - omega_nb_b x r_imu_to_dvl_b     lever arm (Groves Eq. 14.xx / paper Eq. 38)
 
-``C_bd`` is built from the mounting metadata ``misalignment_deg = [roll,
-pitch, yaw]`` of d relative to b, as a ZYX (yaw-pitch-roll) rotation:
-``C_bd = Rz(yaw) Ry(pitch) Rx(roll)``. With a DVL mounted 2.6 deg to
+``C_bd`` and the lever arm come from the mounting metadata
+(:func:`nav.mounting.device_mounting`): ``misalignment_deg = [roll, pitch,
+yaw]`` of d relative to b, a ZYX rotation ``C_bd = Rz(yaw) Ry(pitch) Rx(roll)``
+(:func:`nav.rotations.euler_zyx_to_dcm`). With a DVL mounted 2.6 deg to
 starboard in yaw, a ping straight along its x axis is a velocity 2.6 deg to
 starboard of the bow in b.
 
@@ -19,34 +20,6 @@ at an 18 m lever arm it is 1 mm/s).
 from __future__ import annotations
 
 import numpy as np
-
-DEG = np.pi / 180.0
-
-
-def euler_zyx_dcm(roll, pitch, yaw) -> np.ndarray:
-    """DCM ``Rz(yaw) Ry(pitch) Rx(roll)``: maps the rotated frame into the reference frame.
-
-    Scalars give (3, 3); arrays of shape S give (*S, 3, 3).
-    """
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (roll, pitch, yaw)))
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    C = np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-        np.stack([-sp, cp * sr, cp * cr], axis=-1),
-    ], axis=-2)
-    return C
-
-
-def mount(mounting: dict, device: str) -> tuple[np.ndarray, np.ndarray]:
-    """(lever arm r_imu_to_device_b (3,) m, C_b_device (3, 3)) from Trial.mounting; zeros / identity if absent."""
-    m = (mounting or {}).get(device) or {}
-    lever = np.asarray(m.get("lever_arm_m", [0.0, 0.0, 0.0]), dtype=float)
-    mis = np.asarray(m.get("misalignment_deg", [0.0, 0.0, 0.0]), dtype=float) * DEG
-    if lever.shape != (3,) or mis.shape != (3,):
-        raise ValueError(f"mounting of {device!r}: lever_arm_m and misalignment_deg must have 3 values")
-    return lever, euler_zyx_dcm(*mis)
-
 
 def dvl_velocity_at_reference(v_d: np.ndarray, omega_b: np.ndarray, C_bd: np.ndarray, r_imu_to_dvl_b: np.ndarray) -> np.ndarray:
     """Velocity of the reference point in b, (N, 3), from DVL pings v_d (N, 3) and the body rate omega_b (N, 3)."""

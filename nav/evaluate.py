@@ -48,7 +48,9 @@ from __future__ import annotations
 import numpy as np
 
 from nav.dataset import Trial
-from nav.dvl_mount import dvl_velocity_at_reference, euler_zyx_dcm, mount, rate_at
+from nav.dvl_mount import dvl_velocity_at_reference, rate_at
+from nav.mounting import device_mounting
+from nav.rotations import euler_zyx_to_dcm
 from nav.earth import lla_to_ned, ned_to_lla, wrap_pi
 from nav.trace import Trace
 
@@ -97,8 +99,8 @@ def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray
         pitch = np.interp(t, att.t_ns, att["pitch_rad"])
     else:
         roll = pitch = np.zeros(len(t))
-    r_ant, _ = mount(trial.mounting, "gnss")
-    lever_n = euler_zyx_dcm(roll, pitch, heading_ref) @ r_ant if np.any(r_ant) else np.zeros((len(t), 3))
+    r_ant = device_mounting(trial, "gnss").lever_arm_b
+    lever_n = euler_zyx_to_dcm(roll, pitch, heading_ref) @ r_ant if np.any(r_ant) else np.zeros((len(t), 3))
     lat0, lon0, h0 = float(fix["lat_rad"][0]), float(fix["lon_rad"][0]), float(fix["height_m"][0])
     ned_ant = lla_to_ned(fix["lat_rad"], fix["lon_rad"], fix["height_m"], lat0, lon0, h0)
     lat, lon, hgt = ned_to_lla(ned_ant - lever_n, lat0, lon0, h0)
@@ -127,7 +129,8 @@ def dvl_speed(trial: Trial, device: str = "dvl") -> tuple[np.ndarray, np.ndarray
     if len(dvl) == 0 or len(trial.imu) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
     ok = np.asarray(dvl["bottom_lock"], bool) & np.all(np.isfinite(np.asarray(dvl["v_d"], float)), axis=1)
-    r, C_bd = mount(trial.mounting, device)
+    m = device_mounting(trial, device)
+    r, C_bd = m.lever_arm_b, m.C_b_device
     t = dvl.t_ns[ok]
     v = dvl_velocity_at_reference(np.asarray(dvl["v_d"], float)[ok],
                                   rate_at(trial.imu.t_ns, np.asarray(trial.imu["omega_ib_b"], float), t), C_bd, r)

@@ -19,7 +19,7 @@ The chain, with the paper's equation numbers:
    outage, the bias estimated on gated straight, steady minutes.
 2. Speed Kalman filter over the whole trial (Eq. 16-17, :mod:`nav.speed_kf`)
    on the DVL velocity moved to the reference point (misalignment and lever
-   arm from the mounting metadata, :mod:`nav.dvl_mount`) and the body-frame
+   arm from the mounting metadata, :mod:`nav.mounting`, :mod:`nav.dvl_mount`) and the body-frame
    accelerations. On a rolling ship the x, y accelerometers read
    ``g sin(roll)`` (0.3 m/s^2 for 1.8 deg), five times the paper's 0.06 m/s^2:
    gravity is taken out with roll and pitch from the IMU's own complementary
@@ -90,8 +90,9 @@ from numba import njit
 from nav import direction_kf, dzupt, slip, speed_kf
 from nav.complementary import complementary_roll_pitch
 from nav.dataset import Trial
-from nav.dvl_mount import dvl_velocity_at_reference, mount, rate_at
+from nav.dvl_mount import dvl_velocity_at_reference, rate_at
 from nav.earth import gravity, ned_to_lla, wrap_pi
+from nav.mounting import device_mounting
 from nav.temperature import watch
 from nav.trace import Trace
 
@@ -220,7 +221,8 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
 
     # ---- 2. speed filter over the whole trial (Eq. 16-17)
     stage = _stage(stages, stage, 'speed_kf')
-    r_dvl, C_bd = mount(trial.mounting, cfg["dvl_device"])
+    dvl_mount = device_mounting(trial, cfg["dvl_device"])
+    r_dvl, C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
     wz_corr_approx = wz - bias0
     omega_corr = omega_b.copy()
     omega_corr[:, 2] = wz_corr_approx
@@ -442,7 +444,7 @@ def _gnss_velocity_at_reference(trial, gvel, imu_t, omega_b, cfg):
     bad = ~np.all(np.isfinite(v_n), axis=1)
     if bad.any():  # a receiver that sends only speed and course
         v_n[bad] = np.column_stack([speed[bad] * np.cos(course[bad]), speed[bad] * np.sin(course[bad])])
-    r_ant, _ = mount(trial.mounting, cfg["gnss_device"])
+    r_ant = device_mounting(trial, cfg["gnss_device"]).lever_arm_b
     if np.any(r_ant):
         w = rate_at(imu_t, omega_b, gvel.t_ns, window_ns=20_000_000)
         wxr = np.cross(w, r_ant)
@@ -603,7 +605,7 @@ def _start_position(trial, gfix, outage_start_ns, heading0, direction0, speed0, 
     good = np.flatnonzero(q > 0)
     k = int(good[-1]) if len(good) else len(gfix) - 1
     lat, lon, hgt = (float(gfix[c][k]) for c in ("lat_rad", "lon_rad", "height_m"))
-    r_ant, _ = mount(trial.mounting, cfg["gnss_device"])
+    r_ant = device_mounting(trial, cfg["gnss_device"]).lever_arm_b
     c, s_ = np.cos(heading0), np.sin(heading0)
     lever_n = np.array([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1], r_ant[2]])  # level ship
     dt = (outage_start_ns - int(gfix.t_ns[k])) * 1e-9

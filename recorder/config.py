@@ -75,7 +75,7 @@ class DeviceConfig:
     options : transport options (port, baudrate, host, group, path, ...)
     latency_s : float, s, receive time minus the time of validity of data
         that carries no time of its own (and of GNSS time for the clock fit)
-    mounting : Mounting
+    mounting : Mounting, or None when the config gives none (then the dataset gives none either)
     model : free text (the sensor's make and model), for the dataset metadata
     rate_hz : nominal output rate, Hz (IMU: for counter-based timing)
     topic_prefix : prepended to the standard topics ("" -> "/gnss/fix")
@@ -90,7 +90,7 @@ class DeviceConfig:
     protocol: str
     options: dict[str, Any] = field(default_factory=dict)
     latency_s: float = 0.0
-    mounting: Mounting = Mounting()
+    mounting: Mounting | None = None
     model: str = ""
     rate_hz: float = 0.0
     topic_prefix: str = ""
@@ -160,7 +160,7 @@ class TrialConfig:
             "vessel": self.vessel,
             "sensors": {d.name: {"model": d.model, "rate_hz": d.rate_hz, "protocol": d.protocol,
                                  "transport": d.describe(), "latency_s": d.latency_s} for d in self.devices},
-            "mounting": {d.name: d.mounting.as_dict() for d in self.devices},
+            "mounting": {d.name: d.mounting.as_dict() for d in self.devices if d.mounting is not None},
             "source": "recorder",
         }
 
@@ -241,13 +241,13 @@ def _device(name: str, t: dict[str, Any], path) -> DeviceConfig:
                 options["path"] = str(pathlib.Path(path).parent / p)
         _num(f"{where}.bytes_per_s", options.get("bytes_per_s", 0), lo=0, path=path)
         _num(f"{where}.speed", options.get("speed", 1.0), lo=1e-3, path=path)
-    m = t.get("mounting", {})
-    if not isinstance(m, dict):
+    m = t.get("mounting")
+    if m is not None and not isinstance(m, dict):
         raise ConfigError(path, f"{where}.mounting: expected a table")
-    bad = sorted(set(m) - {"lever_arm_m", "misalignment_deg"})
+    bad = sorted(set(m or {}) - {"lever_arm_m", "misalignment_deg"})
     if bad:
         raise ConfigError(path, f"{where}.mounting: unknown key {bad[0]!r}")
-    mounting = Mounting(
+    mounting = None if m is None else Mounting(  # absent: the dataset says so, and nav assumes its one default
         lever_arm_m=_vec3(f"{where}.mounting.lever_arm_m", m.get("lever_arm_m", [0, 0, 0]), path),
         misalignment_rad=tuple(math.radians(a) for a in _vec3(f"{where}.mounting.misalignment_deg", m.get("misalignment_deg", [0, 0, 0]), path)),  # type: ignore[arg-type]
     )

@@ -178,11 +178,10 @@ def q_wxyz_to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 
 def euler_to_q_nb_wxyz(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
-    """Attitude from roll, pitch, yaw (ZYX, b FRD in n NED) as ``q_nb_wxyz``, (N, 4)."""
-    from scipy.spatial.transform import Rotation
+    """Attitude from roll, pitch, yaw (ZYX, b FRD in n NED) as ``q_nb_wxyz``, (N, 4) (math in nav.rotations)."""
+    from nav.rotations import euler_zyx_to_quat_wxyz
 
-    angles = np.column_stack([np.atleast_1d(yaw_rad), np.atleast_1d(pitch_rad), np.atleast_1d(roll_rad)])
-    return Rotation.from_euler("ZYX", angles).as_quat(scalar_first=True)
+    return euler_zyx_to_quat_wxyz(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (roll_rad, pitch_rad, yaw_rad)))
 
 
 def ns_to_datetime64(t_ns: np.ndarray) -> np.ndarray:

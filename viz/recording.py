@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from nav.mounting import MountingError, device_mounting
 from viz import layout as L
 from viz.errors import NothingToDrawError, VizError
 
@@ -191,14 +192,6 @@ def _plan_map(plan: _Plan, trial, traces, outage_ns: int | None) -> None:
 # --------------------------------------------------------------------------- 3D
 
 
-def _rotation_matrix_b_device(misalignment_deg) -> np.ndarray:
-    """C_b_device from roll, pitch, yaw misalignment in degrees (ZYX): maps device axes into b."""
-    from scipy.spatial.transform import Rotation
-
-    r, p, y = (list(misalignment_deg) + [0.0, 0.0, 0.0])[:3]
-    return Rotation.from_euler("ZYX", [y, p, r], degrees=True).as_matrix()
-
-
 def _attitude_source(trial, traces) -> tuple[np.ndarray, np.ndarray] | None:
     """(t_ns, q_nb_wxyz): truth; else gyrocompass heading with FOG roll and pitch; else a method's solution."""
     truth = trial.streams.get("truth")
@@ -250,12 +243,12 @@ def _plan_world(plan: _Plan, trial, traces, max_rate_hz) -> None:
 
         plan.add(L.VESSEL, step, t_ns.shape[0])
     for device, mount in sorted(mounting.items()):
-        if not isinstance(mount, dict):
-            continue
-        lever = [float(x) for x in (list(mount.get("lever_arm_m") or [0.0, 0.0, 0.0]) + [0, 0, 0])[:3]]
-        mis = mount.get("misalignment_deg") or [0.0, 0.0, 0.0]
+        try:
+            m = device_mounting(mounting, device)
+        except MountingError:
+            continue  # a mounting nav cannot read is not drawn (replay says what is wrong with it)
         path = f"{L.VESSEL}/{L.entity_part(device)}"
-        _static(plan, path, rr.Transform3D(translation=lever, mat3x3=_rotation_matrix_b_device(mis)),
+        _static(plan, path, rr.Transform3D(translation=m.lever_arm_b.tolist(), mat3x3=m.C_b_device),
                 rr.TransformAxes3D(axis_length=length * 0.08),
                 rr.Points3D(positions=[[0.0, 0.0, 0.0]], radii=[length * 0.01], colors=[L.SENSOR_COLOR],
                             labels=[device], show_labels=True))

@@ -16,20 +16,13 @@ import numpy as np
 from numba import njit
 
 from nav.error_model import BG, DKS, DPSI, N_STATES, mm3, mv3, skew
+from nav.rotations import euler_zyx_to_dcm_nb
 
 
 @njit(cache=True)
 def misalignment_dcm(roll, pitch, yaw):
-    """C_bd (d to b) of the DVL mount, zyx Euler angles of d relative to b, and dC_bd/dyaw."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    dRz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
-    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    RyRx = mm3(Ry, Rx)
-    return mm3(Rz, RyRx), mm3(dRz, RyRx)
+    """C_bd (d to b) of the DVL mount, zyx Euler angles of d relative to b, and dC_bd/dyaw (nav.rotations)."""
+    return euler_zyx_to_dcm_nb(roll, pitch, yaw)
 
 
 @njit(cache=True)

@@ -142,24 +142,18 @@ def run(args) -> int:
 
 
 def say_mounting(trial) -> None:
-    """Warn when the dataset gives no GNSS antenna or DVL mounting (absent, or all zeros as a recorder writes it).
+    """Warn once when the dataset gives no GNSS antenna or DVL mounting, saying what is assumed (nav.mounting).
 
-    Both methods then take the device at the IMU, unrotated: the GNSS
-    antenna's lever arm (metres up a mast) and the DVL's misalignment (the
-    paper's 2.6 deg) are then errors the methods cannot see.
+    A mounting given as zeros is a mounting (used as given, no warning); an
+    absent one is taken as :data:`nav.mounting.DEFAULT_*` by both methods.
     """
     import sys
 
-    mounting = getattr(trial, "mounting", None) or {}
-    unknown = []
-    for device in ("gnss", "dvl"):
-        m = mounting.get(device) or {}
-        values = list(m.get("lever_arm_m") or []) + list(m.get("misalignment_deg") or [])
-        if not any(float(v) for v in values):
-            unknown.append(device)
-    if unknown:
-        print(f"warning: the dataset gives no mounting (lever arm, misalignment) for {' and '.join(unknown)}: "
-              "taken as zero; put it in the trial config or the import's dataset.json", file=sys.stderr)
+    from nav.mounting import missing, missing_warning
+
+    text = missing_warning(missing(trial, ("gnss", "dvl")))
+    if text:
+        print(f"warning: {text}", file=sys.stderr)
 
 
 def say_warnings(traces: dict) -> None:
