@@ -64,7 +64,7 @@ DEG = np.pi / 180.0
 
 #: the paper's parameters (Eq. 1-11), SI and radians; Q and P0 read in degree units
 DEFAULTS = {
-    "dt_s": 0.2,
+    "dt_s": 0.2,            # the paper's GNSS step; the filter and its gate use the epochs' own times
     "direction_sd_deg": 1.0,
     "yaw_rate_sd_deg_s": 0.02,
     "q_deg_units": 1e-4,
@@ -135,31 +135,56 @@ def trailing_mean(t_s: np.ndarray, values: np.ndarray, window_s: float) -> np.nd
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def _rolling_window_stats(t_s, cog_unwrapped, omega, w):
-    """Trailing-window (w samples) statistics: mean omega, LS slope and sd of COG, max/min omega, span."""
-    n = len(t_s)
-    stats = {k: np.full(n, np.nan) for k in ("omega_mean", "slope", "cog_sd", "omega_max", "omega_min", "span")}
-    if n < w:
-        return stats
-    from numpy.lib.stride_tricks import sliding_window_view
+def window_starts(t_s: np.ndarray, window_s: float) -> tuple[np.ndarray, float]:
+    """First index of each epoch's trailing window of ``window_s`` seconds, and the epochs' median interval.
 
+    Epoch k's window holds the epochs j with ``t_k - t_j < window_s - dt/2``
+    (dt the median interval): the epochs that cover ``window_s`` of time, 300
+    at 5 Hz and 60 at 1 Hz for 60 s, whatever the receiver's rate.
+    """
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 0.0
+    return np.searchsorted(t_s, t_s - (window_s - 0.5 * dt), "left"), dt
+
+
+@njit(cache=True)
+def _window_max_min(values, lo):
+    n = values.shape[0]
+    vmax = np.empty(n)
+    vmin = np.empty(n)
+    for k in range(n):
+        a = values[lo[k]]
+        b = a
+        for j in range(lo[k] + 1, k + 1):
+            a = max(a, values[j])
+            b = min(b, values[j])
+        vmax[k] = a
+        vmin[k] = b
+    return vmax, vmin
+
+
+def _rolling_window_stats(t_s, cog_unwrapped, omega, lo, complete):
+    """Trailing-window statistics (window k = epochs lo[k]..k): mean omega, LS slope and sd of COG, max/min omega, span.
+
+    NaN where the window is not ``complete``.
+    """
+    n = len(t_s)
+    idx = np.arange(1, n + 1)
+    count = idx - lo
     tt = t_s - t_s[0]
+
     def rsum(a):
         c = np.concatenate([[0.0], np.cumsum(a)])
-        return c[w:] - c[:-w]
+        return c[idx] - c[lo]
     s_t, s_y, s_tt, s_ty, s_yy = rsum(tt), rsum(cog_unwrapped), rsum(tt * tt), rsum(tt * cog_unwrapped), rsum(cog_unwrapped**2)
-    var_t = s_tt - s_t**2 / w
-    cov_ty = s_ty - s_t * s_y / w
-    var_y = np.maximum(s_yy - s_y**2 / w, 0.0)
-    sl = slice(w - 1, None)
-    stats["slope"][sl] = cov_ty / np.where(var_t > 0, var_t, np.nan)
-    stats["cog_sd"][sl] = np.sqrt(var_y / (w - 1))
-    stats["omega_mean"][sl] = rsum(omega) / w
-    win = sliding_window_view(omega, w)
-    stats["omega_max"][sl] = win.max(axis=1)
-    stats["omega_min"][sl] = win.min(axis=1)
-    stats["span"][sl] = t_s[w - 1:] - t_s[: n - w + 1]
-    return stats
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var_t = s_tt - s_t**2 / count
+        cov_ty = s_ty - s_t * s_y / count
+        var_y = np.maximum(s_yy - s_y**2 / count, 0.0)
+        stats = {"slope": cov_ty / np.where(var_t > 0, var_t, np.nan), "cog_sd": np.sqrt(var_y / (count - 1)),
+                 "omega_mean": rsum(omega) / count}
+    stats["omega_max"], stats["omega_min"] = _window_max_min(np.ascontiguousarray(omega, dtype=np.float64), lo)
+    stats["span"] = t_s - t_s[lo]
+    return {k: np.where(complete, v, np.nan) for k, v in stats.items()}
 
 
 @njit(cache=True)
@@ -249,15 +274,19 @@ def run_direction_kf(gnss_t_ns, course_rad, speed_mps, imu_t_ns, omega_z, params
     yaw_smooth = np.interp(t_s, imu_t_s, smooth, left=np.nan, right=np.nan)
     cog = np.where(speed_mps >= p["min_speed_mps"], course_rad, np.nan)
     cog_unwrapped = np.unwrap(np.where(np.isnan(cog), np.nan_to_num(course_rad), cog))
-    w = max(2, round(p["gate_window_s"] / p["dt_s"]))
-    st = _rolling_window_stats(t_s, cog_unwrapped, np.nan_to_num(yaw_smooth, nan=1e9), w)
-    slow = np.concatenate([np.zeros(w - 1, bool), np.lib.stride_tricks.sliding_window_view(speed_mps < p["min_speed_mps"], w).any(axis=1)]) if n >= w else np.ones(n, bool)
-    win_mean_rate = np.full(n, np.nan)
-    if n >= w:
-        c = np.concatenate([[0.0], np.cumsum(np.nan_to_num(yaw_rate))])
-        win_mean_rate[w - 1:] = (c[w:] - c[:-w]) / w
-    span_ok = np.abs(st["span"] - p["gate_window_s"]) <= max(1.0, 2 * p["dt_s"])
-    geom_ok = span_ok & ~slow & (st["cog_sd"] <= p["gate_direction_sd_deg"] * DEG) & np.isfinite(win_mean_rate)
+    # the gate's windows in seconds (issue 10: counted in samples of a fixed 0.2 s, 1 Hz GNSS never gated)
+    window_s = float(p["gate_window_s"])
+    lo, dt = window_starts(t_s, window_s)
+    count = np.arange(1, n + 1) - lo
+    # a window is complete when the data reach back over all of it and it has no gap of more than a second
+    complete = ((t_s >= window_s - 1.5 * dt) & (count >= 2)
+                & (np.abs(count * dt - window_s) <= max(1.0, 2 * dt)))
+    st = _rolling_window_stats(t_s, cog_unwrapped, np.nan_to_num(yaw_smooth, nan=1e9), lo, complete)
+    c_slow = np.concatenate([[0], np.cumsum(speed_mps < p["min_speed_mps"])])
+    slow = (c_slow[1:] - c_slow[lo]) > 0
+    c = np.concatenate([[0.0], np.cumsum(np.nan_to_num(yaw_rate))])
+    win_mean_rate = np.where(complete, (c[1:] - c[lo]) / count, np.nan)
+    geom_ok = complete & ~slow & (st["cog_sd"] <= p["gate_direction_sd_deg"] * DEG) & np.isfinite(win_mean_rate)
     geom_ok &= np.isfinite(st["omega_max"]) & (st["omega_max"] < 1e8)
     R = np.diag([(p["direction_sd_deg"] * DEG) ** 2, (p["yaw_rate_sd_deg_s"] * DEG) ** 2])
     Q = p["q_deg_units"] * DEG**2 * np.eye(2)
