@@ -168,10 +168,11 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     sol_ned = lla_to_ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
     dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
     hor = np.hypot(dn, de)
-    trace.add("error/north_m", t, dn, "m")
-    trace.add("error/east_m", t, de, "m")
-    trace.add("error/horizontal_m", t, hor, "m")
-    trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"))
+    trace.add("error/north_m", t, dn, "m", role="error")
+    trace.add("error/east_m", t, de, "m", role="error")
+    trace.add("error/horizontal_m", t, hor, "m", role="error")
+    trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"),
+              role="truth", of="position/ned_m" if "position/ned_m" in trace else None)
     m: dict = {
         "reference": ref["kind"],
         "outage_s": (int(t[-1]) - outage_start_ns) * 1e-9,
@@ -194,7 +195,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             h_t, h_v = rt, ref["heading"]
         if len(th) and len(h_t) > 1:
             err = wrap_pi(hv - _interp_angle(th, h_t, h_v))
-            trace.add("error/heading_rad", th, err, "rad")
+            trace.add("error/heading_rad", th, err, "rad", role="error")
             m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
     # speed
     m["speed_error_sd_mps"] = m["speed_error_max_mps"] = m["dvl_speed_error_sd_mps"] = None
@@ -205,14 +206,14 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (ss.t_ns >= max(outage_start_ns, sp_t[0])) & (ss.t_ns <= sp_t[-1])
             if k.any():
                 err = ss.values[k] - np.interp(ss.t_ns[k], sp_t, ref["speed"])
-                trace.add("error/speed_mps", ss.t_ns[k], err, "m/s")
+                trace.add("error/speed_mps", ss.t_ns[k], err, "m/s", role="error")
                 m["speed_error_sd_mps"] = float(np.std(err))
                 m["speed_error_max_mps"] = float(np.max(np.abs(err)))
         dt_, dv_ = dvl_speed(trial)
         k = (dt_ >= max(outage_start_ns, sp_t[0])) & (dt_ <= sp_t[-1])
         if k.any():
             err = dv_[k] - np.interp(dt_[k], sp_t, ref["speed"])
-            trace.add("error/dvl_speed_mps", dt_[k], err, "m/s")
+            trace.add("error/dvl_speed_mps", dt_[k], err, "m/s", role="error")
             m["dvl_speed_error_sd_mps"] = float(np.std(err))
     # roll and pitch
     for axis in ("roll", "pitch"):
@@ -223,7 +224,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (s_.t_ns >= max(outage_start_ns, a_t[0])) & (s_.t_ns <= a_t[-1])
             if k.any():
                 err = wrap_pi(s_.values[k] - np.interp(s_.t_ns[k], a_t, ref[axis]))
-                trace.add(f"error/{axis}_rad", s_.t_ns[k], err, "rad")
+                trace.add(f"error/{axis}_rad", s_.t_ns[k], err, "rad", role="error")
                 m[f"max_{axis}_error_deg"] = float(np.max(np.abs(err)) / DEG)
     for k, v in trace.summary.items():
         m.setdefault(k, v)

@@ -373,16 +373,17 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     g = np.isfinite(d.x[:, 0])
     trace.add("direction_kf/direction_rad", d.t_ns[g], d.x[g, 0], "rad")
     trace.add("direction_kf/yaw_rate_rad_s", d.t_ns[g], d.x[g, 1], "rad/s")
-    trace.add("direction_kf/sd", d.t_ns[g], np.sqrt(np.stack([d.P[g, 0, 0], d.P[g, 1, 1]], axis=1)), "", ("direction_rad", "yaw_rate_rad_s"))
+    trace.add("direction_kf/sd", d.t_ns[g], np.sqrt(np.stack([d.P[g, 0, 0], d.P[g, 1, 1]], axis=1)), "", ("direction_rad", "yaw_rate_rad_s"),
+              role="sd", of=("direction_kf/direction_rad", "direction_kf/yaw_rate_rad_s"))
     trace.add("direction_kf/covariance", d.t_ns[g], np.stack([d.P[g, 0, 0], d.P[g, 0, 1], d.P[g, 1, 1]], axis=1), "",
               ("P_dir_dir", "P_dir_rate", "P_rate_rate"))
     trace.add("direction_kf/innovation", d.t_ns[g], d.innovation[g], "", ("direction_rad", "yaw_rate_rad_s"))
     trace.add("direction_kf/gated", d.t_ns, d.gated.astype(float), "")
-    trace.add("direction_kf/bias_rad_s", d.t_ns, d.bias_rad_s, "rad/s")
-    trace.add("heading/bias_rad_s", ts, h.bias_rad_s[sel], "rad/s")
+    trace.add("direction_kf/bias_rad_s", d.t_ns, d.bias_rad_s, "rad/s", panel="bias")
+    trace.add("heading/bias_rad_s", ts, h.bias_rad_s[sel], "rad/s", panel="bias")
     trace.add("heading/yaw_rate_rad_s", ts, h.rate_rad_s[sel], "rad/s")
     trace.add("dzupt/bias_rad_s", np.concatenate([[outage_start_ns], h.windows_end_ns]),
-              np.concatenate([[bias0], h.windows_bias_rad_s]), "rad/s")
+              np.concatenate([[bias0], h.windows_bias_rad_s]), "rad/s", of="heading/bias_rad_s", panel="bias")
     trace.add("dzupt/window", h.windows_end_ns,
               np.column_stack([(h.windows_end_ns - h.windows_start_ns) * 1e-9, h.windows_prev_bias_rad_s, h.windows_bias_rad_s])
               if len(h.windows_end_ns) else np.zeros((0, 3)), "", ("duration_s", "previous_bias_rad_s", "bias_rad_s"))
@@ -396,14 +397,15 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     trace.add("speed_kf/state", s.t_ns, s.x, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
     iu = np.triu_indices(4)
     trace.add("speed_kf/sd", s.t_ns, np.sqrt(np.stack([s.P[:, i, i] for i in range(4)], axis=1)), "",
-              ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
+              ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
     names = ("vx", "vy", "ax", "ay")
     trace.add("speed_kf/covariance", s.t_ns, s.P[:, iu[0], iu[1]], "", tuple(f"P_{names[i]}_{names[j]}" for i, j in zip(*iu)))
     trace.add("speed_kf/speed_mps", s.t_ns, np.hypot(s.x[:, 0], s.x[:, 1]), "m/s")
     trace.add("dvl/velocity_b", dvl_t, v_ref_b[:, :2], "m/s", ("vx", "vy"))
     trace.add("dvl/speed_mps", dvl_t, np.hypot(v_ref_b[:, 0], v_ref_b[:, 1]), "m/s")
     trace.add("dvl/innovation", s.dvl_t_ns, s.dvl_innovation, "m/s", ("vx", "vy"))
-    trace.add("dvl/innovation_sd", s.dvl_t_ns, np.sqrt(np.stack([s.dvl_S[:, 0, 0], s.dvl_S[:, 1, 1]], axis=1)), "m/s", ("vx", "vy"))
+    trace.add("dvl/innovation_sd", s.dvl_t_ns, np.sqrt(np.stack([s.dvl_S[:, 0, 0], s.dvl_S[:, 1, 1]], axis=1)), "m/s", ("vx", "vy"),
+              role="sd", of="dvl/innovation")
     trace.add("dvl/used", s.dvl_t_ns, s.dvl_used.astype(float), "")
     after = temp_t >= outage_start_ns
     trace.add("temperature/imu_c", temp_t[after], temp_1s[after], "C")

@@ -164,6 +164,10 @@ def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str
     for n in names:
         t0 = time.perf_counter()
         trace = modules[n].run(seen, t_out, config.get(n))
+        if n == "method2":  # TRANSITIONAL, until Method 2 declares its roles itself (see nav.method2_roles)
+            from nav.method2_roles import declare_method2_roles
+
+            declare_method2_roles(trace)
         wall = time.perf_counter() - t0
         if "runtime_s" in trace.summary:
             trace.summary.setdefault("method_runtime_s", trace.summary["runtime_s"])

@@ -24,12 +24,31 @@ the first part of its name. Angles are stored in radians; a series whose unit
 is ``rad`` or ``rad/s`` is shown in degrees by viz.
 
 Each series says what it is (:data:`ROLES`), and viz draws it by that, never
-by its name: an ``estimate`` as a line; its ``sd`` (``of`` = the estimate's
-name) as a +/-3 sd band around it; a ``truth`` (``of`` = the estimate) as a
-reference line beside it; a ``marker`` as points (rejected epochs, DZUPT
-updates); an ``error`` (estimate minus reference) as a line, with its ``sd``
-envelope when one names it; a ``statistic`` (NIS, NEES) as points, with its
-chi-square ``bounds`` as lines.
+by its name (renaming a series does not change how it is drawn):
+
+``estimate``
+    a line (the default: a series that says nothing is a plain estimate).
+    With ``of`` naming another estimate, it is another view of that quantity
+    (e.g. the bias each DZUPT window set, of the bias the heading integration
+    uses) and is drawn on that estimate's plot as well as on its own.
+``sd``
+    ``of`` = the estimate it is the standard deviation of (same times; the
+    same shape, or one column per name when ``of`` is a tuple of 1-D series):
+    a +/-3 sd band around it, not a series of its own. Without ``of``, a line.
+``truth``
+    ``of`` = the estimate it is the reference for: a reference line on its plot.
+``marker``
+    points (rejected epochs, flags); with ``of``, on that series' plot (and, for
+    boolean flags, at its values).
+``error``
+    estimate minus reference: a line, with its ``sd`` band when one names it.
+``statistic``
+    NIS, NEES: points, with ``bounds`` (e.g. chi-square 2.5 %/97.5 %) as lines.
+
+``panel`` (optional) names the plot of its group a series goes on, when it
+must not share the group's plot of its unit (a bias beside the rate it
+corrects: ``panel="bias"``); viz's report draws the ``bias`` panels as its bias
+figure.
 """
 
 from __future__ import annotations
@@ -54,8 +73,10 @@ class Series:
     unit : str, e.g. "m", "rad", "rad/s", "m/s"
     labels : component names for (N, K) values, e.g. ("north", "east")
     role : one of ROLES: what the series is, for viz
-    of : for an ``sd`` or ``truth``, the name of the series it belongs to
+    of : the name of the series it belongs to (see the module docstring); for an ``sd`` table,
+        a tuple of names, one per column
     bounds : for a ``statistic``, (lower, upper) consistency bounds (e.g. chi-square 2.5 %/97.5 %)
+    panel : the plot of its group it goes on, when not the group's plot of its unit (e.g. "bias")
     """
 
     t_ns: np.ndarray
@@ -65,6 +86,7 @@ class Series:
     role: str = "estimate"
     of: str | None = None
     bounds: tuple[float, float] | None = None
+    panel: str | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
@@ -75,8 +97,17 @@ class Series:
             raise ValueError("labels must name each column of a 2-D series")
         if self.role not in ROLES:
             raise ValueError(f"role {self.role!r} is not one of {', '.join(ROLES)}")
-        if self.of is not None and self.role not in ("sd", "truth"):
-            raise ValueError(f"only an sd or truth series belongs to another ('of'), not a {self.role}")
+        if self.of is not None:
+            if self.role in ("error", "statistic"):
+                raise ValueError(f"a {self.role} series belongs to no other ('of')")
+            if isinstance(self.of, (tuple, list)):
+                if self.role != "sd" or self.values.ndim != 2 or len(self.of) != self.values.shape[1]:
+                    raise ValueError("'of' names one series per column only for a 2-D sd table")
+                self.of = tuple(str(x) for x in self.of)
+            elif not isinstance(self.of, str):
+                raise ValueError(f"'of' must name a series, not {self.of!r}")
+        if self.bounds is not None and self.role != "statistic":
+            raise ValueError(f"only a statistic has consistency bounds, not a {self.role}")
 
 
 @dataclass
@@ -105,11 +136,25 @@ class Trace:
     summary: dict[str, float | int | str | None] = field(default_factory=dict)
 
     def add(self, name: str, t_ns, values, unit: str = "", labels: Sequence[str] | None = None, *,
-            role: str = "estimate", of: str | None = None, bounds: tuple[float, float] | None = None) -> Series:
+            role: str = "estimate", of: str | Sequence[str] | None = None,
+            bounds: tuple[float, float] | None = None, panel: str | None = None) -> Series:
+        """Add (or replace) the series ``name``; ``role``, ``of``, ``bounds``, ``panel`` as in :class:`Series`."""
         s = Series(t_ns, values, unit, None if labels is None else tuple(labels), role, of,
-                   None if bounds is None else (float(bounds[0]), float(bounds[1])))
+                   None if bounds is None else (float(bounds[0]), float(bounds[1])), panel)
         self.series[name] = s
         return s
+
+    def declare(self, name: str, role: str, *, of: str | Sequence[str] | None = None,
+                bounds: tuple[float, float] | None = None, panel: str | None = None) -> Series:
+        """Say what an existing series is (the same checks as :meth:`add`); returns it.
+
+        For code that builds a series before it knows its role; a method's own
+        trace code should pass ``role=`` to :meth:`add` instead.
+        """
+        s = self.series[name]
+        self.series[name] = Series(s.t_ns, s.values, s.unit, s.labels, role, of,
+                                   None if bounds is None else (float(bounds[0]), float(bounds[1])), panel)
+        return self.series[name]
 
     def event(self, t_ns: int, kind: str, text: str, level: str = "info") -> None:
         self.events.append(Event(int(t_ns), kind, text, level))

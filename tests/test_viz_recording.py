@@ -197,14 +197,16 @@ def test_map_tracks_in_degrees(entities, run):
 
 
 def test_method1_style_sd_table_and_units_from_names(tmp_path):
-    """nav's Method 1 names its units (``bias_rad_s``) and keeps sds in one ``<group>/sd`` table."""
+    """nav's Method 1 names its units (``bias_rad_s``) and keeps sds in one ``<group>/sd`` table (role sd, of each column)."""
     t = 1_750_000_000_000_000_000 + np.arange(50, dtype=np.int64) * 200_000_000
     tr = Trace("method1")
     tr.add("direction_kf/direction_rad", t, np.full(50, 0.5), "rad")
     tr.add("direction_kf/yaw_rate_rad_s", t, np.full(50, 0.01), "rad/s")
-    tr.add("direction_kf/sd", t, np.tile([0.01, 0.001], (50, 1)), "", ("direction_rad", "yaw_rate_rad_s"))
+    tr.add("direction_kf/sd", t, np.tile([0.01, 0.001], (50, 1)), "", ("direction_rad", "yaw_rate_rad_s"),
+           role="sd", of=("direction_kf/direction_rad", "direction_kf/yaw_rate_rad_s"))
     tr.add("speed_kf/state", t, np.tile([4.0, 0.1, 0.0, 0.0], (50, 1)), "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
-    tr.add("speed_kf/sd", t, np.tile([0.05, 0.05, 0.01, 0.01], (50, 1)), "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
+    tr.add("speed_kf/sd", t, np.tile([0.05, 0.05, 0.01, 0.01], (50, 1)), "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"),
+           role="sd", of="speed_kf/state")
     t_dz = t[0] + np.arange(5, dtype=np.int64) * 60_000_000_000  # a DZUPT window a minute
     tr.add("dzupt/bias_rad_s", t_dz, np.full(5, 1e-4), "rad/s")
     tr.add("dzupt/window_start_ns", t_dz, (t_dz - 60_000_000_000).astype(float), "ns")
@@ -265,18 +267,18 @@ def test_quaternion_helper():
 
 
 def test_method2_style_conventions(tmp_path):
-    """``x_<unit>`` with ``x_sd_<unit>``, a wide covariance sd table split by state, rejections as NIS markers."""
+    """An sd of a K-column state (role sd), a wide covariance sd table split by state, rejections as NIS markers."""
     n = 40
     t = 1_750_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000_000
     tr = Trace("method2")
     tr.add("bias/gyro_rad_s", t, np.full((n, 3), 1e-4), "rad/s", ("x", "y", "z"))
-    tr.add("bias/gyro_sd_rad_s", t, np.full((n, 3), 1e-5), "rad/s", ("x", "y", "z"))
+    tr.add("bias/gyro_sd_rad_s", t, np.full((n, 3), 1e-5), "rad/s", ("x", "y", "z"), role="sd", of="bias/gyro_rad_s")
     labels = ("phi_n", "phi_e", "phi_d", "dv_n", "dv_e", "dv_d", "dp_n", "dp_e", "dp_d")
-    tr.add("covariance/sd", t, np.tile(np.arange(1.0, 10.0), (n, 1)), "", labels)
-    tr.add("dvl/nis", t, np.linspace(0, 30, n), "")
-    tr.add("dvl/rejected", t[-3:], np.linspace(0, 30, n)[-3:], "")
-    tr.add("error/horizontal_m", t, np.linspace(0, 10, n), "m")
-    tr.add("error/dvl_speed_mps", t, np.full(n, 0.1), "m/s")
+    tr.add("covariance/sd", t, np.tile(np.arange(1.0, 10.0), (n, 1)), "", labels, role="sd")
+    tr.add("dvl/nis", t, np.linspace(0, 30, n), "", role="statistic")
+    tr.add("dvl/rejected", t[-3:], np.linspace(0, 30, n)[-3:], "", role="marker", of="dvl/nis")
+    tr.add("error/horizontal_m", t, np.linspace(0, 10, n), "m", role="error")
+    tr.add("error/dvl_speed_mps", t, np.full(n, 0.1), "m/s", role="error")
     trial = Trial(streams={"gnss_fix": Stream(t_ns=t, lat_rad=np.full(n, 0.62), lon_rad=np.full(n, 2.44))})
     path = tmp_path / "m2.rrd"
     write_rrd(trial, {"method2": tr}, {}, path)
@@ -302,9 +304,9 @@ def test_dzupt_updates_sit_on_the_bias_they_update():
     t = 1_750_000_000_000_000_000 + np.arange(600, dtype=np.int64) * 100_000_000
     t_dz = t[0] + np.arange(1, 6, dtype=np.int64) * 10_000_000_000
     tr = Trace("method1")
-    tr.add("heading/bias_rad_s", t, np.full(600, 1e-3), "rad/s")
+    tr.add("heading/bias_rad_s", t, np.full(600, 1e-3), "rad/s", panel="bias")
     tr.add("heading/yaw_rate_rad_s", t, np.zeros(600), "rad/s")
-    tr.add("dzupt/bias_rad_s", t_dz, np.full(5, 1e-3), "rad/s")
+    tr.add("dzupt/bias_rad_s", t_dz, np.full(5, 1e-3), "rad/s", of="heading/bias_rad_s", panel="bias")
     trial = Trial(streams={"gnss_fix": Stream(t_ns=t, lat_rad=np.full(600, 0.62), lon_rad=np.full(600, 2.44))})
     plan = plan_recording(trial, {"method1": tr}, {})
     plots = dict(plan.method_groups["method1"])["heading"]

@@ -123,10 +123,10 @@ def _errors(tr: Trace, t_ns, t_s, outage_ns, north, east, en, ee, eh):
     lat, lon = _latlon(north[out] + en[out], east[out] + ee[out])
     tr.add("solution/lat_rad", t_ns[out], lat, "rad")
     tr.add("solution/lon_rad", t_ns[out], lon, "rad")
-    tr.add("error/north_m", t_ns[out], en[out], "m")
-    tr.add("error/east_m", t_ns[out], ee[out], "m")
-    tr.add("error/horizontal_m", t_ns[out], np.hypot(en[out], ee[out]), "m")
-    tr.add("error/heading_rad", t_ns[out], eh[out], "rad")
+    tr.add("error/north_m", t_ns[out], en[out], "m", role="error")
+    tr.add("error/east_m", t_ns[out], ee[out], "m", role="error")
+    tr.add("error/horizontal_m", t_ns[out], np.hypot(en[out], ee[out]), "m", role="error")
+    tr.add("error/heading_rad", t_ns[out], eh[out], "rad", role="error")
     tr.event(outage_ns, "outage-start", "GNSS outage starts: dead reckoning from here")
 
 
@@ -141,18 +141,23 @@ def _method1(t_ns, t_s, outage_ns, yaw, yaw_rate, speed, north, east, d_ns, rng)
     tr.add("solution/speed_mps", t_ns[out], speed[out] + rng.normal(0, 0.09, out.sum()), "m/s")
     k = slice(None, None, 20)  # direction KF at 5 Hz
     tr.add("direction_kf/heading", t_ns[k], yaw[k], "rad")
-    tr.add("direction_kf/heading_sd", t_ns[k], np.full(t_ns[k].size, np.deg2rad(0.3)), "rad")
-    tr.add("direction_kf/bias", t_ns[k], np.deg2rad(0.01) + np.deg2rad(0.001) * np.sin(t_s[k] / 300), "rad/s")
-    tr.add("direction_kf/bias_sd", t_ns[k], np.deg2rad(0.0005) * np.exp(-t_s[k] / 200) + np.deg2rad(1e-4), "rad/s")
+    tr.add("direction_kf/heading_sd", t_ns[k], np.full(t_ns[k].size, np.deg2rad(0.3)), "rad", role="sd",
+           of="direction_kf/heading")
+    tr.add("direction_kf/bias", t_ns[k], np.deg2rad(0.01) + np.deg2rad(0.001) * np.sin(t_s[k] / 300), "rad/s",
+           panel="bias")
+    tr.add("direction_kf/bias_sd", t_ns[k], np.deg2rad(0.0005) * np.exp(-t_s[k] / 200) + np.deg2rad(1e-4), "rad/s",
+           role="sd", of="direction_kf/bias")
     win = t_ns[::6000][1:]
-    tr.add("dzupt/bias", win, np.deg2rad(0.01) + rng.normal(0, np.deg2rad(5e-4), win.size), "rad/s")
+    tr.add("dzupt/bias", win, np.deg2rad(0.01) + rng.normal(0, np.deg2rad(5e-4), win.size), "rad/s",
+           of="direction_kf/bias", panel="bias")
     for t in win[win > outage_ns]:
         tr.event(int(t), "dzupt", "DZUPT: yaw-rate bias updated from the last 60 s")
     tr.add("slip/angle", t_ns, np.deg2rad(7.0) * yaw_rate / np.deg2rad(2.0), "rad")
     dv = d_ns
     state = np.column_stack([np.interp(dv, t_ns, speed), np.zeros(dv.size), np.zeros(dv.size), np.zeros(dv.size)])
     tr.add("speed_kf/state", dv, state, "m/s", labels=("vx", "vy", "ax", "ay"))
-    tr.add("speed_kf/state_sd", dv, np.tile([0.05, 0.05, 0.02, 0.02], (dv.size, 1)), "m/s", labels=("vx", "vy", "ax", "ay"))
+    tr.add("speed_kf/state_sd", dv, np.tile([0.05, 0.05, 0.02, 0.02], (dv.size, 1)), "m/s", labels=("vx", "vy", "ax", "ay"),
+           role="sd", of="speed_kf/state")
     tr.add("speed_kf/innovation", dv, rng.normal(0, 0.11, (dv.size, 2)), "m/s", labels=("vx", "vy"))
     return tr
 
@@ -171,10 +176,12 @@ def _method2(t_ns, t_s, outage_ns, roll, pitch, yaw, speed, north, east, d_ns, r
     k = slice(None, None, 100)  # filter output at 1 Hz
     n = t_ns[k].size
     bg = np.deg2rad(0.01) + np.deg2rad(0.002) * np.sin(np.outer(t_s[k] / 400, [1, 2, 3]))
-    tr.add("bias/gyro", t_ns[k], bg, "rad/s", labels=("x", "y", "z"))
-    tr.add("bias/gyro_sd", t_ns[k], np.full((n, 3), np.deg2rad(0.001)), "rad/s", labels=("x", "y", "z"))
-    tr.add("bias/accel", t_ns[k], np.full((n, 3), 0.002), "m/s^2", labels=("x", "y", "z"))
-    tr.add("bias/accel_sd", t_ns[k], np.full((n, 3), 0.0005), "m/s^2", labels=("x", "y", "z"))
+    tr.add("bias/gyro", t_ns[k], bg, "rad/s", labels=("x", "y", "z"), panel="bias")
+    tr.add("bias/gyro_sd", t_ns[k], np.full((n, 3), np.deg2rad(0.001)), "rad/s", labels=("x", "y", "z"), role="sd",
+           of="bias/gyro")
+    tr.add("bias/accel", t_ns[k], np.full((n, 3), 0.002), "m/s^2", labels=("x", "y", "z"), panel="bias")
+    tr.add("bias/accel_sd", t_ns[k], np.full((n, 3), 0.0005), "m/s^2", labels=("x", "y", "z"), role="sd",
+           of="bias/accel")
     labels = ("att_n", "att_e", "att_d", "vel_n", "vel_e", "vel_d")
     tr.add("covariance/diag", t_ns[k], np.abs(rng.normal(1e-3, 1e-4, (n, 6))) * (1 + t_s[k, None] / 600), "",
            labels=labels)
@@ -182,9 +189,9 @@ def _method2(t_ns, t_s, outage_ns, roll, pitch, yaw, speed, north, east, d_ns, r
     nis = rng.chisquare(3, d_ns.size)
     nis[::97] += 30
     rejected = nis > 16.27
-    tr.add("dvl/nis", d_ns, nis, "")
-    tr.add("dvl/rejected", d_ns, rejected, "")
+    tr.add("dvl/nis", d_ns, nis, "", role="statistic", bounds=(0.216, 9.348))  # chi-square 3, 2.5/97.5 %
+    tr.add("dvl/rejected", d_ns, rejected, "", role="marker", of="dvl/nis")
     for t in d_ns[rejected]:
         tr.event(int(t), "dvl-rejected", "DVL update rejected by the chi-square gate", "warning")
-    tr.add("consistency/nees", t_ns[k], rng.chisquare(9, n), "")
+    tr.add("consistency/nees", t_ns[k], rng.chisquare(9, n), "", role="statistic", bounds=(2.70, 19.02))
     return tr

@@ -49,8 +49,6 @@ STANDARD_SERIES = {
     "solution/pitch_rad", "solution/speed_mps", "error/horizontal_m", "error/north_m",
     "error/east_m", "error/heading_rad",
 }
-#: suffix of a series that holds the standard deviation of its sibling (``x`` and ``x_sd``)
-SD_SUFFIX = "_sd"
 #: how many sd the bounds drawn around a state are
 SD_BOUND = 3.0
 
@@ -152,6 +150,15 @@ def series_label(name: str, unit: str) -> str:
             break
     base = base.replace("_", " ").strip()
     return f"{base} ({unit})" if unit else base
+
+
+#: trace groups that are acronyms, written as such in plot titles
+ACRONYMS = {"dvl", "dzupt", "gnss", "imu", "ins", "kf", "nis", "nees", "fog", "cog"}
+
+
+def group_title(group: str) -> str:
+    """A trace group as a person reads it in a title: ``dzupt`` -> ``DZUPT``, ``speed_kf`` -> ``speed KF``."""
+    return " ".join(w.upper() if w in ACRONYMS else w for w in group.split("_"))
 
 
 def text_level(level: str) -> str:

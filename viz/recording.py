@@ -337,219 +337,237 @@ def _sparse(t_ns: np.ndarray) -> bool:
     return t_ns.shape[0] < 2000 and (t_ns.shape[0] < 2 or np.median(np.diff(t_ns)) >= 5e9)
 
 
-def _sd_names(name: str) -> list[str]:
-    """Where nav keeps the sd of ``name``: ``x_sd``; ``x_sd_<unit>`` for ``x_<unit>``; ``x_sd`` for ``x_<unit>``."""
-    group, _, rest = name.partition("/")
-    base = L.strip_unit_suffix(rest)
-    suffix = rest[len(base):]
-    out = [f"{name}{L.SD_SUFFIX}"]
-    if suffix:
-        out += [f"{group}/{base}{L.SD_SUFFIX}{suffix}", f"{group}/{base}{L.SD_SUFFIX}"]
-    return out
+def sd_bands(series: dict) -> dict[str, tuple[np.ndarray, str]]:
+    """{estimate name: (its sd, with the estimate's values' shape; the sd series' name)} from the ``sd`` roles.
 
-
-def _sd_for(series: dict, group: str, name: str, s) -> tuple[np.ndarray, str] | None:
-    """(sd of series ``name`` with its values' shape, the sd series' name), if nav gives one.
-
-    Conventions (nav.trace): a sibling ``<x>_sd`` (or ``<x>_sd_<unit>`` beside ``<x>_<unit>``) of
-    the same shape; or a K-column ``<group>/sd`` whose labels name the sibling series
-    (``direction_kf/sd`` with labels ``direction_rad``, ``yaw_rate_rad_s``) or the columns of a
-    K-column series (``speed_kf/sd`` with the labels of ``speed_kf/state``).
+    An ``sd`` series names what it is of (``of``): one series of the same
+    shape, or (a K-column table) one 1-D series per column; times must match.
     """
-    for cand in _sd_names(name):
-        own = series.get(cand)
-        if cand != name and own is not None and own.values.shape == s.values.shape and np.array_equal(own.t_ns, s.t_ns):
-            return np.asarray(own.values, dtype=np.float64), cand
-    table = series.get(f"{group}/sd")
-    if name == f"{group}/sd" or table is None or table.labels is None or table.values.ndim != 2 \
-            or not np.array_equal(table.t_ns, s.t_ns):
-        return None
-    labels = list(table.labels)
-    rest = name.split("/", 1)[1] if "/" in name else name
-    if s.values.ndim == 1 and rest in labels:
-        return np.asarray(table.values[:, labels.index(rest)], dtype=np.float64), table_name(group)
-    if s.values.ndim == 2 and rest in ("state", "x") and s.labels and all(lab in labels for lab in s.labels):
-        return np.asarray(table.values[:, [labels.index(lab) for lab in s.labels]], dtype=np.float64), table_name(group)
-    return None
-
-
-def table_name(group: str) -> str:
-    return f"{group}/sd"
-
-
-def _is_marker_series(name: str, s) -> bool:
-    """Flags and rejections: a marker at each epoch, not a line."""
-    last = name.rsplit("/", 1)[-1]
-    return s.values.dtype == np.bool_ or "rejected" in last or "outlier" in last
+    out: dict[str, tuple[np.ndarray, str]] = {}
+    for sd_name, sd in series.items():
+        if sd.role != "sd" or sd.of is None:
+            continue
+        targets = [sd.of] if isinstance(sd.of, str) else list(sd.of)
+        cols = [None] if isinstance(sd.of, str) else list(range(len(targets)))
+        for target, j in zip(targets, cols):
+            s = series.get(target)
+            if s is None or not np.array_equal(s.t_ns, sd.t_ns):
+                continue
+            v = np.asarray(sd.values if j is None else sd.values[:, j], dtype=np.float64)
+            if v.size == np.asarray(s.values).size:
+                out[target] = (v.reshape(np.asarray(s.values).shape), sd_name)
+    return out
 
 
 #: K-column series wider than this are split by label prefix (``phi_n``, ``dv_e`` ...) into plots of their own
 SPLIT_COLUMNS = 6
 
 
+class _MethodPlots:
+    """The plots of one method's tab: {group: {view key: [entity paths]}}, in the order drawn."""
+
+    def __init__(self, method: str, color):
+        self.method, self.color = method, color
+        self.views: dict[str, dict[str, list[str]]] = {}
+        self.where: dict[str, tuple[str, str]] = {}     # series name -> (group, view key) of its main plot
+        self.attached: list[tuple[str, str, str]] = []  # (of, path, attached series' group)
+        self._colors: dict[tuple[str, str], int] = {}
+
+    def view(self, group: str, key: str, path: str, name: str | None = None) -> None:
+        paths = self.views.setdefault(group, {}).setdefault(key, [])
+        if path not in paths:
+            paths.append(path)
+        if name is not None:
+            self.where.setdefault(name, (group, key))
+
+    def color_in(self, group: str, key: str):
+        """The method's colour for the first line of a plot, distinct colours for the next."""
+        i = self._colors.get((group, key), 0)
+        self._colors[(group, key)] = i + 1
+        if i == 0:
+            return self.color
+        c = L.palette(i - 1)
+        return c if c != self.color else L.palette(i + 3)
+
+    def attach(self, of: str, path: str, group: str) -> None:
+        self.attached.append((of, path, group))
+
+    def result(self) -> list[tuple[str, list[tuple[str, list[str]]]]]:
+        titles_extra: dict[tuple[str, str], list[str]] = {}
+        for of, path, group in self.attached:
+            if of not in self.where:
+                continue
+            g, key = self.where[of]
+            self.view(g, key, path)
+            if group != g:
+                titles_extra.setdefault((g, key), []).append(group)
+        out = []
+        for group, views in self.views.items():
+            plots = []
+            for key, paths in views.items():
+                unit, _, tail = key.partition("|")
+                panel, _, prefix = tail.partition("|")
+                title = group.replace("_", " ")
+                if panel and panel != group:
+                    title += f" {L.strip_unit_suffix(panel).replace('_', ' ')}"
+                if prefix:
+                    title += f": {prefix}"
+                if unit:
+                    title += f" ({unit})"
+                others = titles_extra.get((group, key))
+                if others:
+                    title += " with each " + " and ".join(f"{L.group_title(o)} update" for o in dict.fromkeys(others))
+                plots.append((title, paths))
+            out.append((group, plots))
+        return out
+
+
 def _plan_method(plan: _Plan, method: str, trace, color, max_rate_hz) -> list[tuple[str, list[tuple[str, list[str]]]]]:
-    """Every non-standard series of a trace under /<method>/<group>/...
+    """Every non-standard series of a trace under /<method>/<group>/..., each drawn by its role (nav.trace).
 
     Returns the plots for the method's tab: [(group, [(plot title, [entity paths])])], one plot per
-    group and unit shown (so deg/s and m/s^2 do not share an axis).
+    group, unit and ``panel`` shown (so deg/s and m/s^2 do not share an axis).
     """
-    out: list[tuple[str, list[tuple[str, list[str]]]]] = []
     series = trace.series
-    b = L.SD_BOUND
+    bands = sd_bands(series)
+    consumed = {sd_name for _, sd_name in bands.values()}
+    plots = _MethodPlots(method, color)
     for group, names in trace.groups():
         if group in ("error", "solution") and all(n in L.STANDARD_SERIES or n.startswith("error/") for n in names):
             continue
-        views: dict[str, list[str]] = {}
-
-        def view(key: str, path: str) -> None:
-            if "bias" in path.split("/", 3)[-1] and "|" not in key:
-                key = f"{key}|bias"  # biases are small beside the rates they correct: a plot of their own
-            views.setdefault(key, [])
-            if path not in views[key]:
-                views[key].append(path)
-
-        used_colors: dict[str, int] = {}
-
-        def color_in(key: str):
-            """The method's colour for the first line of a plot, distinct colours for the next."""
-            i = used_colors.get(key, 0)
-            used_colors[key] = i + 1
-            if i == 0:
-                return color
-            c = L.palette(i - 1)
-            return c if c != color else L.palette(i + 3)
-
-        consumed = set()
-        for name in names:
-            hit = _sd_for(series, group, name, series[name])
-            if hit is not None:
-                consumed.add(hit[1])
-        floats = {n: series[n] for n in names
-                  if series[n].values.ndim == 1 and np.issubdtype(series[n].values.dtype, np.floating)
-                  and not _is_marker_series(n, series[n])}
         gpart = L.entity_part(group)
         for name in names:
             s = series[name]
-            if name in L.STANDARD_SERIES or name.startswith("error/") or name in consumed or s.t_ns.shape[0] == 0:
+            if (name in L.STANDARD_SERIES or name.startswith("error/") or s.role == "error" or name in consumed
+                    or s.t_ns.shape[0] == 0):
                 continue
             if s.unit.strip() == "ns" or not (np.issubdtype(s.values.dtype, np.number) or s.values.dtype == np.bool_):
                 continue  # times (e.g. window starts) and non-numbers are not plotted
             rest = name.split("/", 1)[1] if "/" in name else name
             path = f"/{method}/{gpart}/" + "/".join(L.entity_part(p) for p in rest.split("/"))
-            if _is_marker_series(name, s):
-                flag_like = s.values.dtype == np.bool_
-                if flag_like:
-                    flag = s.values if s.values.ndim == 1 else s.values.any(axis=1)
-                    on = np.flatnonzero(flag)
-                    y, unit = np.ones(on.size), ""
-                    for other_name, other in floats.items():  # sit the markers on a sibling with the same epochs
-                        if np.array_equal(other.t_ns, s.t_ns):
-                            unit, scale = L.series_unit(other.unit, other_name.split("/", 1)[-1])
-                            y = np.asarray(other.values, np.float64)[on] * scale
-                            break
-                    t = s.t_ns[on]
-                else:
-                    unit, scale = L.series_unit(s.unit, rest)
-                    v = np.asarray(s.values, dtype=np.float64).reshape(s.t_ns.shape[0], -1)
-                    y, t = v[:, 0] * scale, s.t_ns  # e.g. the NIS of each rejected epoch
-                _points(plan, path, t, y, L.series_label(rest, ""), L.REJECTED_COLOR, marker="Cross", size=6.0)
-                view(unit, path)
-                continue
-            hit = _sd_for(series, group, name, s)
-            sd = None if hit is None else hit[0]
-            if s.values.ndim == 1:
-                unit, scale = L.series_unit(s.unit, rest)
-                v = np.asarray(s.values, dtype=np.float64) * scale
-                label = L.series_label(rest, unit)
-                c = color_in(unit)
-                if sd is None:
-                    _lines(plan, path, s.t_ns, v, label, c, max_rate_hz=max_rate_hz)
-                else:
-                    sd = sd * scale
-                    _lines(plan, path, s.t_ns, np.column_stack([v, v + b * sd, v - b * sd]),
-                           [label, f"+{b:g} sd", f"-{b:g} sd"], [c, _dim(c), _dim(c)],
-                           widths=[1.5, 1.0, 1.0], max_rate_hz=max_rate_hz)
-                if _sparse(s.t_ns):
-                    _points(plan, path + "/epochs", s.t_ns, v, f"{L.series_label(rest, '')} (each epoch)", c,
-                            marker="Circle", size=3.0)
-                view(unit, path)
-                continue
-            v = np.asarray(s.values, dtype=np.float64).reshape(s.values.shape[0], -1)
-            labels = list(s.labels) if s.labels else [f"{j}" for j in range(v.shape[1])]
-            units = [L.series_unit(s.unit, rest) if s.unit.strip() else L.series_unit("", lab) for lab in labels]
-            if not s.unit.strip() and all(u[0] == "" for u in units):
-                units = [L.series_unit("", rest)] * len(labels)
-            v = v * np.array([u[1] for u in units])
-            if sd is not None:
-                sd = sd.reshape(v.shape) * np.array([u[1] for u in units])
-                for j, lab in enumerate(labels):
-                    cj = L.palette(j)
-                    sub = f"{path}/{L.entity_part(lab)}"
-                    _lines(plan, sub, s.t_ns, np.column_stack([v[:, j], v[:, j] + b * sd[:, j], v[:, j] - b * sd[:, j]]),
-                           [L.series_label(f"{L.strip_unit_suffix(rest)} {lab}", units[j][0]),
-                            f"{L.strip_unit_suffix(lab)} +{b:g} sd", f"{L.strip_unit_suffix(lab)} -{b:g} sd"],
-                           [cj, _dim(cj), _dim(cj)], widths=[1.5, 1.0, 1.0], max_rate_hz=max_rate_hz)
-                    view(units[j][0], sub)
-                continue
-            # one entity per unit shown (and per label prefix when the series is wide, e.g. a covariance diagonal)
-            keys: dict[str, list[int]] = {}
-            for j, lab in enumerate(labels):
-                key = units[j][0]
-                if v.shape[1] > SPLIT_COLUMNS and "_" in lab:
-                    key = f"{key}|{lab.split('_', 1)[0]}"
-                keys.setdefault(key, []).append(j)
-            for key, cols in keys.items():
-                unit, _, prefix = key.partition("|")
-                name_part = prefix or (labels[cols[0]] if len(cols) == 1 else unit) or "value"
-                sub = path if len(keys) == 1 else f"{path}/{L.entity_part(name_part)}"
-                vkey = f"{unit}|{rest}|{prefix}" if prefix else unit
-                # a column's name says which series it is of: "innovation direction (deg)", not "direction (deg)"
-                base = L.strip_unit_suffix(rest).replace("_", " ")
-                _lines(plan, sub, s.t_ns, v[:, cols],
-                       [L.series_label(f"{base} {L.strip_unit_suffix(labels[j])}", units[j][0]) for j in cols],
-                       [color_in(vkey) for _ in cols], max_rate_hz=max_rate_hz)
-                view(vkey, sub)
-        if views:
-            plots = []
-            for key, paths in views.items():
-                unit, _, tail = key.partition("|")
-                rest_name, _, prefix = tail.partition("|")
-                title = group.replace("_", " ")
-                if tail == "bias":
-                    title += " bias"
-                elif prefix:
-                    title += f" {L.strip_unit_suffix(rest_name).replace('_', ' ')}: {prefix}"
-                if unit:
-                    title += f" ({unit})"
-                plots.append((title, paths))
-            out.append((group, plots))
-    return _with_updates_on_estimates(out, set(plan.paths))
+            if s.role == "marker":
+                _plan_marker(plan, plots, group, name, path, rest, s, series)
+            elif s.role == "statistic":
+                _plan_statistic(plan, plots, group, name, path, rest, s)
+            elif s.values.ndim == 1:
+                _plan_line(plan, plots, group, name, path, rest, s, bands.get(name), max_rate_hz)
+            else:
+                _plan_columns(plan, plots, group, name, path, rest, s, bands.get(name), max_rate_hz)
+    return plots.result()
 
 
-#: groups whose epochs are the updates of a state drawn elsewhere (Method 1's DZUPT windows update the
-#: yaw-rate bias the heading integration uses): their plots are repeated on that state's plot
-UPDATE_GROUPS = ("dzupt",)
+def _key(unit: str, s) -> str:
+    return f"{unit}|{s.panel}" if s.panel else unit
 
 
-def _with_updates_on_estimates(groups: list, paths: set[str]) -> list:
-    """Put each update group's bias updates (markers) onto the other groups' bias plots of the same unit."""
-    updates = [(title, ps) for group, plots in groups if group in UPDATE_GROUPS for title, ps in plots]
-    if not updates:
-        return groups
-    out = []
-    for group, plots in groups:
-        if group in UPDATE_GROUPS:
-            out.append((group, plots))
-            continue
-        merged = []
-        for title, plot_paths in plots:
-            unit = title.rsplit("(", 1)[-1] if title.endswith(")") else ""
-            extra = [p + "/epochs" if p + "/epochs" in paths else p
-                     for t, ps in updates if t.endswith(f"({unit}") or t.endswith(f"({unit})")
-                     for p in ps if "bias" in p] if unit and any("bias" in p for p in plot_paths) else []
-            merged.append((title + (" with each DZUPT update" if extra else ""), plot_paths + extra))
-        out.append((group, merged))
-    return out
+def _plan_marker(plan, plots, group, name, path, rest, s, series) -> None:
+    """Points: at the values of a float marker (the NIS of each rejected epoch), or of its ``of`` for flags."""
+    target = series.get(s.of) if s.of else None
+    if s.values.dtype == np.bool_:
+        flag = s.values if s.values.ndim == 1 else s.values.any(axis=1)
+        on = np.flatnonzero(flag)
+        t, y, unit = s.t_ns[on], np.ones(on.size), ""
+        if target is not None and target.values.ndim == 1 and target.t_ns.shape[0]:
+            unit, scale = L.series_unit(target.unit, s.of.split("/", 1)[-1])
+            y = np.interp(t.astype(np.float64), target.t_ns.astype(np.float64),
+                          np.asarray(target.values, np.float64)) * scale
+    else:
+        unit, scale = L.series_unit(s.unit, rest)
+        v = np.asarray(s.values, dtype=np.float64).reshape(s.t_ns.shape[0], -1)
+        t, y = s.t_ns, v[:, 0] * scale
+    _points(plan, path, t, y, L.series_label(rest, ""), L.REJECTED_COLOR, marker="Cross", size=6.0)
+    if target is not None:
+        plots.attach(s.of, path, group)
+    else:
+        plots.view(group, _key(unit, s), path, name)
+
+
+def _plan_statistic(plan, plots, group, name, path, rest, s) -> None:
+    """Points at each epoch, with the consistency bounds as lines."""
+    unit, scale = L.series_unit(s.unit, rest)
+    v = np.asarray(s.values, dtype=np.float64).reshape(s.t_ns.shape[0], -1)[:, 0] * scale
+    _points(plan, path, s.t_ns, v, L.series_label(rest, unit), plots.color_in(group, _key(unit, s)),
+            marker="Circle", size=2.0)
+    plots.view(group, _key(unit, s), path, name)
+    if s.bounds is not None:
+        t = s.t_ns[[0, -1]]
+        lo, hi = (b * scale for b in s.bounds)
+        _lines(plan, path + "/bounds", t, np.array([[lo, hi], [lo, hi]]),
+               [f"{L.strip_unit_suffix(rest)} lower bound", f"{L.strip_unit_suffix(rest)} upper bound"],
+               [L.REFERENCE_LINE_COLOR, L.REFERENCE_LINE_COLOR], widths=[1.0, 1.0])
+        plots.view(group, _key(unit, s), path + "/bounds")
+
+
+def _plan_line(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> None:
+    """An estimate (or a truth, or an sd without its estimate): a line, with its +/-3 sd band."""
+    b = L.SD_BOUND
+    unit, scale = L.series_unit(s.unit, rest)
+    v = np.asarray(s.values, dtype=np.float64) * scale
+    label = L.series_label(rest, unit)
+    key = _key(unit, s)
+    c = L.REFERENCE_LINE_COLOR if s.role == "truth" else plots.color_in(group, key)
+    if band is None:
+        _lines(plan, path, s.t_ns, v, label, c, widths=[1.0] if s.role == "truth" else None, max_rate_hz=max_rate_hz)
+    else:
+        sd = band[0] * scale
+        _lines(plan, path, s.t_ns, np.column_stack([v, v + b * sd, v - b * sd]),
+               [label, f"+{b:g} sd", f"-{b:g} sd"], [c, _dim(c), _dim(c)],
+               widths=[1.5, 1.0, 1.0], max_rate_hz=max_rate_hz)
+    sparse = _sparse(s.t_ns)
+    if sparse:
+        _points(plan, path + "/epochs", s.t_ns, v, f"{L.series_label(rest, '')} (each epoch)", c,
+                marker="Circle", size=3.0)
+    if s.of is not None and s.role in ("truth", "estimate"):
+        plots.attach(s.of, path + "/epochs" if sparse else path, group)
+        if s.role == "truth":
+            return
+    plots.view(group, key, path, name)
+
+
+def _plan_columns(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> None:
+    """A K-column series: one entity per unit (and label prefix when wide), or per column with its sd band."""
+    b = L.SD_BOUND
+    v = np.asarray(s.values, dtype=np.float64).reshape(s.values.shape[0], -1)
+    labels = list(s.labels) if s.labels else [f"{j}" for j in range(v.shape[1])]
+    units = [L.series_unit(s.unit, rest) if s.unit.strip() else L.series_unit("", lab) for lab in labels]
+    if not s.unit.strip() and all(u[0] == "" for u in units):
+        units = [L.series_unit("", rest)] * len(labels)
+    v = v * np.array([u[1] for u in units])
+    truth = s.role == "truth"
+    if band is not None:
+        sd = band[0].reshape(v.shape) * np.array([u[1] for u in units])
+        for j, lab in enumerate(labels):
+            cj = L.palette(j)
+            sub = f"{path}/{L.entity_part(lab)}"
+            _lines(plan, sub, s.t_ns, np.column_stack([v[:, j], v[:, j] + b * sd[:, j], v[:, j] - b * sd[:, j]]),
+                   [L.series_label(f"{L.strip_unit_suffix(rest)} {lab}", units[j][0]),
+                    f"{L.strip_unit_suffix(lab)} +{b:g} sd", f"{L.strip_unit_suffix(lab)} -{b:g} sd"],
+                   [cj, _dim(cj), _dim(cj)], widths=[1.5, 1.0, 1.0], max_rate_hz=max_rate_hz)
+            plots.view(group, _key(units[j][0], s), sub, name)
+        return
+    # one entity per unit shown (and per label prefix when the series is wide, e.g. a covariance diagonal)
+    keys: dict[str, list[int]] = {}
+    for j, lab in enumerate(labels):
+        key = _key(units[j][0], s)
+        if v.shape[1] > SPLIT_COLUMNS and "_" in lab:
+            key = f"{units[j][0]}|{s.panel or ''}|{lab.split('_', 1)[0]}"
+        keys.setdefault(key, []).append(j)
+    for key, cols in keys.items():
+        unit, _, tail = key.partition("|")
+        prefix = tail.partition("|")[2]
+        name_part = prefix or (labels[cols[0]] if len(cols) == 1 else unit) or "value"
+        sub = path if len(keys) == 1 else f"{path}/{L.entity_part(name_part)}"
+        vkey = f"{unit}|{s.panel or rest}|{prefix}" if prefix else key
+        # a column's name says which series it is of: "innovation direction (deg)", not "direction (deg)"
+        base = L.strip_unit_suffix(rest).replace("_", " ")
+        colors = [L.REFERENCE_LINE_COLOR if truth else plots.color_in(group, vkey) for _ in cols]
+        _lines(plan, sub, s.t_ns, v[:, cols],
+               [L.series_label(f"{base} {L.strip_unit_suffix(labels[j])}", units[j][0]) for j in cols],
+               colors, widths=[1.0] * len(cols) if truth else None, max_rate_hz=max_rate_hz)
+        if truth and s.of is not None:
+            plots.attach(s.of, sub, group)
+        else:
+            plots.view(group, vkey, sub, name)
 
 
 # --------------------------------------------------------------------------- events, summary

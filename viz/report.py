@@ -162,25 +162,18 @@ def _north_east(traces, t0, out_dir, written) -> None:
 
 
 def _bias_series(traces) -> list[tuple[str, str, object, np.ndarray | None]]:
-    """(method, name, series, sd) of every bias estimate the traces hold (sd siblings not on their own)."""
-    from viz.recording import _sd_for
+    """(method, name, series, sd) of every series a method puts on a ``bias`` panel (nav.trace), with its sd band."""
+    from viz.recording import sd_bands
 
     out = []
     for n, tr in traces.items():
-        used = set()
+        bands = sd_bands(tr.series)
         for name, s in tr.series.items():
-            group = name.split("/", 1)[0]
-            hit = _sd_for(tr.series, group, name, s)
-            if hit is not None:
-                used.add(hit[1])
-        for name, s in tr.series.items():
-            last = name.rsplit("/", 1)[-1]
-            if "bias" not in name or name in used or s.t_ns.shape[0] == 0 or s.unit.strip() == "ns":
+            if s.panel != "bias" or s.role != "estimate" or s.t_ns.shape[0] == 0 \
+                    or not np.issubdtype(s.values.dtype, np.floating):
                 continue
-            if "sd" in last.split("_") or last == "sd" or not np.issubdtype(s.values.dtype, np.floating):
-                continue
-            hit = _sd_for(tr.series, name.split("/", 1)[0], name, s)
-            out.append((n, name, s, None if hit is None else hit[0]))
+            band = bands.get(name)
+            out.append((n, name, s, None if band is None else band[0]))
     return out
 
 

@@ -27,6 +27,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="random seed (default the scenario's)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulate only the first S seconds (default the whole scenario)")
+    from seatrial.replay_options import add_replay_options
+
+    add_replay_options(parser, default_method=None, outage_start=False)  # both methods, the marked outage
 
 
 def _progress():
@@ -87,7 +90,7 @@ def run(args) -> int:
         outage = round(result.duration_s / 3.0, 1)
         print(f"the trial marks no GNSS outage within its {result.duration_s:g} s: cutting GNSS at {outage:g} s instead")
     try:
-        trial, traces, summary, missing = replay_available(mcap, "both", outage_start=outage)
+        trial, traces, summary, missing = replay_available(mcap, "both", outage_start=outage, args=args)
     except Exception as exc:  # the dataset is written: say where, with the one line
         from seatrial.cli import _is_expected, describe_error
 

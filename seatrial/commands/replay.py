@@ -13,6 +13,8 @@ import argparse
 import json
 import math
 
+from seatrial.replay_options import add_replay_options, method_configs
+
 NAME = "replay"
 ORDER = 30
 HELP = "replay a trial through Method 1 / Method 2 with GNSS cut at the outage start"
@@ -31,101 +33,18 @@ PAPER = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="the trial (MCAP)")
-    parser.add_argument("--method", default="1", choices=["1", "2", "both", "method1", "method2"],
-                        help="which method(s) to run (default 1)")
-    parser.add_argument("--outage-start", metavar="X", default=None,
-                        help="GNSS outage start: seconds from the trial start (900, 15min) or a UTC time "
-                             "(2020-10-28T01:10:00Z); default the trial's marked start")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
-    m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
-    m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
-    m1.add_argument("--drift", choices=["model", "dvl"], default=None,
-                    help="Method 1 direction of motion: heading + slip model (model, the paper's) or + the "
-                         "DVL's measured drift angle (dvl)")
-    m1.add_argument("--m1", metavar="KEY=VALUE", action="append", default=[],
-                    help="set any Method 1 config key (docs/nav.md), e.g. --m1 dzupt_average=window; repeatable")
-    # Method 2's options (--heading-aid, --smooth, ...) go in this group
-    m2 = parser.add_argument_group("Method 2 (INS/DVL error-state EKF)")
-    m2.add_argument("--heading-aid", choices=["none", "gyrocompass"], default=None,
-                    help="Method 2: use the gyrocompass heading as a measurement, its bias estimated while "
-                         "GNSS is up (default none, the paper's MEMS IMU + DVL)")
-    m2.add_argument("--smooth", action="store_true",
-                    help="Method 2: post-process with a Rauch-Tung-Striebel smoother")
-    m2.add_argument("--roll-pitch", choices=["ekf", "complementary"], default=None,
-                    help="Method 2 roll and pitch: the EKF's own (default) or aided by the complementary "
-                         "filter (accelerometer gain 0.01, as the paper)")
-    m2.add_argument("--method2-config", metavar="FILE.toml", default=None,
-                    help="Method 2 settings; the [imu] snippet `seatrial allan` writes is taken as is")
-
-
-def method1_config(args) -> dict:
-    cfg: dict = {}
-    for item in getattr(args, "m1", None) or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--m1 {item!r}: give KEY=VALUE")
-        try:
-            cfg[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            cfg[key.strip()] = value
-    if getattr(args, "no_slip", False):
-        cfg["slip"] = False
-    if getattr(args, "drift", None):
-        cfg["drift"] = args.drift
-    return cfg
-
-
-#: options that only one method reads: (attribute, option, method)
-_METHOD_OPTIONS = (("no_slip", "--no-slip", "method1"), ("drift", "--drift", "method1"), ("m1", "--m1", "method1"),
-                   ("heading_aid", "--heading-aid", "method2"), ("smooth", "--smooth", "method2"),
-                   ("roll_pitch", "--roll-pitch", "method2"), ("method2_config", "--method2-config", "method2"))
-
-
-def check_method_options(args, names) -> None:
-    """Refuse a method's option when that method is not run (``--method 1 --heading-aid gyrocompass``)."""
-    for attr, option, method in _METHOD_OPTIONS:
-        value = getattr(args, attr, None)
-        if value and value != "none" and method not in names:
-            raise ValueError(f"{option} is a Method {method[-1]} option, and Method {method[-1]} is not run: "
-                             f"add --method {method[-1]} or --method both")
-
-
-def method2_config(args) -> dict:
-    """Method 2's config from its options (nav.method2.Method2Config fields)."""
-    cfg: dict = {}
-    path = getattr(args, "method2_config", None)
-    if path:
-        import tomllib
-
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not a valid TOML file ({exc})") from None
-        cfg.update(data.pop("method2", {}))
-        cfg.update(data)
-    if getattr(args, "heading_aid", None):
-        cfg["heading_aid"] = args.heading_aid
-    if getattr(args, "smooth", False):
-        cfg["smooth"] = True
-    if getattr(args, "roll_pitch", None):
-        cfg["roll_pitch"] = args.roll_pitch
-    return cfg
+    add_replay_options(parser, default_method="1")
 
 
 def run(args) -> int:
     from nav.replay import method_names, replay
 
     names = method_names(args.method)
-    check_method_options(args, names)
+    config = method_configs(args, names)
     if args.rrd:
         _check_rrd_path(args.rrd)
-    config = {}
-    if "method1" in names:
-        config["method1"] = method1_config(args)
-    if "method2" in names:
-        config["method2"] = method2_config(args)
     trial, traces, summary = replay(args.path, names, outage_start=args.outage_start, config=config)
     say_mounting(trial)
     say_warnings(traces)

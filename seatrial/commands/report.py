@@ -13,11 +13,11 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    from seatrial.commands.view import add_replay_arguments
+    from seatrial.replay_options import add_replay_options
 
     parser.add_argument("path", help="the trial (MCAP)")
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the report (created)")
-    add_replay_arguments(parser)
+    add_replay_options(parser, default_method="both")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write the Rerun recording")
 
 

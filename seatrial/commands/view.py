@@ -16,6 +16,8 @@ import os
 import sys
 from pathlib import Path
 
+from seatrial.replay_options import add_replay_options, method_configs
+
 NAME = "view"
 ORDER = 32
 HELP = "replay a trial and open the Rerun viewer on it (map, attitude, every intermediate)"
@@ -25,21 +27,9 @@ DESCRIPTION = (
 )
 
 
-def add_replay_arguments(parser: argparse.ArgumentParser, default_method: str = "both") -> None:
-    """The replay options view, report and demo share (Method 1 / Method 2 settings as in `seatrial replay`)."""
-    parser.add_argument("--method", default=default_method, choices=["1", "2", "both", "method1", "method2"],
-                        help=f"which method(s) to run (default {default_method}: whichever this version has)")
-    parser.add_argument("--outage-start", metavar="X", default=None,
-                        help="GNSS outage start: seconds from the trial start (900, 15min) or a UTC time; "
-                             "default the trial's marked start")
-    parser.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
-    parser.add_argument("--heading-aid", choices=["none", "gyrocompass"], default=None,
-                        help="Method 2: gyrocompass heading as a measurement (default none, as the paper)")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="the trial (MCAP), or a recording (.rrd) to open as it is")
-    add_replay_arguments(parser)
+    add_replay_options(parser, default_method="both")
     parser.add_argument("--rrd", metavar="PATH", default=None,
                         help="where to write the recording (default: <trial>.rrd in the system's temp folder)")
     parser.add_argument("--no-spawn", action="store_true", help="write the recording, do not start the viewer")
@@ -50,15 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def replay_available(path, method_spec: str, outage_start=None, args=None):
     """Replay with every asked-for method this version has: (trial, traces, summary, missing)."""
     from nav.replay import ReplayError, load_method, method_names, replay
-    from seatrial.commands.replay import (
-        check_method_options,
-        method1_config,
-        method2_config,
-    )
 
     names = method_names(method_spec)
-    if args is not None:
-        check_method_options(args, names)
+    method_configs(args, names)  # a bad option is refused before the trial is loaded
     available, missing = [], []
     for n in names:
         try:
@@ -68,11 +52,7 @@ def replay_available(path, method_spec: str, outage_start=None, args=None):
             missing.append(n)
     if not available:
         raise ReplayError(f"none of {', '.join(names)} is available in this version of seatrial")
-    config = {}
-    if "method1" in available:
-        config["method1"] = method1_config(args) if args is not None else {}
-    if "method2" in available:
-        config["method2"] = method2_config(args) if args is not None else {}
+    config = method_configs(args, available)
     trial, traces, summary = replay(path, available, outage_start=outage_start, config=config)
     from seatrial.commands.replay import say_mounting, say_warnings
 
