@@ -60,7 +60,7 @@ def main(argv=None) -> int:
 
     variants = {"method1": cfg}
     if not args.no_compare:
-        variants["no slip"] = {**cfg, "slip": False}
+        variants["no slip"] = {**cfg, "slip": False, "drift": "model"}   # the same model, without its slip
         variants["measured drift"] = {**cfg, "drift": "dvl"}
     rows = []
     for label, trial in trials:

@@ -142,6 +142,25 @@ def _f(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
+def _baseline_errors(trace: Trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns: int) -> dict:
+    """Final and max horizontal error of a method's plain baseline track (``baseline/lat_rad``, ``lon_rad``), if any.
+
+    A method may carry, beside its solution, the simplest navigation of the
+    same data (Method 1: the gyro heading and the DVL velocity integrated, no
+    ship model), so that the summary shows what its models gain.
+    """
+    if "baseline/lat_rad" not in trace or "baseline/lon_rad" not in trace:
+        return {}
+    lat_b, lon_b = trace["baseline/lat_rad"], trace["baseline/lon_rad"]
+    t = lat_b.t_ns
+    sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
+    if not sel.any():
+        return {}
+    ned = lla_to_ned(lat_b.values[sel], lon_b.values[sel], h0, lat0, lon0, h0)
+    hor = np.hypot(ned[:, 0] - np.interp(t[sel], rt, ref_ned[:, 0]), ned[:, 1] - np.interp(t[sel], rt, ref_ned[:, 1]))
+    return {"baseline_final_horizontal_error_m": float(hor[-1]), "baseline_max_horizontal_error_m": float(hor.max())}
+
+
 def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     """Compare ``trace``'s solution with the reference; add error series to it; return the metrics."""
     outage_start_ns = int(outage_start_ns)
@@ -173,11 +192,13 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     trace.add("error/horizontal_m", t, hor, "m", role="error")
     trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"),
               role="truth", of="position/ned_m" if "position/ned_m" in trace else None)
+    baseline = _baseline_errors(trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns)
     m: dict = {
         "reference": ref["kind"],
         "outage_s": (int(t[-1]) - outage_start_ns) * 1e-9,
         "final_horizontal_error_m": float(hor[-1]),
         "max_horizontal_error_m": float(hor.max()),
+        **baseline,
         "p95_horizontal_error_m": float(np.percentile(hor, 95)),
         "final_north_error_m": float(dn[-1]),
         "final_east_error_m": float(de[-1]),

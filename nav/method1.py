@@ -91,7 +91,7 @@ from nav import direction_kf, dzupt, slip, speed_kf
 from nav.complementary import complementary_roll_pitch
 from nav.dataset import Trial
 from nav.dvl_mount import dvl_velocity_at_reference, rate_at
-from nav.earth import gravity, ned_to_lla, wrap_pi
+from nav.earth import gravity, lla_to_ned, ned_to_lla, wrap_pi
 from nav.mounting import device_mounting
 from nav.temperature import watch
 from nav.trace import Trace
@@ -109,11 +109,12 @@ DEFAULTS: dict = {
     **dzupt.DEFAULTS,
     **speed_kf.DEFAULTS,
     **slip.DEFAULTS,
-    "drift": "model",
+    "drift": "auto",
     "crab_update": False,
     "current": "vector",
     "current_window_s": 300.0,
     "current_track": True,
+    "ship_model_window_s": 120.0,
     "gravity_compensation": True,
     "complementary_gain": 0.001,
     "levelling_accel_s": 3.0,
@@ -136,8 +137,8 @@ def _config(config: dict | None) -> dict:
         raise ValueError(f"method1: dzupt_average must be 'leg' or 'window', not {cfg['dzupt_average']!r}")
     if cfg["current"] not in ("vector", "crab"):
         raise ValueError(f"method1: current must be 'vector' or 'crab', not {cfg['current']!r}")
-    if cfg["drift"] not in ("model", "dvl"):
-        raise ValueError(f"method1: drift must be 'model' or 'dvl', not {cfg['drift']!r}")
+    if cfg["drift"] not in ("auto", "model", "dvl"):
+        raise ValueError(f"method1: drift must be 'auto', 'model' or 'dvl', not {cfg['drift']!r}")
     return cfg
 
 
@@ -301,7 +302,8 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     rate_lp = slip.lowpass(t_all_s, wz - bias_all, float(cfg["slip_lag_s"]))
     slip_gain = 0.0
     full_rate = None
-    use_slip = bool(cfg["slip"]) and cfg["drift"] == "model"
+    ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
+    use_slip = bool(cfg["slip"]) and ship
     if use_slip:
         if cfg["slip_full_rate_deg_s"] is not None:
             full_rate = float(cfg["slip_full_rate_deg_s"]) * DEG
@@ -318,35 +320,28 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
 
     # ---- 6. position by Eq. 18-19 in the local plane
     stage = _stage(stages, stage, 'position')
+    current_n = _current_or_none(trace, trial, C_bd, imu_t, wz, bias_imu_pre, i0, heading0, t_out, h, s, cfg) \
+        if ship and cfg["current"] == "vector" else None
+    mode = 2 if not ship else (1 if current_n is not None else 0)
+    if ship:
+        beta_leg = slip.slip_angle(rate_lp[:i0], slip_gain, float(cfg["slip_sign"])) if use_slip else np.zeros(i0)
+        fit = _ship_model_fit(trial, gfix, imu_t, wz, bias_imu_pre, i0, heading0, beta_leg, drift0,
+                              beta[0] if len(beta) else 0.0, s, current_n, mode, cfg)
+        use_slip, ship_applied = _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg)
+        if not use_slip:
+            beta = np.zeros(len(t_out))
+        if not ship_applied:
+            mode = 2
+    else:
+        fit, ship_applied = None, False
     crab0 = drift0 - (beta[0] if len(beta) else 0.0)
-    crab = np.full(len(t_out), crab0)
-    crab_t, crab_v = [outage_start_ns], [crab0]
-    if cfg["drift"] == "model" and cfg["crab_update"]:
-        # on each DZUPT straight window the slip model is nil: the drift the DVL measures there is the crab
-        for ws, we in zip(h.windows_start_ns, h.windows_end_ns):
-            k = (s.t_ns >= ws) & (s.t_ns <= we)
-            if k.sum() < 10:
-                continue
-            a = np.arctan2(s.x[k, 1], s.x[k, 0])
-            c = float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a))))
-            crab[np.searchsorted(t_out, we):] = c
-            crab_t.append(int(we))
-            crab_v.append(c)
-    current_n = None
-    if cfg["drift"] == "model" and cfg["current"] == "vector":
-        current_n = _current(trial.dvl, C_bd, imu_t, wz, bias_imu_pre, i0, heading0, t_out, h.heading_unwrapped_rad,
-                             float(cfg["current_window_s"]), bool(cfg["current_track"]), s.t_ns)
-        if current_n is None:
-            trace.event(outage_start_ns, "current", "no DVL water track before the outage: the current is taken as "
-                        "the crab angle at the outage instead of a vector", "warning")
-        else:
-            c0 = current_n[min(int(np.searchsorted(s.t_ns, outage_start_ns)), len(s.t_ns) - 1)]
-            trace.event(outage_start_ns, "current", f"current from DVL bottom minus water track at the outage: "
-                        f"{np.hypot(*c0):.2f} m/s toward {np.degrees(np.arctan2(c0[1], c0[0])) % 360:.0f} deg")
-    mode = 2 if cfg["drift"] == "dvl" else (1 if current_n is not None else 0)
+    crab, crab_t, crab_v = _crab(crab0, t_out, h, s, ship_applied and cfg["crab_update"], outage_start_ns)
     speed, v_ne, ned = _dead_reckon((t_out - t_out[0]) * 1e-9, ((s.t_ns - t_out[0]) * 1e-9), s.x, h.heading_rad, beta,
                                    crab, mode, np.zeros((1, 2)) if current_n is None else current_n)
     lat0, lon0, hgt0 = _start_position(trial, gfix, outage_start_ns, heading0, direction0, speed[0], cfg)
+    # the plain baseline: the same heading, the DVL's own drift angle (no ship model), for the summary
+    ned_plain = ned if mode == 2 else _dead_reckon((t_out - t_out[0]) * 1e-9, ((s.t_ns - t_out[0]) * 1e-9), s.x,
+                                                   h.heading_rad, beta, crab, 2, np.zeros((1, 2)))[2]
 
     # ---- 7. temperature
     stage = _stage(stages, stage, 'temperature')
@@ -370,6 +365,9 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     trace.add("solution/course_rad", ts, np.arctan2(v_ne[sel, 1], v_ne[sel, 0]), "rad")
     trace.add("solution/speed_mps", ts, speed[sel], "m/s")
     trace.add("position/ned_m", ts, ned[sel, :2], "m", ("north", "east"))
+    lat_b, lon_b, _ = ned_to_lla(ned_plain[sel], lat0, lon0, hgt0)
+    trace.add("baseline/lat_rad", ts, lat_b, "rad")
+    trace.add("baseline/lon_rad", ts, lon_b, "rad")
     g = np.isfinite(d.x[:, 0])
     trace.add("direction_kf/direction_rad", d.t_ns[g], d.x[g, 0], "rad")
     trace.add("direction_kf/yaw_rate_rad_s", d.t_ns[g], d.x[g, 1], "rad/s")
@@ -422,6 +420,10 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
         "slip_gain_s": slip_gain,
         "slip_full_rate_deg_s": None if full_rate is None else full_rate / DEG,
         "drift_model": cfg["drift"],
+        "ship_model_applied": bool(ship_applied),
+        "ship_model_leg_rms_m": None if fit is None else fit["model_rms_m"],
+        "no_slip_leg_rms_m": None if fit is None else fit["no_slip_rms_m"],
+        "dvl_drift_leg_rms_m": None if fit is None else fit["dvl_rms_m"],
         "dzupt_updates": len(h.windows_end_ns),
         "dvl_rejected": int(np.sum(~s.dvl_used)),
         "temperature_reference_c": temp_ref,
@@ -504,10 +506,7 @@ def _current(dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, heading_out, w
     t = t[ok]
     c_b = (np.asarray(dvl["v_d"], float)[ok] - np.asarray(dvl["water_v_d"], float)[ok]) @ C_bd.T
     # heading at each ping
-    tt = imu_t[:i0]
-    dt = np.diff(tt, append=outage_start_ns) * 1e-9
-    turned = np.cumsum(((wz[:i0] - bias_pre) * dt)[::-1])[::-1]   # angle turned from sample k to the outage
-    psi = np.where(t < outage_start_ns, heading0 - np.interp(t, tt, turned),
+    psi = np.where(t < outage_start_ns, _leg_heading(imu_t, wz, bias_pre, i0, heading0, t),
                    np.interp(t, t_out, heading_out))
     c, s = np.cos(psi), np.sin(psi)
     c_n = np.column_stack([c * c_b[:, 0] - s * c_b[:, 1], s * c_b[:, 0] + c * c_b[:, 1]])
@@ -518,6 +517,135 @@ def _current(dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, heading_out, w
     mean = (cs[idx] - cs[lo]) / (idx - lo)[:, None]
     j = np.searchsorted(t, at_ns, "right") - 1
     return np.ascontiguousarray(mean[np.clip(j, 0, len(t) - 1)])
+
+
+def _current_or_none(trace, trial, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, h, s, cfg):
+    """The sea current from the DVL's water track (:func:`_current`), said in the events; None without water track."""
+    outage_start_ns = int(t_out[0])
+    current_n = _current(trial.dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, h.heading_unwrapped_rad,
+                         float(cfg["current_window_s"]), bool(cfg["current_track"]), s.t_ns)
+    if current_n is None:
+        trace.event(outage_start_ns, "current", "no DVL water track before the outage: the current is taken as "
+                    "the crab angle at the outage instead of a vector", "warning")
+    else:
+        c0 = current_n[min(int(np.searchsorted(s.t_ns, outage_start_ns)), len(s.t_ns) - 1)]
+        trace.event(outage_start_ns, "current", f"current from DVL bottom minus water track at the outage: "
+                    f"{np.hypot(*c0):.2f} m/s toward {np.degrees(np.arctan2(c0[1], c0[0])) % 360:.0f} deg")
+    return current_n
+
+
+def _crab(crab0, t_out, h, s, update, outage_start_ns):
+    """The crab angle over the outage: ``crab0``, re-read from the DVL on each DZUPT straight window if ``update``."""
+    crab = np.full(len(t_out), crab0)
+    crab_t, crab_v = [outage_start_ns], [crab0]
+    if update:
+        # on each DZUPT straight window the slip model is nil: the drift the DVL measures there is the crab
+        for ws, we in zip(h.windows_start_ns, h.windows_end_ns):
+            k = (s.t_ns >= ws) & (s.t_ns <= we)
+            if k.sum() < 10:
+                continue
+            a = np.arctan2(s.x[k, 1], s.x[k, 0])
+            c = float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a))))
+            crab[np.searchsorted(t_out, we):] = c
+            crab_t.append(int(we))
+            crab_v.append(c)
+    return crab, crab_t, crab_v
+
+
+def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tuple[bool, bool]:
+    """(slip used, ship model used) after the GNSS leg's verdict (:func:`_ship_model_fit`), said in the events.
+
+    ``drift="model"`` keeps both as asked (the paper's literal method);
+    ``"auto"`` keeps the slip model only when it fits the leg better than no
+    slip, and the ship model (crab or current, with the slip if kept) only
+    when it fits better than the DVL's own drift angle.
+    """
+    if fit is None:
+        trace.event(outage_start_ns, "ship-model", "the GNSS leg is too short to check the ship drift model on "
+                    f"(two {cfg['ship_model_window_s']:g} s windows): used as configured", "warning")
+        return use_slip, True
+    forced = cfg["drift"] == "model"
+    w = f"{cfg['ship_model_window_s']:g} s"
+    if use_slip and not fit["slip_fits"]:
+        text = (f"slip model does not fit the GNSS leg ({fit['model_rms_m']:.1f} m RMS error over {w} windows with "
+                f"it, {fit['no_slip_rms_m']:.1f} m without)")
+        trace.event(outage_start_ns, "slip", text + (": kept (drift=model)" if forced else ": slip correction off"),
+                    "warning")
+        use_slip = forced
+    best = fit["model_rms_m"] if use_slip or fit["no_slip_rms_m"] is None else fit["no_slip_rms_m"]
+    said = (f"ship drift model ({'slip, ' if use_slip else ''}{'current vector' if mode == 1 else 'crab angle'}) "
+            f"on the GNSS leg: {best:.1f} m RMS error over {w} windows against {fit['dvl_rms_m']:.1f} m with the "
+            "DVL's own drift angle")
+    if best <= fit["dvl_rms_m"]:
+        trace.event(outage_start_ns, "ship-model", said + ": used")
+        return use_slip, True
+    if forced:
+        trace.event(outage_start_ns, "ship-model", said + ": kept (drift=model)", "warning")
+        return use_slip, True
+    trace.event(outage_start_ns, "ship-model", said + ": the data do not support it, dead reckoning with the gyro "
+                "heading and the DVL's drift angle instead", "warning")
+    return False, False
+
+
+def _leg_heading(imu_t, wz, bias_pre, i0, heading0, t_ns):
+    """Heading at times ``t_ns`` before the outage: the aligned heading less the gyro's turn since then."""
+    outage_start_ns = int(imu_t[i0])
+    tt = imu_t[:i0]
+    dt = np.diff(tt, append=outage_start_ns) * 1e-9
+    turned = np.cumsum(((wz[:i0] - bias_pre) * dt)[::-1])[::-1]   # angle turned from sample k to the outage
+    return heading0 - np.interp(t_ns, tt, turned)
+
+
+def _ship_model_fit(trial, gfix, imu_t, wz, bias_pre, i0, heading0, beta_leg, drift0, slip0, s, current_n,
+                    mode, cfg):
+    """Does the ship's drift model explain the GNSS leg better than the DVL's own drift angle?
+
+    On the GNSS leg the track is known. Both ways of turning the heading into
+    a direction of motion are dead-reckoned over the leg at the GNSS fixes,
+    with the heading carried back from the outage by the gyro: the ship model
+    (``mode`` 0/1: crab, slip from the yaw rate, current) and the plain one
+    (mode 2: the drift angle the DVL measures). Over every window of
+    ``ship_model_window_s`` (10 s apart) each track's displacement is held
+    against the GNSS fixes' (moved to the reference point); the model fits
+    when its RMS displacement error is no larger. None when the leg is
+    shorter than two windows.
+    """
+    r_ant = device_mounting(trial, cfg["gnss_device"]).lever_arm_b
+    t_out = int(imu_t[i0])
+    q = np.asarray(gfix["quality"]) if "quality" in gfix else np.ones(len(gfix))
+    ok = (gfix.t_ns < t_out) & (q > 0) & np.isfinite(gfix["lat_rad"]) & np.isfinite(gfix["lon_rad"])
+    ok &= gfix.t_ns >= imu_t[0] + int(float(cfg["gate_window_s"]) * 1e9)   # the speed filter has settled
+    t_f = gfix.t_ns[ok]
+    window_s = float(cfg["ship_model_window_s"])
+    if len(t_f) < 3 or (t_f[-1] - t_f[0]) * 1e-9 < 2 * window_s:
+        return None
+    lat, lon = np.asarray(gfix["lat_rad"], float)[ok], np.asarray(gfix["lon_rad"], float)[ok]
+    p_ant = lla_to_ned(lat, lon, np.zeros(len(t_f)), lat[0], lon[0], 0.0)[:, :2]
+    heading = _leg_heading(imu_t, wz, bias_pre, i0, heading0, t_f)
+    c, s_ = np.cos(heading), np.sin(heading)
+    p_gnss = p_ant - np.column_stack([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1]])  # level ship
+    beta_f = beta_leg[np.clip(np.searchsorted(imu_t[:i0], t_f), 0, max(i0 - 1, 0))] if i0 else np.zeros(len(t_f))
+    t_s = (t_f - t_f[0]) * 1e-9
+    kf_t = (s.t_ns - t_f[0]) * 1e-9
+    cur = np.zeros((1, 2)) if current_n is None else current_n
+    starts = np.flatnonzero(np.diff(np.floor(t_s / 10.0), prepend=-1.0) > 0)          # one window start per 10 s
+    ends = np.searchsorted(t_s, t_s[starts] + window_s, "left")
+    keep = ends < len(t_f)
+    starts, ends = starts[keep], ends[keep]
+    d_gnss = p_gnss[ends] - p_gnss[starts]
+    rms = {}
+    for name, m, beta in (("model", mode, beta_f), ("model_no_slip", mode, np.zeros(len(t_f))), ("dvl", 2, beta_f)):
+        if name == "model_no_slip" and not np.any(beta_f):
+            continue
+        # the crab is the drift at the outage less the slip there (as in run)
+        crab = np.full(len(t_f), drift0 - (slip0 if beta is beta_f else 0.0))
+        ned = _dead_reckon(t_s, kf_t, s.x, heading, beta, crab, m, cur)[2][:, :2]
+        e = (ned[ends] - ned[starts]) - d_gnss
+        rms[name] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+    slip_fits = "model_no_slip" not in rms or rms["model"] <= rms["model_no_slip"]
+    best = rms["model"] if slip_fits else rms["model_no_slip"]
+    return {"model_rms_m": rms["model"], "no_slip_rms_m": rms.get("model_no_slip"), "dvl_rms_m": rms["dvl"],
+            "slip_fits": slip_fits, "fits": best <= rms["dvl"], "windows": int(len(starts))}
 
 
 @njit(cache=True)

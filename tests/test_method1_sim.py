@@ -27,7 +27,7 @@ def loaded(sim_result):
 @pytest.fixture(scope="module")
 def runs(loaded):
     out = {}
-    for name, cfg in {"default": {}, "no_slip": {"slip": False}, "dvl_drift": {"drift": "dvl"}}.items():
+    for name, cfg in {"default": {}, "no_slip": {"slip": False, "drift": "model"}, "dvl_drift": {"drift": "dvl"}}.items():
         _, traces, summary = replay.replay(loaded, "1", config={"method1": cfg})
         out[name] = (traces["method1"], summary)
     return out
