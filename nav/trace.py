@@ -18,6 +18,10 @@ Standard series names that viz gives a special place (all optional):
     position error against the reference, m
 ``error/heading_rad``
     heading error against the reference, rad
+``baseline/lat_rad``, ``baseline/lon_rad``
+    the simplest navigation of the same data (Method 1: gyro heading and DVL
+    velocity integrated, no ship model), drawn dim on the map; ``nav.evaluate``
+    gives its errors as ``baseline_*_horizontal_error_m``
 
 Everything else is drawn as a time series under the method's tab, grouped by
 the first part of its name. Angles are stored in radians; a series whose unit

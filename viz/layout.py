@@ -47,7 +47,7 @@ SUMMARY = "/summary"
 STANDARD_SERIES = {
     "solution/lat_rad", "solution/lon_rad", "solution/heading_rad", "solution/roll_rad",
     "solution/pitch_rad", "solution/speed_mps", "error/horizontal_m", "error/north_m",
-    "error/east_m", "error/heading_rad",
+    "error/east_m", "error/heading_rad", "baseline/lat_rad", "baseline/lon_rad",
 }
 #: how many sd the bounds drawn around a state are
 SD_BOUND = 3.0

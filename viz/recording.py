@@ -187,6 +187,10 @@ def _plan_map(plan: _Plan, trial, traces, outage_ns: int | None) -> None:
             lat, lon = tr["solution/lat_rad"], tr["solution/lon_rad"]
             _track(plan, f"{L.MAP}/{name}", lat.t_ns, lat.values, lon.values, L.method_color(names, name),
                    L.method_title(name))
+        if "baseline/lat_rad" in tr and "baseline/lon_rad" in tr:  # the method's plain baseline (nav.trace), dim
+            lat, lon = tr["baseline/lat_rad"], tr["baseline/lon_rad"]
+            _track(plan, f"{L.MAP}/{name}/baseline", lat.t_ns, lat.values, lon.values,
+                   _dim(L.method_color(names, name)), f"{L.method_title(name)} baseline", width=1.0, position=False)
 
 
 # --------------------------------------------------------------------------- 3D
@@ -370,7 +374,7 @@ class _MethodPlots:
         self.method, self.color = method, color
         self.views: dict[str, dict[str, list[str]]] = {}
         self.where: dict[str, tuple[str, str]] = {}     # series name -> (group, view key) of its main plot
-        self.attached: list[tuple[str, str, str]] = []  # (of, path, attached series' group)
+        self.attached: list[tuple[str, str, str, bool]] = []  # (of, path, attached series' group, an update)
         self._colors: dict[tuple[str, str], int] = {}
 
     def view(self, group: str, key: str, path: str, name: str | None = None) -> None:
@@ -389,17 +393,18 @@ class _MethodPlots:
         c = L.palette(i - 1)
         return c if c != self.color else L.palette(i + 3)
 
-    def attach(self, of: str, path: str, group: str) -> None:
-        self.attached.append((of, path, group))
+    def attach(self, of: str, path: str, group: str, update: bool = False) -> None:
+        """Draw ``path`` on the plot of series ``of`` too; an ``update`` of it (e.g. DZUPT's) is named in the title."""
+        self.attached.append((of, path, group, update))
 
     def result(self) -> list[tuple[str, list[tuple[str, list[str]]]]]:
         titles_extra: dict[tuple[str, str], list[str]] = {}
-        for of, path, group in self.attached:
+        for of, path, group, update in self.attached:
             if of not in self.where:
                 continue
             g, key = self.where[of]
             self.view(g, key, path)
-            if group != g:
+            if update and group != g:
                 titles_extra.setdefault((g, key), []).append(group)
         out = []
         for group, views in self.views.items():
@@ -503,7 +508,7 @@ def _plan_line(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> No
     b = L.SD_BOUND
     unit, scale = L.series_unit(s.unit, rest)
     v = np.asarray(s.values, dtype=np.float64) * scale
-    label = L.series_label(rest, unit)
+    label = L.series_label(rest, unit) + (" (reference)" if s.role == "truth" else "")
     key = _key(unit, s)
     c = L.REFERENCE_LINE_COLOR if s.role == "truth" else plots.color_in(group, key)
     if band is None:
@@ -518,7 +523,7 @@ def _plan_line(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> No
         _points(plan, path + "/epochs", s.t_ns, v, f"{L.series_label(rest, '')} (each epoch)", c,
                 marker="Circle", size=3.0)
     if s.of is not None and s.role in ("truth", "estimate"):
-        plots.attach(s.of, path + "/epochs" if sparse else path, group)
+        plots.attach(s.of, path + "/epochs" if sparse else path, group, update=s.role == "estimate")
         if s.role == "truth":
             return
     plots.view(group, key, path, name)
@@ -562,7 +567,8 @@ def _plan_columns(plan, plots, group, name, path, rest, s, band, max_rate_hz) ->
         base = L.strip_unit_suffix(rest).replace("_", " ")
         colors = [L.REFERENCE_LINE_COLOR if truth else plots.color_in(group, vkey) for _ in cols]
         _lines(plan, sub, s.t_ns, v[:, cols],
-               [L.series_label(f"{base} {L.strip_unit_suffix(labels[j])}", units[j][0]) for j in cols],
+               [L.series_label(f"{base} {L.strip_unit_suffix(labels[j])}", units[j][0]) + (" (reference)" if truth else "")
+                for j in cols],
                colors, widths=[1.0] * len(cols) if truth else None, max_rate_hz=max_rate_hz)
         if truth and s.of is not None:
             plots.attach(s.of, sub, group)
