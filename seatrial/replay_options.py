@@ -27,9 +27,10 @@ def add_replay_options(parser: argparse.ArgumentParser, default_method: str | No
                                  "(2020-10-28T01:10:00Z); default the trial's marked start")
     m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
     m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
-    m1.add_argument("--drift", choices=["model", "dvl"], default=None,
-                    help="Method 1 direction of motion: heading + slip model (model, the paper's) or + the "
-                         "DVL's measured drift angle (dvl)")
+    m1.add_argument("--drift", choices=["auto", "model", "dvl"], default=None,
+                    help="Method 1 direction of motion: heading + the ship's slip and current model where the "
+                         "GNSS leg supports it, else + the DVL's drift angle (auto, default); the ship model "
+                         "always (model, the paper's); or the DVL's measured drift angle (dvl)")
     m1.add_argument("--m1", metavar="KEY=VALUE", action="append", default=[],
                     help="set any Method 1 config key (docs/nav.md), e.g. --m1 dzupt_average=window; repeatable")
     m2 = parser.add_argument_group("Method 2 (INS/DVL error-state EKF)")
