@@ -83,6 +83,7 @@ changes, temperature excursions and the current.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -175,14 +176,99 @@ def _step_fill(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray, before=n
     return out
 
 
+@dataclass
+class _Run:
+    """What one run of Method 1 knows so far: the inputs, then each stage's results (filled in order by :func:`run`).
+
+    Inputs: the config, the trial, the trace being built, the outage start
+    (int ns), the IMU arrays (``imu_t`` (M,) ns, ``omega_b`` (M, 3) rad/s,
+    ``wz`` its z column, ``f_b`` (M, 3) m/s^2, ``imu_rate`` Hz), ``i0`` the
+    first IMU sample of the outage, ``pre_imu`` (M,) bool before it, and the
+    GNSS velocity and fixes before the outage.
+    """
+
+    cfg: dict
+    trial: Trial
+    trace: Trace
+    outage_start_ns: int
+    imu_t: np.ndarray
+    omega_b: np.ndarray
+    wz: np.ndarray
+    f_b: np.ndarray
+    imu_rate: float
+    i0: int
+    pre_imu: np.ndarray
+    gvel: object
+    gfix: object
+    # 1. direction filter: its result, the yaw-rate bias at the outage, and in use at each IMU sample before it
+    d: direction_kf.DirectionResult | None = None
+    bias0: float = 0.0
+    bias_imu_pre: np.ndarray | None = None
+    # 2. speed filter, and the DVL velocity at the reference point it ran on
+    s: speed_kf.SpeedResult | None = None
+    C_bd: np.ndarray | None = None
+    dvl_t: np.ndarray | None = None
+    v_ref_b: np.ndarray | None = None
+    # 3. alignment, rad
+    direction0: float = 0.0
+    drift0: float = 0.0
+    heading0: float = 0.0
+    # 4. heading over the outage, and the bias in use at every IMU sample
+    h: dzupt.HeadingResult | None = None
+    bias_all: np.ndarray | None = None
+    # 5. slip
+    rate_lp: np.ndarray | None = None
+    slip_gain: float = 0.0
+    full_rate: float | None = None
+    ship: bool = False
+    use_slip: bool = False
+    beta: np.ndarray | None = None
+    # 6. position
+    current_n: np.ndarray | None = None
+    fit: dict | None = None
+    ship_applied: bool = False
+    crab_t: list = field(default_factory=list)
+    crab_v: list = field(default_factory=list)
+    speed: np.ndarray | None = None
+    v_ne: np.ndarray | None = None
+    ned: np.ndarray | None = None
+    ned_plain: np.ndarray | None = None
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # 7. temperature: 1 s means, the reference, the change over the outage
+    temp_t: np.ndarray | None = None
+    temp_1s: np.ndarray | None = None
+    temp_ref: float | None = None
+    temp_change: np.ndarray | None = None
+
+    @property
+    def t_out(self) -> np.ndarray:
+        return self.imu_t[self.i0:]
+
+
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
     """Navigate ``trial`` from ``outage_start_ns`` on by Method 1; see the module docstring."""
     cfg = _config(config)
     t_start = time.perf_counter()
-    imu, dvl, gvel, gfix = trial.imu, trial.dvl, trial.gnss_vel, trial.gnss_fix
+    stages: dict[str, float] = {}
+    stage = ("setup", time.perf_counter())
+    r = _inputs(trial, int(outage_start_ns), cfg)
+    for name, fn in (("direction_kf", _direction_stage), ("speed_kf", _speed_stage), ("alignment", _alignment),
+                     ("heading", _heading_stage), ("slip", _slip_stage), ("position", _position_stage),
+                     ("temperature", _temperature_stage)):
+        stage = _stage(stages, stage, name)
+        fn(r)
+    runtime = time.perf_counter() - t_start
+    stage = _stage(stages, stage, 'trace')
+    _write_trace(r)
+    _stage(stages, stage, None)
+    r.trace.summary.update({"runtime_s": runtime, "stage_times_s": stages, **_summary(r)})
+    return r.trace
+
+
+def _inputs(trial: Trial, outage_start_ns: int, cfg: dict) -> _Run:
+    imu, gvel, gfix = trial.imu, trial.gnss_vel, trial.gnss_fix
     if len(imu) < 2:
         raise Method1Error("method1: the trial has no IMU data")
-    outage_start_ns = int(outage_start_ns)
     gvel = gvel.between(None, outage_start_ns)
     gfix = gfix.between(None, outage_start_ns)
     if len(gvel) < 2:
@@ -191,20 +277,21 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     if outage_start_ns > imu_t[-1] or outage_start_ns <= imu_t[0]:
         raise Method1Error("method1: the outage start is outside the IMU data")
     omega_b = np.asarray(imu["omega_ib_b"], dtype=float)
-    wz = omega_b[:, 2]
-    f_b = np.asarray(imu["f_ib_b"], dtype=float)
     imu_rate = 1e9 * (len(imu_t) - 1) / float(imu_t[-1] - imu_t[0])   # mean rate (a median would sort 400k intervals)
     trace = Trace(NAME)
-    stages: dict[str, float] = {}
-    stage = ("setup", time.perf_counter())
     trace.event(outage_start_ns, "outage-start", "GNSS outage starts: Method 1 dead reckoning from here")
+    return _Run(cfg=cfg, trial=trial, trace=trace, outage_start_ns=outage_start_ns, imu_t=imu_t, omega_b=omega_b,
+                wz=omega_b[:, 2], f_b=np.asarray(imu["f_ib_b"], dtype=float), imu_rate=imu_rate,
+                i0=int(np.searchsorted(imu_t, outage_start_ns, "left")), pre_imu=imu_t < outage_start_ns,
+                gvel=gvel, gfix=gfix)
 
-    # ---- 1. direction filter on the GNSS leg (Eq. 1-11)
-    stage = _stage(stages, stage, 'direction_kf')
-    course, speed_g = _gnss_velocity_at_reference(trial, gvel, imu_t, omega_b, cfg)
-    pre_imu = imu_t < outage_start_ns
+
+def _direction_stage(r: _Run) -> None:
+    """1. The direction filter on the GNSS leg (Eq. 1-11) and the yaw-rate bias at the outage."""
+    cfg, trace, outage_start_ns, imu_t, pre_imu = r.cfg, r.trace, r.outage_start_ns, r.imu_t, r.pre_imu
+    course, speed_g = _gnss_velocity_at_reference(r.trial, r.gvel, imu_t, r.omega_b, cfg)
     init_bias = cfg["initial_bias_rad_s"]
-    d = direction_kf.run_direction_kf(gvel.t_ns, course, speed_g, imu_t[pre_imu], wz[pre_imu], cfg,
+    d = direction_kf.run_direction_kf(r.gvel.t_ns, course, speed_g, imu_t[pre_imu], r.wz[pre_imu], cfg,
                                       bias_init_rad_s=np.nan if init_bias is None else float(init_bias))
     bias0 = d.bias0_rad_s
     if not np.isfinite(bias0):
@@ -218,15 +305,17 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
                     f"last gated minute before the outage ({age:.0f} s before): yaw-rate bias {bias0 / DEG:.4f} deg/s")
     # bias in use over the whole trial: the direction stage's before the outage (DZUPT after, below)
     bias_pre = np.where(np.isfinite(d.bias_rad_s), d.bias_rad_s, bias0)
-    bias_imu_pre = _step_fill(d.t_ns, bias_pre, imu_t[pre_imu], before=bias_pre[0])
+    r.d, r.bias0 = d, bias0
+    r.bias_imu_pre = _step_fill(d.t_ns, bias_pre, imu_t[pre_imu], before=bias_pre[0])
 
-    # ---- 2. speed filter over the whole trial (Eq. 16-17)
-    stage = _stage(stages, stage, 'speed_kf')
-    dvl_mount = device_mounting(trial, cfg["dvl_device"])
+
+def _speed_stage(r: _Run) -> None:
+    """2. The speed filter over the whole trial (Eq. 16-17) on the DVL at the reference point and the accelerometers."""
+    cfg, trace, outage_start_ns, imu_t, dvl = r.cfg, r.trace, r.outage_start_ns, r.imu_t, r.trial.dvl
+    dvl_mount = device_mounting(r.trial, cfg["dvl_device"])
     r_dvl, C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
-    wz_corr_approx = wz - bias0
-    omega_corr = omega_b.copy()
-    omega_corr[:, 2] = wz_corr_approx
+    omega_corr = r.omega_b.copy()
+    omega_corr[:, 2] = r.wz - r.bias0
     if len(dvl):
         lock = np.asarray(dvl["bottom_lock"], dtype=bool)
         v_d = np.asarray(dvl["v_d"], dtype=float)
@@ -245,15 +334,27 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     # step first (0.1 s of roll moves gravity's share by less than 1 mm/s^2)
     steps = speed_kf.step_grid(imu_t, float(cfg["speed_kf_rate_hz"]))
     t_k = imu_t[steps]
-    per_step = max(1, round(len(imu_t) / len(steps)))
-    step_rate = 1e9 * (len(t_k) - 1) / float(t_k[-1] - t_k[0]) if len(t_k) > 1 else float(cfg["speed_kf_rate_hz"])
-    f_k = speed_kf.step_means(steps, f_b)
     w_k = speed_kf.step_means(steps, omega_corr)
     v_k = np.zeros((len(t_k), 3))
     v_k[:, 0] = np.interp(t_k, dvl_t, v_ref_b[:, 0])
     v_k[:, 1] = np.interp(t_k, dvl_t, v_ref_b[:, 1])
-    a_k = np.ascontiguousarray(f_k[:, :2])
     pre_k = t_k < outage_start_ns
+    a_k = _step_accelerations(r, steps, t_k, w_k, v_k, pre_k)
+    a_obs_pre = a_k[pre_k]
+    if cfg["accel_rotation_terms"]:
+        a_obs_pre = a_obs_pre + np.column_stack([w_k[pre_k, 2] * v_k[pre_k, 1], -w_k[pre_k, 2] * v_k[pre_k, 0]])
+    acc_offset = a_obs_pre.mean(axis=0) if pre_k.any() else np.zeros(2)
+    r.s = speed_kf.run_speed_kf_steps(t_k, a_k - acc_offset, w_k[:, 2], dvl_t, v_ref_b[:, :2], cfg)
+    r.C_bd, r.dvl_t, r.v_ref_b = C_bd, dvl_t, v_ref_b
+
+
+def _step_accelerations(r: _Run, steps, t_k, w_k, v_k, pre_k) -> np.ndarray:
+    """x, y acceleration at the speed filter's steps: the specific force, with gravity taken out (if configured)."""
+    cfg, imu_t = r.cfg, r.imu_t
+    per_step = max(1, round(len(imu_t) / len(steps)))
+    step_rate = 1e9 * (len(t_k) - 1) / float(t_k[-1] - t_k[0]) if len(t_k) > 1 else float(cfg["speed_kf_rate_hz"])
+    f_k = speed_kf.step_means(steps, r.f_b)
+    a_k = np.ascontiguousarray(f_k[:, :2])
     if cfg["gravity_compensation"]:
         # x, y gyro bias: the mean roll and pitch rate over the GNSS leg is nil
         w_level = w_k - np.array([*w_k[pre_k, :2].mean(axis=0), 0.0])
@@ -264,115 +365,118 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
         gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** per_step   # the same time constant at the step rate
         roll_pitch = complementary_roll_pitch((t_k - t_k[0]) * 1e-9, w_level, f_level, gain=gain, v_b=v_k,
                                               n_level=max(1, round(step_rate)))
-        g = float(gravity(float(gfix["lat_rad"][-1]) if len(gfix) else 0.0, 0.0))
+        g = float(gravity(float(r.gfix["lat_rad"][-1]) if len(r.gfix) else 0.0, 0.0))
         _add_gravity(a_k, roll_pitch, g)
-    a_obs_pre = a_k[pre_k]
-    if cfg["accel_rotation_terms"]:
-        a_obs_pre = a_obs_pre + np.column_stack([w_k[pre_k, 2] * v_k[pre_k, 1], -w_k[pre_k, 2] * v_k[pre_k, 0]])
-    acc_offset = a_obs_pre.mean(axis=0) if pre_k.any() else np.zeros(2)
-    s = speed_kf.run_speed_kf_steps(t_k, a_k - acc_offset, w_k[:, 2], dvl_t, v_ref_b[:, :2], cfg)
+    return a_k
 
-    # ---- 3. heading alignment at the outage
-    stage = _stage(stages, stage, 'alignment')
-    i0 = int(np.searchsorted(imu_t, outage_start_ns, "left"))
+
+def _alignment(r: _Run) -> None:
+    """3. Heading at the outage: the direction carried to the outage by the gyro, less the DVL's drift angle."""
+    d, s, imu_t, i0, outage_start_ns = r.d, r.s, r.imu_t, r.i0, r.outage_start_ns
     last_dir = int(np.flatnonzero(np.isfinite(d.x[:, 0]))[-1])
-    t_dir = int(d.t_ns[last_dir])
-    j_dir = int(np.searchsorted(imu_t, t_dir, "right"))
+    j_dir = int(np.searchsorted(imu_t, int(d.t_ns[last_dir]), "right"))
     dt_imu = np.diff(imu_t, prepend=imu_t[0]) * 1e-9
-    direction0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((wz[j_dir:i0 + 1] - bias0) * dt_imu[j_dir:i0 + 1])))
-    win = (s.t_ns <= outage_start_ns) & (s.t_ns > outage_start_ns - int(cfg["align_window_s"] * 1e9))
+    r.direction0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((r.wz[j_dir:i0 + 1] - r.bias0) * dt_imu[j_dir:i0 + 1])))
+    win = (s.t_ns <= outage_start_ns) & (s.t_ns > outage_start_ns - int(r.cfg["align_window_s"] * 1e9))
     if not win.any():
         win = s.t_ns <= outage_start_ns
     drift_samples = np.arctan2(s.x[win, 1], s.x[win, 0])
-    drift0 = float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
-    heading0 = float(wrap_pi(direction0 - drift0))
+    r.drift0 = float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
+    r.heading0 = float(wrap_pi(r.direction0 - r.drift0))
 
-    # ---- 4. heading integration with DZUPT over the outage (Eq. 12-14)
-    stage = _stage(stages, stage, 'heading')
-    t_out = imu_t[i0:]
-    h = dzupt.integrate_heading(t_out, wz[i0:], heading0, bias0, cfg)
-    bias_all = np.concatenate([bias_imu_pre, h.bias_rad_s])
+
+def _heading_stage(r: _Run) -> None:
+    """4. Heading integration with DZUPT over the outage (Eq. 12-14)."""
+    h = dzupt.integrate_heading(r.t_out, r.wz[r.i0:], r.heading0, r.bias0, r.cfg)
+    r.h, r.bias_all = h, np.concatenate([r.bias_imu_pre, h.bias_rad_s])
     for ws, we, b_new, b_old in zip(h.windows_start_ns, h.windows_end_ns, h.windows_bias_rad_s, h.windows_prev_bias_rad_s):
-        trace.event(int(we), "dzupt", f"DZUPT: straight {1e-9 * (we - ws):.0f} s, yaw-rate bias "
-                    f"{b_old / DEG:+.4f} -> {b_new / DEG:+.4f} deg/s")
+        r.trace.event(int(we), "dzupt", f"DZUPT: straight {1e-9 * (we - ws):.0f} s, yaw-rate bias "
+                      f"{b_old / DEG:+.4f} -> {b_new / DEG:+.4f} deg/s")
 
-    # ---- 5. slip angle from the yaw rate
-    stage = _stage(stages, stage, 'slip')
+
+def _slip_stage(r: _Run) -> None:
+    """5. The slip angle from the low-passed yaw rate, scaled on the turns of the GNSS leg."""
+    cfg, imu_t, pre_imu, wz = r.cfg, r.imu_t, r.pre_imu, r.wz
     t_all_s = (imu_t - imu_t[0]) * 1e-9
-    rate_lp = slip.lowpass(t_all_s, wz - bias_all, float(cfg["slip_lag_s"]))
-    slip_gain = 0.0
-    full_rate = None
-    ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
-    use_slip = bool(cfg["slip"]) and ship
-    if use_slip:
+    r.rate_lp = slip.lowpass(t_all_s, wz - r.bias_all, float(cfg["slip_lag_s"]))
+    r.ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
+    r.use_slip = bool(cfg["slip"]) and r.ship
+    if r.use_slip:
         if cfg["slip_full_rate_deg_s"] is not None:
-            full_rate = float(cfg["slip_full_rate_deg_s"]) * DEG
+            r.full_rate = float(cfg["slip_full_rate_deg_s"]) * DEG
         else:
-            rate_2s = direction_kf.trailing_mean(t_all_s[pre_imu], (wz - bias_all)[pre_imu], 2.0)
-            full_rate = slip.calibrate_full_rate(t_all_s[pre_imu], rate_2s, float(cfg["slip_min_turn_deg"]))
-        if full_rate is None or full_rate <= 0:
-            trace.event(outage_start_ns, "slip", "no turn of 90 deg or more before the outage to scale the slip "
-                        "model on, and no slip_full_rate_deg_s in the config: slip correction off", "warning")
-            use_slip = False
+            rate_2s = direction_kf.trailing_mean(t_all_s[pre_imu], (wz - r.bias_all)[pre_imu], 2.0)
+            r.full_rate = slip.calibrate_full_rate(t_all_s[pre_imu], rate_2s, float(cfg["slip_min_turn_deg"]))
+        if r.full_rate is None or r.full_rate <= 0:
+            r.trace.event(r.outage_start_ns, "slip", "no turn of 90 deg or more before the outage to scale the slip "
+                          "model on, and no slip_full_rate_deg_s in the config: slip correction off", "warning")
+            r.use_slip = False
         else:
-            slip_gain = slip.gain_for_half_turn(full_rate, float(cfg["slip_max_deg"]) * DEG, float(cfg["slip_lag_s"]))
-    beta = slip.slip_angle(rate_lp[i0:], slip_gain, float(cfg["slip_sign"])) if use_slip else np.zeros(len(t_out))
+            r.slip_gain = slip.gain_for_half_turn(r.full_rate, float(cfg["slip_max_deg"]) * DEG, float(cfg["slip_lag_s"]))
+    r.beta = (slip.slip_angle(r.rate_lp[r.i0:], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip
+              else np.zeros(len(r.t_out)))
 
-    # ---- 6. position by Eq. 18-19 in the local plane
-    stage = _stage(stages, stage, 'position')
-    current_n = _current_or_none(trace, trial, C_bd, imu_t, wz, bias_imu_pre, i0, heading0, t_out, h, s, cfg) \
-        if ship and cfg["current"] == "vector" else None
-    mode = 2 if not ship else (1 if current_n is not None else 0)
-    if ship:
-        beta_leg = slip.slip_angle(rate_lp[:i0], slip_gain, float(cfg["slip_sign"])) if use_slip else np.zeros(i0)
-        fit = _ship_model_fit(trial, gfix, imu_t, wz, bias_imu_pre, i0, heading0, beta_leg, drift0,
-                              beta[0] if len(beta) else 0.0, s, current_n, mode, cfg)
-        use_slip, ship_applied = _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg)
-        if not use_slip:
-            beta = np.zeros(len(t_out))
-        if not ship_applied:
+
+def _position_stage(r: _Run) -> None:
+    """6. Position by Eq. 18-19 in the local plane, with the ship model where the GNSS leg supports it."""
+    cfg, s, h, i0, t_out, outage_start_ns = r.cfg, r.s, r.h, r.i0, r.t_out, r.outage_start_ns
+    r.current_n = _current_or_none(r.trace, r.trial, r.C_bd, r.imu_t, r.wz, r.bias_imu_pre, i0, r.heading0, t_out, h,
+                                   s, cfg) if r.ship and cfg["current"] == "vector" else None
+    mode = 2 if not r.ship else (1 if r.current_n is not None else 0)
+    if r.ship:
+        beta_leg = slip.slip_angle(r.rate_lp[:i0], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip else np.zeros(i0)
+        r.fit = _ship_model_fit(r.trial, r.gfix, r.imu_t, r.wz, r.bias_imu_pre, i0, r.heading0, beta_leg, r.drift0,
+                                r.beta[0] if len(r.beta) else 0.0, s, r.current_n, mode, cfg)
+        r.use_slip, r.ship_applied = _choose_ship_model(r.trace, r.fit, r.use_slip, mode, outage_start_ns, cfg)
+        if not r.use_slip:
+            r.beta = np.zeros(len(t_out))
+        if not r.ship_applied:
             mode = 2
-    else:
-        fit, ship_applied = None, False
-    crab0 = drift0 - (beta[0] if len(beta) else 0.0)
-    crab, crab_t, crab_v = _crab(crab0, t_out, h, s, ship_applied and cfg["crab_update"], outage_start_ns)
-    speed, v_ne, ned = _dead_reckon((t_out - t_out[0]) * 1e-9, ((s.t_ns - t_out[0]) * 1e-9), s.x, h.heading_rad, beta,
-                                   crab, mode, np.zeros((1, 2)) if current_n is None else current_n)
-    lat0, lon0, hgt0 = _start_position(trial, gfix, outage_start_ns, heading0, direction0, speed[0], cfg)
+    crab0 = r.drift0 - (r.beta[0] if len(r.beta) else 0.0)
+    crab, r.crab_t, r.crab_v = _crab(crab0, t_out, h, s, r.ship_applied and cfg["crab_update"], outage_start_ns)
+    t_s, kf_t_s = (t_out - t_out[0]) * 1e-9, (s.t_ns - t_out[0]) * 1e-9
+    r.speed, r.v_ne, r.ned = _dead_reckon(t_s, kf_t_s, s.x, h.heading_rad, r.beta, crab, mode,
+                                          np.zeros((1, 2)) if r.current_n is None else r.current_n)
+    r.origin = _start_position(r.trial, r.gfix, outage_start_ns, r.heading0, r.direction0, r.speed[0], cfg)
     # the plain baseline: the same heading, the DVL's own drift angle (no ship model), for the summary
-    ned_plain = ned if mode == 2 else _dead_reckon((t_out - t_out[0]) * 1e-9, ((s.t_ns - t_out[0]) * 1e-9), s.x,
-                                                   h.heading_rad, beta, crab, 2, np.zeros((1, 2)))[2]
+    r.ned_plain = r.ned if mode == 2 else _dead_reckon(t_s, kf_t_s, s.x, h.heading_rad, r.beta, crab, 2,
+                                                       np.zeros((1, 2)))[2]
 
-    # ---- 7. temperature
-    stage = _stage(stages, stage, 'temperature')
-    m_s = max(1, round(imu_rate))              # the watch works on 1 s means
+
+def _temperature_stage(r: _Run) -> None:
+    """7. The IMU temperature, watched on 1 s means."""
+    imu_t = r.imu_t
+    m_s = max(1, round(r.imu_rate))              # the watch works on 1 s means
     nb = len(imu_t) // m_s
-    temp_t = imu_t[: nb * m_s: m_s] + (imu_t[m_s - 1] - imu_t[0]) // 2 if nb else imu_t[:0]
-    temp_1s = np.asarray(imu["temperature_c"], float)[: nb * m_s].reshape(nb, m_s).mean(axis=1)
-    temp_ref, temp_change, temp_events = watch(temp_t, temp_1s, outage_start_ns, float(cfg["temperature_range_c"]))
+    r.temp_t = imu_t[: nb * m_s: m_s] + (imu_t[m_s - 1] - imu_t[0]) // 2 if nb else imu_t[:0]
+    r.temp_1s = np.asarray(r.trial.imu["temperature_c"], float)[: nb * m_s].reshape(nb, m_s).mean(axis=1)
+    r.temp_ref, r.temp_change, temp_events = watch(r.temp_t, r.temp_1s, r.outage_start_ns,
+                                                   float(r.cfg["temperature_range_c"]))
     for ev in temp_events:
-        trace.event(*ev)
-    runtime = time.perf_counter() - t_start
+        r.trace.event(*ev)
 
-    # ---- trace
-    stage = _stage(stages, stage, 'trace')
-    sel = _decimate(len(t_out), imu_rate, float(cfg["trace_rate_hz"]))
+
+def _write_trace(r: _Run) -> None:
+    """Every intermediate into the trace (module docstring), the solution at ``trace_rate_hz``."""
+    trace, d, s, h, t_out = r.trace, r.d, r.s, r.h, r.t_out
+    sel = _decimate(len(t_out), r.imu_rate, float(r.cfg["trace_rate_hz"]))
     ts = t_out[sel]
-    lat, lon, _ = ned_to_lla(ned[sel], lat0, lon0, hgt0)   # only at the trace epochs
+    lat, lon, _ = ned_to_lla(r.ned[sel], *r.origin)   # only at the trace epochs
     trace.add("solution/lat_rad", ts, lat, "rad")
     trace.add("solution/lon_rad", ts, lon, "rad")
     trace.add("solution/heading_rad", ts, h.heading_rad[sel], "rad")
-    trace.add("solution/course_rad", ts, np.arctan2(v_ne[sel, 1], v_ne[sel, 0]), "rad")
-    trace.add("solution/speed_mps", ts, speed[sel], "m/s")
-    trace.add("position/ned_m", ts, ned[sel, :2], "m", ("north", "east"))
-    lat_b, lon_b, _ = ned_to_lla(ned_plain[sel], lat0, lon0, hgt0)
+    trace.add("solution/course_rad", ts, np.arctan2(r.v_ne[sel, 1], r.v_ne[sel, 0]), "rad")
+    trace.add("solution/speed_mps", ts, r.speed[sel], "m/s")
+    trace.add("position/ned_m", ts, r.ned[sel, :2], "m", ("north", "east"))
+    lat_b, lon_b, _ = ned_to_lla(r.ned_plain[sel], *r.origin)
     trace.add("baseline/lat_rad", ts, lat_b, "rad")
     trace.add("baseline/lon_rad", ts, lon_b, "rad")
     g = np.isfinite(d.x[:, 0])
     trace.add("direction_kf/direction_rad", d.t_ns[g], d.x[g, 0], "rad")
     trace.add("direction_kf/yaw_rate_rad_s", d.t_ns[g], d.x[g, 1], "rad/s")
-    trace.add("direction_kf/sd", d.t_ns[g], np.sqrt(np.stack([d.P[g, 0, 0], d.P[g, 1, 1]], axis=1)), "", ("direction_rad", "yaw_rate_rad_s"),
-              role="sd", of=("direction_kf/direction_rad", "direction_kf/yaw_rate_rad_s"))
+    trace.add("direction_kf/sd", d.t_ns[g], np.sqrt(np.stack([d.P[g, 0, 0], d.P[g, 1, 1]], axis=1)), "",
+              ("direction_rad", "yaw_rate_rad_s"), role="sd",
+              of=("direction_kf/direction_rad", "direction_kf/yaw_rate_rad_s"))
     trace.add("direction_kf/covariance", d.t_ns[g], np.stack([d.P[g, 0, 0], d.P[g, 0, 1], d.P[g, 1, 1]], axis=1), "",
               ("P_dir_dir", "P_dir_rate", "P_rate_rate"))
     trace.add("direction_kf/innovation", d.t_ns[g], d.innovation[g], "", ("direction_rad", "yaw_rate_rad_s"))
@@ -380,56 +484,63 @@ def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace
     trace.add("direction_kf/bias_rad_s", d.t_ns, d.bias_rad_s, "rad/s", panel="bias")
     trace.add("heading/bias_rad_s", ts, h.bias_rad_s[sel], "rad/s", panel="bias")
     trace.add("heading/yaw_rate_rad_s", ts, h.rate_rad_s[sel], "rad/s")
-    trace.add("dzupt/bias_rad_s", np.concatenate([[outage_start_ns], h.windows_end_ns]),
-              np.concatenate([[bias0], h.windows_bias_rad_s]), "rad/s", of="heading/bias_rad_s", panel="bias")
+    trace.add("dzupt/bias_rad_s", np.concatenate([[r.outage_start_ns], h.windows_end_ns]),
+              np.concatenate([[r.bias0], h.windows_bias_rad_s]), "rad/s", of="heading/bias_rad_s", panel="bias")
     trace.add("dzupt/window", h.windows_end_ns,
-              np.column_stack([(h.windows_end_ns - h.windows_start_ns) * 1e-9, h.windows_prev_bias_rad_s, h.windows_bias_rad_s])
-              if len(h.windows_end_ns) else np.zeros((0, 3)), "", ("duration_s", "previous_bias_rad_s", "bias_rad_s"))
+              np.column_stack([(h.windows_end_ns - h.windows_start_ns) * 1e-9, h.windows_prev_bias_rad_s,
+                               h.windows_bias_rad_s]) if len(h.windows_end_ns) else np.zeros((0, 3)), "",
+              ("duration_s", "previous_bias_rad_s", "bias_rad_s"))
     trace.add("dzupt/window_start_ns", h.windows_end_ns, h.windows_start_ns.astype(np.float64), "ns")
-    trace.add("slip/slip_rad", ts, beta[sel], "rad")
-    trace.add("slip/crab_rad", np.asarray(crab_t, dtype=np.int64), np.asarray(crab_v), "rad")
-    if current_n is not None:
-        k_out = s.t_ns >= outage_start_ns
-        trace.add("current/current_n_mps", s.t_ns[k_out], current_n[k_out], "m/s", ("north", "east"))
-    trace.add("slip/yaw_rate_lp_rad_s", ts, rate_lp[i0:][sel], "rad/s")
+    trace.add("slip/slip_rad", ts, r.beta[sel], "rad")
+    trace.add("slip/crab_rad", np.asarray(r.crab_t, dtype=np.int64), np.asarray(r.crab_v), "rad")
+    if r.current_n is not None:
+        k_out = s.t_ns >= r.outage_start_ns
+        trace.add("current/current_n_mps", s.t_ns[k_out], r.current_n[k_out], "m/s", ("north", "east"))
+    trace.add("slip/yaw_rate_lp_rad_s", ts, r.rate_lp[r.i0:][sel], "rad/s")
+    _write_speed_trace(r)
+    after = r.temp_t >= r.outage_start_ns
+    trace.add("temperature/imu_c", r.temp_t[after], r.temp_1s[after], "C")
+    trace.add("temperature/change_c", r.temp_t[after], r.temp_change, "C")
+
+
+def _write_speed_trace(r: _Run) -> None:
+    trace, s = r.trace, r.s
     trace.add("speed_kf/state", s.t_ns, s.x, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
     iu = np.triu_indices(4)
     trace.add("speed_kf/sd", s.t_ns, np.sqrt(np.stack([s.P[:, i, i] for i in range(4)], axis=1)), "",
               ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
     names = ("vx", "vy", "ax", "ay")
-    trace.add("speed_kf/covariance", s.t_ns, s.P[:, iu[0], iu[1]], "", tuple(f"P_{names[i]}_{names[j]}" for i, j in zip(*iu)))
+    trace.add("speed_kf/covariance", s.t_ns, s.P[:, iu[0], iu[1]], "",
+              tuple(f"P_{names[i]}_{names[j]}" for i, j in zip(*iu)))
     trace.add("speed_kf/speed_mps", s.t_ns, np.hypot(s.x[:, 0], s.x[:, 1]), "m/s")
-    trace.add("dvl/velocity_b", dvl_t, v_ref_b[:, :2], "m/s", ("vx", "vy"))
-    trace.add("dvl/speed_mps", dvl_t, np.hypot(v_ref_b[:, 0], v_ref_b[:, 1]), "m/s")
+    trace.add("dvl/velocity_b", r.dvl_t, r.v_ref_b[:, :2], "m/s", ("vx", "vy"))
+    trace.add("dvl/speed_mps", r.dvl_t, np.hypot(r.v_ref_b[:, 0], r.v_ref_b[:, 1]), "m/s")
     trace.add("dvl/innovation", s.dvl_t_ns, s.dvl_innovation, "m/s", ("vx", "vy"))
-    trace.add("dvl/innovation_sd", s.dvl_t_ns, np.sqrt(np.stack([s.dvl_S[:, 0, 0], s.dvl_S[:, 1, 1]], axis=1)), "m/s", ("vx", "vy"),
-              role="sd", of="dvl/innovation")
+    trace.add("dvl/innovation_sd", s.dvl_t_ns, np.sqrt(np.stack([s.dvl_S[:, 0, 0], s.dvl_S[:, 1, 1]], axis=1)), "m/s",
+              ("vx", "vy"), role="sd", of="dvl/innovation")
     trace.add("dvl/used", s.dvl_t_ns, s.dvl_used.astype(float), "")
-    after = temp_t >= outage_start_ns
-    trace.add("temperature/imu_c", temp_t[after], temp_1s[after], "C")
-    trace.add("temperature/change_c", temp_t[after], temp_change, "C")
-    _stage(stages, stage, None)
-    trace.summary.update({
-        "runtime_s": runtime,
-        "stage_times_s": stages,
-        "initial_bias_deg_s": bias0 / DEG,
-        "initial_direction_deg": direction0 / DEG,
-        "initial_heading_deg": heading0 / DEG,
-        "initial_drift_deg": drift0 / DEG,
-        "slip": bool(use_slip),
-        "slip_gain_s": slip_gain,
-        "slip_full_rate_deg_s": None if full_rate is None else full_rate / DEG,
-        "drift_model": cfg["drift"],
-        "ship_model_applied": bool(ship_applied),
+
+
+def _summary(r: _Run) -> dict:
+    fit, tc = r.fit, r.temp_change
+    return {
+        "initial_bias_deg_s": r.bias0 / DEG,
+        "initial_direction_deg": r.direction0 / DEG,
+        "initial_heading_deg": r.heading0 / DEG,
+        "initial_drift_deg": r.drift0 / DEG,
+        "slip": bool(r.use_slip),
+        "slip_gain_s": r.slip_gain,
+        "slip_full_rate_deg_s": None if r.full_rate is None else r.full_rate / DEG,
+        "drift_model": r.cfg["drift"],
+        "ship_model_applied": bool(r.ship_applied),
         "ship_model_leg_rms_m": None if fit is None else fit["model_rms_m"],
         "no_slip_leg_rms_m": None if fit is None else fit["no_slip_rms_m"],
         "dvl_drift_leg_rms_m": None if fit is None else fit["dvl_rms_m"],
-        "dzupt_updates": len(h.windows_end_ns),
-        "dvl_rejected": int(np.sum(~s.dvl_used)),
-        "temperature_reference_c": temp_ref,
-        "temperature_max_change_c": float(np.nanmax(np.abs(temp_change))) if np.isfinite(temp_change).any() else None,
-    })
-    return trace
+        "dzupt_updates": len(r.h.windows_end_ns),
+        "dvl_rejected": int(np.sum(~r.s.dvl_used)),
+        "temperature_reference_c": r.temp_ref,
+        "temperature_max_change_c": float(np.nanmax(np.abs(tc))) if np.isfinite(tc).any() else None,
+    }
 
 
 def _gnss_velocity_at_reference(trial, gvel, imu_t, omega_b, cfg):
