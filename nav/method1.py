@@ -420,13 +420,11 @@ def _slip_stage(r: _Run) -> None:
 def _position_stage(r: _Run) -> None:
     """6. Position by Eq. 18-19 in the local plane, with the ship model where the GNSS leg supports it."""
     cfg, s, h, i0, t_out, outage_start_ns = r.cfg, r.s, r.h, r.i0, r.t_out, r.outage_start_ns
-    r.current_n = _current_or_none(r.trace, r.trial, r.C_bd, r.imu_t, r.wz, r.bias_imu_pre, i0, r.heading0, t_out, h,
-                                   s, cfg) if r.ship and cfg["current"] == "vector" else None
+    r.current_n = _current_or_none(r) if r.ship and cfg["current"] == "vector" else None
     mode = 2 if not r.ship else (1 if r.current_n is not None else 0)
     if r.ship:
         beta_leg = slip.slip_angle(r.rate_lp[:i0], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip else np.zeros(i0)
-        r.fit = _ship_model_fit(r.trial, r.gfix, r.imu_t, r.wz, r.bias_imu_pre, i0, r.heading0, beta_leg, r.drift0,
-                                r.beta[0] if len(r.beta) else 0.0, s, r.current_n, mode, cfg)
+        r.fit = _ship_model_fit(r, beta_leg, mode)
         r.use_slip, r.ship_applied = _choose_ship_model(r.trace, r.fit, r.use_slip, mode, outage_start_ns, cfg)
         if not r.use_slip:
             r.beta = np.zeros(len(t_out))
@@ -591,18 +589,20 @@ def _add_gravity(a_xy, roll_pitch, g):
         a_xy[k, 1] += g * np.sin(r) * np.cos(p)
 
 
-def _current(dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, heading_out, window_s, track, at_ns):
-    """Sea current (set and drift) in n at the times ``at_ns``, (K, 2) m/s, from the DVL; None without water track.
+def _current(r: _Run):
+    """Sea current (set and drift) in n at the speed filter's steps, (K, 2) m/s, from the DVL; None without water track.
 
     Bottom track is the DVL's velocity over ground, water track its velocity
     through the water: their difference is the current, in d (the lever arm,
     the ship's rotation and its sideslip all cancel). Each ping's difference is
     rotated to n with the heading of the moment (before the outage the gyro
     integrated back from the aligned heading, after it Method 1's own heading)
-    and averaged over the trailing ``window_s`` (causal). ``track`` False
-    holds the value at the outage start; True keeps averaging during the
-    outage (the DVL is still there: only GNSS is lost).
+    and averaged over the trailing ``current_window_s`` (causal).
+    ``current_track`` False holds the value at the outage start; True keeps
+    averaging during the outage (the DVL is still there: only GNSS is lost).
     """
+    dvl, C_bd, t_out, heading_out, at_ns = r.trial.dvl, r.C_bd, r.t_out, r.h.heading_unwrapped_rad, r.s.t_ns
+    window_s, track = float(r.cfg["current_window_s"]), bool(r.cfg["current_track"])
     if not len(dvl) or "water_v_d" not in dvl:
         return None
     outage_start_ns = int(t_out[0])
@@ -617,7 +617,7 @@ def _current(dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, heading_out, w
     t = t[ok]
     c_b = (np.asarray(dvl["v_d"], float)[ok] - np.asarray(dvl["water_v_d"], float)[ok]) @ C_bd.T
     # heading at each ping
-    psi = np.where(t < outage_start_ns, _leg_heading(imu_t, wz, bias_pre, i0, heading0, t),
+    psi = np.where(t < outage_start_ns, _leg_heading(r, t),
                    np.interp(t, t_out, heading_out))
     c, s = np.cos(psi), np.sin(psi)
     c_n = np.column_stack([c * c_b[:, 0] - s * c_b[:, 1], s * c_b[:, 0] + c * c_b[:, 1]])
@@ -630,11 +630,10 @@ def _current(dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, heading_out, w
     return np.ascontiguousarray(mean[np.clip(j, 0, len(t) - 1)])
 
 
-def _current_or_none(trace, trial, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, h, s, cfg):
+def _current_or_none(r: _Run):
     """The sea current from the DVL's water track (:func:`_current`), said in the events; None without water track."""
-    outage_start_ns = int(t_out[0])
-    current_n = _current(trial.dvl, C_bd, imu_t, wz, bias_pre, i0, heading0, t_out, h.heading_unwrapped_rad,
-                         float(cfg["current_window_s"]), bool(cfg["current_track"]), s.t_ns)
+    trace, s, outage_start_ns = r.trace, r.s, r.outage_start_ns
+    current_n = _current(r)
     if current_n is None:
         trace.event(outage_start_ns, "current", "no DVL water track before the outage: the current is taken as "
                     "the crab angle at the outage instead of a vector", "warning")
@@ -698,8 +697,9 @@ def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tupl
     return False, False
 
 
-def _leg_heading(imu_t, wz, bias_pre, i0, heading0, t_ns):
-    """Heading at times ``t_ns`` before the outage: the aligned heading less the gyro's turn since then."""
+def _leg_heading(r: _Run, t_ns: np.ndarray) -> np.ndarray:
+    """Heading at times ``t_ns`` before the outage: the aligned heading less the gyro's turn since then, rad."""
+    imu_t, wz, bias_pre, i0, heading0 = r.imu_t, r.wz, r.bias_imu_pre, r.i0, r.heading0
     outage_start_ns = int(imu_t[i0])
     tt = imu_t[:i0]
     dt = np.diff(tt, append=outage_start_ns) * 1e-9
@@ -707,8 +707,7 @@ def _leg_heading(imu_t, wz, bias_pre, i0, heading0, t_ns):
     return heading0 - np.interp(t_ns, tt, turned)
 
 
-def _ship_model_fit(trial, gfix, imu_t, wz, bias_pre, i0, heading0, beta_leg, drift0, slip0, s, current_n,
-                    mode, cfg):
+def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
     """Does the ship's drift model explain the GNSS leg better than the DVL's own drift angle?
 
     On the GNSS leg the track is known. Both ways of turning the heading into
@@ -719,9 +718,12 @@ def _ship_model_fit(trial, gfix, imu_t, wz, bias_pre, i0, heading0, beta_leg, dr
     ``ship_model_window_s`` (10 s apart) each track's displacement is held
     against the GNSS fixes' (moved to the reference point); the model fits
     when its RMS displacement error is no larger. None when the leg is
-    shorter than two windows.
+    shorter than two windows. ``beta_leg`` (i0,) is the slip model's angle at
+    the IMU samples before the outage (zeros without slip), rad.
     """
-    r_ant = device_mounting(trial, cfg["gnss_device"]).lever_arm_b
+    cfg, gfix, imu_t, i0, s, current_n = r.cfg, r.gfix, r.imu_t, r.i0, r.s, r.current_n
+    drift0, slip0 = r.drift0, (r.beta[0] if len(r.beta) else 0.0)
+    r_ant = device_mounting(r.trial, cfg["gnss_device"]).lever_arm_b
     t_out = int(imu_t[i0])
     q = np.asarray(gfix["quality"]) if "quality" in gfix else np.ones(len(gfix))
     ok = (gfix.t_ns < t_out) & (q > 0) & np.isfinite(gfix["lat_rad"]) & np.isfinite(gfix["lon_rad"])
@@ -732,7 +734,7 @@ def _ship_model_fit(trial, gfix, imu_t, wz, bias_pre, i0, heading0, beta_leg, dr
         return None
     lat, lon = np.asarray(gfix["lat_rad"], float)[ok], np.asarray(gfix["lon_rad"], float)[ok]
     p_ant = lla_to_ned(lat, lon, np.zeros(len(t_f)), lat[0], lon[0], 0.0)[:, :2]
-    heading = _leg_heading(imu_t, wz, bias_pre, i0, heading0, t_f)
+    heading = _leg_heading(r, t_f)
     c, s_ = np.cos(heading), np.sin(heading)
     p_gnss = p_ant - np.column_stack([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1]])  # level ship
     beta_f = beta_leg[np.clip(np.searchsorted(imu_t[:i0], t_f), 0, max(i0 - 1, 0))] if i0 else np.zeros(len(t_f))
