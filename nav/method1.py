@@ -45,8 +45,8 @@ The chain, with the paper's equation numbers:
        N_k = N_k-1 + v_N,k dt,   E_k = E_k-1 + v_E,k dt
 
    with the velocity over ground v built from the speed filter's speed
-   ``V = |(Vx, Vy)|`` and a direction of motion. ``drift="model"`` (default,
-   the paper's slip model): the ship moves through the water along
+   ``V = |(Vx, Vy)|`` and a direction of motion. ``drift="model"`` (the
+   paper's slip model): the ship moves through the water along
    ``heading + beta`` (beta the slip angle), and the sea current c is added:
    ``v = u d(heading + beta) + c`` with u such that ``|v| = V``. The paper
    does not say how it handled the current; a navigator allows for set and
@@ -59,6 +59,11 @@ The chain, with the paper's equation numbers:
    DZUPT straight minute, ``crab_update``): ``chi = heading + crab + beta``.
    ``drift="dvl"``: ``chi = heading + atan2(Vy, Vx)``, the drift angle the
    DVL's lateral velocity measures (no slip model: the DVL holds the slip).
+   ``drift="auto"`` (default): the ship model where the GNSS leg supports it
+   (:func:`_ship_model_fit`: the leg dead-reckoned with the model, without
+   its slip, and with the DVL's drift angle, each held against the GNSS
+   fixes over ``ship_model_window_s`` windows), else ``"dvl"``; said in the
+   events and the summary.
    The plane is converted back to latitude and longitude (exact inverse of
    :func:`nav.earth.lla_to_ned`).
 7. The IMU temperature is watched (:mod:`nav.temperature`,
@@ -77,7 +82,10 @@ crab), ``current/current_n_mps``, ``speed_kf/*`` (state, covariance, sd,
 speed), ``dvl/*`` (velocity at the reference point, innovations and their
 sd, used flags), ``temperature/*``; events for the outage start, the
 direction filter's last gated minute, every DZUPT update, bottom-lock
-changes, temperature excursions and the current.
+changes, temperature excursions, the current and the GNSS leg's verdict on the
+ship model (``ship-model``). ``baseline/lat_rad``, ``baseline/lon_rad``: the
+plain gyro + DVL track (no ship model) beside the solution. Every series
+declares its role (:mod:`nav.trace`).
 """
 
 from __future__ import annotations
