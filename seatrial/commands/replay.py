@@ -137,6 +137,7 @@ ROWS = [
     ("p95_horizontal_error_m", "95th pct horizontal error", "m", "{:.1f}"),
     ("final_north_error_m", "final north error", "m", "{:+.1f}"),
     ("final_east_error_m", "final east error", "m", "{:+.1f}"),
+    ("baseline_final_horizontal_error_m", "gyro + DVL alone: final error", "m", "{:.1f}"),
     ("max_heading_error_deg", "max heading error", "deg", "{:.2f}"),
     ("speed_error_sd_mps", "speed error sd", "m/s", "{:.3f}"),
     ("speed_error_max_mps", "speed error max", "m/s", "{:.3f}"),
