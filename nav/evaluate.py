@@ -48,7 +48,9 @@ from __future__ import annotations
 import numpy as np
 
 from nav.dataset import Trial
-from nav.dvl_mount import dvl_velocity_at_reference, euler_zyx_dcm, mount, rate_at
+from nav.dvl_mount import dvl_velocity_at_reference, rate_at
+from nav.mounting import device_mounting
+from nav.rotations import euler_zyx_to_dcm
 from nav.earth import lla_to_ned, ned_to_lla, wrap_pi
 from nav.trace import Trace
 
@@ -97,8 +99,8 @@ def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray
         pitch = np.interp(t, att.t_ns, att["pitch_rad"])
     else:
         roll = pitch = np.zeros(len(t))
-    r_ant, _ = mount(trial.mounting, "gnss")
-    lever_n = euler_zyx_dcm(roll, pitch, heading_ref) @ r_ant if np.any(r_ant) else np.zeros((len(t), 3))
+    r_ant = device_mounting(trial, "gnss").lever_arm_b
+    lever_n = euler_zyx_to_dcm(roll, pitch, heading_ref) @ r_ant if np.any(r_ant) else np.zeros((len(t), 3))
     lat0, lon0, h0 = float(fix["lat_rad"][0]), float(fix["lon_rad"][0]), float(fix["height_m"][0])
     ned_ant = lla_to_ned(fix["lat_rad"], fix["lon_rad"], fix["height_m"], lat0, lon0, h0)
     lat, lon, hgt = ned_to_lla(ned_ant - lever_n, lat0, lon0, h0)
@@ -127,7 +129,8 @@ def dvl_speed(trial: Trial, device: str = "dvl") -> tuple[np.ndarray, np.ndarray
     if len(dvl) == 0 or len(trial.imu) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
     ok = np.asarray(dvl["bottom_lock"], bool) & np.all(np.isfinite(np.asarray(dvl["v_d"], float)), axis=1)
-    r, C_bd = mount(trial.mounting, device)
+    m = device_mounting(trial, device)
+    r, C_bd = m.lever_arm_b, m.C_b_device
     t = dvl.t_ns[ok]
     v = dvl_velocity_at_reference(np.asarray(dvl["v_d"], float)[ok],
                                   rate_at(trial.imu.t_ns, np.asarray(trial.imu["omega_ib_b"], float), t), C_bd, r)
@@ -137,6 +140,25 @@ def dvl_speed(trial: Trial, device: str = "dvl") -> tuple[np.ndarray, np.ndarray
 def _f(x) -> float | None:
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def _baseline_errors(trace: Trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns: int) -> dict:
+    """Final and max horizontal error of a method's plain baseline track (``baseline/lat_rad``, ``lon_rad``), if any.
+
+    A method may carry, beside its solution, the simplest navigation of the
+    same data (Method 1: the gyro heading and the DVL velocity integrated, no
+    ship model), so that the summary shows what its models gain.
+    """
+    if "baseline/lat_rad" not in trace or "baseline/lon_rad" not in trace:
+        return {}
+    lat_b, lon_b = trace["baseline/lat_rad"], trace["baseline/lon_rad"]
+    t = lat_b.t_ns
+    sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
+    if not sel.any():
+        return {}
+    ned = lla_to_ned(lat_b.values[sel], lon_b.values[sel], h0, lat0, lon0, h0)
+    hor = np.hypot(ned[:, 0] - np.interp(t[sel], rt, ref_ned[:, 0]), ned[:, 1] - np.interp(t[sel], rt, ref_ned[:, 1]))
+    return {"baseline_final_horizontal_error_m": float(hor[-1]), "baseline_max_horizontal_error_m": float(hor.max())}
 
 
 def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
@@ -165,15 +187,18 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     sol_ned = lla_to_ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
     dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
     hor = np.hypot(dn, de)
-    trace.add("error/north_m", t, dn, "m")
-    trace.add("error/east_m", t, de, "m")
-    trace.add("error/horizontal_m", t, hor, "m")
-    trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"))
+    trace.add("error/north_m", t, dn, "m", role="error")
+    trace.add("error/east_m", t, de, "m", role="error")
+    trace.add("error/horizontal_m", t, hor, "m", role="error")
+    trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"),
+              role="truth", of="position/ned_m" if "position/ned_m" in trace else None)
+    baseline = _baseline_errors(trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns)
     m: dict = {
         "reference": ref["kind"],
         "outage_s": (int(t[-1]) - outage_start_ns) * 1e-9,
         "final_horizontal_error_m": float(hor[-1]),
         "max_horizontal_error_m": float(hor.max()),
+        **baseline,
         "p95_horizontal_error_m": float(np.percentile(hor, 95)),
         "final_north_error_m": float(dn[-1]),
         "final_east_error_m": float(de[-1]),
@@ -191,7 +216,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             h_t, h_v = rt, ref["heading"]
         if len(th) and len(h_t) > 1:
             err = wrap_pi(hv - _interp_angle(th, h_t, h_v))
-            trace.add("error/heading_rad", th, err, "rad")
+            trace.add("error/heading_rad", th, err, "rad", role="error")
             m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
     # speed
     m["speed_error_sd_mps"] = m["speed_error_max_mps"] = m["dvl_speed_error_sd_mps"] = None
@@ -202,14 +227,14 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (ss.t_ns >= max(outage_start_ns, sp_t[0])) & (ss.t_ns <= sp_t[-1])
             if k.any():
                 err = ss.values[k] - np.interp(ss.t_ns[k], sp_t, ref["speed"])
-                trace.add("error/speed_mps", ss.t_ns[k], err, "m/s")
+                trace.add("error/speed_mps", ss.t_ns[k], err, "m/s", role="error")
                 m["speed_error_sd_mps"] = float(np.std(err))
                 m["speed_error_max_mps"] = float(np.max(np.abs(err)))
         dt_, dv_ = dvl_speed(trial)
         k = (dt_ >= max(outage_start_ns, sp_t[0])) & (dt_ <= sp_t[-1])
         if k.any():
             err = dv_[k] - np.interp(dt_[k], sp_t, ref["speed"])
-            trace.add("error/dvl_speed_mps", dt_[k], err, "m/s")
+            trace.add("error/dvl_speed_mps", dt_[k], err, "m/s", role="error")
             m["dvl_speed_error_sd_mps"] = float(np.std(err))
     # roll and pitch
     for axis in ("roll", "pitch"):
@@ -220,7 +245,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (s_.t_ns >= max(outage_start_ns, a_t[0])) & (s_.t_ns <= a_t[-1])
             if k.any():
                 err = wrap_pi(s_.values[k] - np.interp(s_.t_ns[k], a_t, ref[axis]))
-                trace.add(f"error/{axis}_rad", s_.t_ns[k], err, "rad")
+                trace.add(f"error/{axis}_rad", s_.t_ns[k], err, "rad", role="error")
                 m[f"max_{axis}_error_deg"] = float(np.max(np.abs(err)) / DEG)
     for k, v in trace.summary.items():
         m.setdefault(k, v)

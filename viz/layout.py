@@ -47,10 +47,8 @@ SUMMARY = "/summary"
 STANDARD_SERIES = {
     "solution/lat_rad", "solution/lon_rad", "solution/heading_rad", "solution/roll_rad",
     "solution/pitch_rad", "solution/speed_mps", "error/horizontal_m", "error/north_m",
-    "error/east_m", "error/heading_rad",
+    "error/east_m", "error/heading_rad", "baseline/lat_rad", "baseline/lon_rad",
 }
-#: suffix of a series that holds the standard deviation of its sibling (``x`` and ``x_sd``)
-SD_SUFFIX = "_sd"
 #: how many sd the bounds drawn around a state are
 SD_BOUND = 3.0
 
@@ -154,6 +152,15 @@ def series_label(name: str, unit: str) -> str:
     return f"{base} ({unit})" if unit else base
 
 
+#: trace groups that are acronyms, written as such in plot titles
+ACRONYMS = {"dvl", "dzupt", "gnss", "imu", "ins", "kf", "nis", "nees", "fog", "cog"}
+
+
+def group_title(group: str) -> str:
+    """A trace group as a person reads it in a title: ``dzupt`` -> ``DZUPT``, ``speed_kf`` -> ``speed KF``."""
+    return " ".join(w.upper() if w in ACRONYMS else w for w in group.split("_"))
+
+
 def text_level(level: str) -> str:
     """nav.trace.Event level -> Rerun TextLog level."""
     return _LEVELS.get(level.lower(), level.upper())
@@ -178,11 +185,10 @@ def q_wxyz_to_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
 
 
 def euler_to_q_nb_wxyz(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
-    """Attitude from roll, pitch, yaw (ZYX, b FRD in n NED) as ``q_nb_wxyz``, (N, 4)."""
-    from scipy.spatial.transform import Rotation
+    """Attitude from roll, pitch, yaw (ZYX, b FRD in n NED) as ``q_nb_wxyz``, (N, 4) (math in nav.rotations)."""
+    from nav.rotations import euler_zyx_to_quat_wxyz
 
-    angles = np.column_stack([np.atleast_1d(yaw_rad), np.atleast_1d(pitch_rad), np.atleast_1d(roll_rad)])
-    return Rotation.from_euler("ZYX", angles).as_quat(scalar_first=True)
+    return euler_zyx_to_quat_wxyz(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (roll_rad, pitch_rad, yaw_rad)))
 
 
 def ns_to_datetime64(t_ns: np.ndarray) -> np.ndarray:
