@@ -143,6 +143,40 @@ def blind(trial: Trial, outage_start_ns: int) -> Trial:
     return Trial(streams=streams, info=info, annotations=list(trial.annotations), config_toml=trial.config_toml, path=trial.path)
 
 
+#: the columns of each input stream that must be finite for a sample to be used
+FINITE_INPUTS = {"imu": ("omega_ib_b", "f_ib_b")}
+
+
+def finite_inputs(trial: Trial) -> Trial:
+    """The trial without input samples whose values are NaN or infinite, each stream's count said once.
+
+    Such a sample is damage (no sensor of the contract reports NaN rates): a
+    method would carry it into every later state. A DatasetWarning names the
+    stream and the count; a stream left empty by it is an error.
+    """
+    import warnings
+
+    from schemas.dataset import CorruptDatasetError, DatasetWarning
+
+    for group, columns in FINITE_INPUTS.items():
+        stream = trial.streams.get(group)
+        if not stream:
+            continue
+        ok = np.ones(len(stream), dtype=bool)
+        for c in columns:
+            values = stream[c]
+            ok &= np.isfinite(values).reshape(len(stream), -1).all(axis=1)
+        bad = int((~ok).sum())
+        if not bad:
+            continue
+        topic = f"/{group}"
+        if bad == len(stream):
+            raise CorruptDatasetError(trial.path or None, f"{topic}: every sample has NaN or infinite values")
+        warnings.warn(DatasetWarning(f"{trial.path}: {topic}: {bad} samples with NaN or infinite values left out"), stacklevel=2)
+        trial.streams[group] = stream.slice(ok)
+    return trial
+
+
 def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str] = ("method1",),
            outage_start: str | float | None = None, config: Mapping[str, dict] | None = None,
            ) -> tuple[Trial, dict[str, Trace], dict]:
@@ -155,7 +189,7 @@ def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str
         if k not in METHODS:
             raise ReplayError(f"config for unknown method {k!r}")
     modules = {n: load_method(n) for n in names}
-    trial = path_or_trial if isinstance(path_or_trial, Trial) else load(path_or_trial)
+    trial = finite_inputs(path_or_trial if isinstance(path_or_trial, Trial) else load(path_or_trial))
     t_out = resolve_outage_start(trial, outage_start)
     seen = blind(trial, t_out)
     traces: dict[str, Trace] = {}

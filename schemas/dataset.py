@@ -24,9 +24,12 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import stat
 import struct
+import warnings
 import zlib
+from bisect import bisect_right
 from array import array
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -53,6 +56,17 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 256 * 2**20
 #: largest single record accepted outside chunks (attachments included)
 MAX_RECORD_BYTES = 1 * 2**30
+#: most metadata a file may carry: bytes of all Metadata records, and key-value
+#: entries of all Metadata records and channel metadata maps together (a real
+#: trial has a few KB and a few dozen entries; these bound a hostile file's memory)
+MAX_METADATA_BYTES = 16 * 2**20
+MAX_METADATA_ENTRIES = 100_000
+#: deepest nesting of a JSON value in the ``seatrial.dataset`` metadata
+MAX_JSON_DEPTH = 64
+#: largest time the contract allows (int64 ns); MCAP's fields are uint64
+MAX_TIME_NS = 2**63 - 1
+#: most separate runs of sequence numbers tracked per channel for the duplicate check
+MAX_SEQUENCE_RUNS = 10_000
 
 
 # --------------------------------------------------------------------------- errors
@@ -83,6 +97,14 @@ class LimitExceededError(CorruptDatasetError):
     """A record claims more memory than the reader allows (a bomb, or corruption)."""
 
 
+class DatasetWarning(UserWarning):
+    """The file reads, but something about it must be said (unverifiable, duplicated, out of order).
+
+    ``str()`` is one line, ``<path>: <what>``; :class:`DatasetReader` also keeps
+    the texts in ``warnings``.
+    """
+
+
 # --------------------------------------------------------------------------- writer
 
 
@@ -90,15 +112,38 @@ def _meta_value(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
-def decode_metadata_values(raw: dict[str, str]) -> dict[str, Any]:
-    """The inverse of the writer's value encoding: JSON values decoded, other text kept as is."""
+def decode_metadata_values(raw: dict[str, str], path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The inverse of the writer's value encoding: JSON values decoded, other text kept as is.
+
+    Raises CorruptDatasetError when a value nests deeper than ``MAX_JSON_DEPTH``
+    (no writer of ours makes one; it would exhaust the recursion of every
+    consumer).
+    """
     out: dict[str, Any] = {}
     for k, v in raw.items():
+        if isinstance(v, str) and _json_depth(v) > MAX_JSON_DEPTH:
+            raise CorruptDatasetError(path, f"metadata value {k[:40]!r} nests deeper than {MAX_JSON_DEPTH} levels (damaged or hostile)")
         try:
             out[k] = json.loads(v)
         except (json.JSONDecodeError, TypeError):
             out[k] = v
     return out
+
+
+def _json_depth(text: str) -> int:
+    """The deepest bracket nesting of a JSON text, brackets inside strings not counted (an upper bound otherwise)."""
+    if "[" not in text and "{" not in text:
+        return 0
+    # strings first (escapes included), then count brackets: linear time, no recursion
+    bare = re.sub(r'"(?:[^"\\]|\\.)*"', "", text)
+    depth = deepest = 0
+    for ch in re.findall(r"[\[\]{}]", bare):
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
 
 
 def location_fix_from(fix: GnssFix) -> LocationFix:
@@ -305,6 +350,12 @@ _RECORD_CLASSES = {
 }
 #: records that may appear inside a chunk (others there are skipped, as the spec says)
 _CHUNK_RECORDS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
+#: records only the summary section holds, and records only the data section holds
+_SUMMARY_ONLY = (Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX, Opcode.STATISTICS,
+                 Opcode.SUMMARY_OFFSET, Opcode.FOOTER)
+_DATA_ONLY = (Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT, Opcode.METADATA)
+#: where a record may start after damage: a data-section opcode and a length under 2^40 (then checked in full)
+_CANDIDATE = re.compile(rb"(?=[\x03\x04\x06\x09\x0c\x0f][\x00-\xff]{5}\x00\x00\x00)", re.DOTALL)
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _FOOTER_LENGTH = 8 + 8 + 4
@@ -342,8 +393,13 @@ class _Exact:
         return out
 
 
-def _parse(opcode: int, body: bytes | memoryview):
-    """Parse one record from exactly its body; raise _RecordOverrun when a field runs past it."""
+def _parse(opcode: int, body: bytes | memoryview, budget: "DatasetReader | None" = None):
+    """Parse one record from exactly its body; raise _RecordOverrun when a field runs past it.
+
+    Metadata and Channel maps are parsed here, each entry counted against the
+    reader's ``MAX_METADATA_ENTRIES`` (``budget``), so that a hostile map is
+    refused before it fills memory.
+    """
     cls = _RECORD_CLASSES.get(opcode)
     if cls is None:
         return None
@@ -353,9 +409,113 @@ def _parse(opcode: int, body: bytes | memoryview):
             if len(body) < _MESSAGE_FIXED:
                 raise _RecordOverrun()
             return Message.read(stream, len(body))
+        if opcode == Opcode.METADATA:
+            name = stream.read_prefixed_string()
+            return Metadata(name=name, metadata=_read_map(stream, budget))
+        if opcode == Opcode.CHANNEL:
+            cid, schema_id = stream.read2(), stream.read2()
+            topic, encoding = stream.read_prefixed_string(), stream.read_prefixed_string()
+            return Channel(id=cid, schema_id=schema_id, topic=topic, message_encoding=encoding,
+                           metadata=_read_map(stream, budget))
         return cls.read(stream)
     except (EndOfFile, struct.error):
         raise _RecordOverrun() from None
+
+
+def _read_map(stream: ReadDataStream, budget: "DatasetReader | None") -> dict[str, str]:
+    end = stream.read4()
+    end += stream.count
+    out: dict[str, str] = {}
+    while stream.count < end:
+        if budget is not None:
+            budget._map_entries += 1
+            if budget._map_entries > MAX_METADATA_ENTRIES:
+                raise LimitExceededError(budget.path, f"more than {MAX_METADATA_ENTRIES} metadata entries (corrupt or hostile file)")
+        key = stream.read_prefixed_string()
+        out[key] = stream.read_prefixed_string()
+    if stream.count != end:
+        raise _RecordOverrun()
+    return out
+
+
+@dataclass
+class Skipped:
+    """A span of a damaged file that :meth:`DatasetReader.salvage` could not use."""
+
+    start: int   # byte offsets in the file, [start, end)
+    end: int
+    reason: str
+
+
+@dataclass
+class _ScanState:
+    data_crc: int
+    offset: int
+    in_data: bool = True
+    first: bool = True
+    done: bool = False
+    damaged: bool = False  # salvage skipped something: the data-section CRC can no longer be checked
+
+    def advance(self, prefix: bytes, body: bytes) -> None:
+        if self.in_data:
+            self.data_crc = zlib.crc32(body, zlib.crc32(prefix, self.data_crc))
+        self.offset += 9 + len(body)
+
+
+class _ChannelTrack:
+    """Order and repeats on one channel: receive times going back, sequence numbers read before.
+
+    Sequence numbers are checked only on a channel whose first two messages
+    count up by one (seatrial's writer numbers every channel 0, 1, 2, ...);
+    other writers may leave them 0. The numbers read are kept as sorted runs,
+    so a file in order costs one run per channel.
+    """
+
+    __slots__ = ("first", "checked", "runs_lo", "runs_hi", "last_time", "backwards", "duplicates", "overflowed", "count")
+
+    def __init__(self):
+        self.first: int | None = None
+        self.checked = False
+        self.runs_lo: list[int] = []
+        self.runs_hi: list[int] = []
+        self.last_time = -1
+        self.backwards = self.duplicates = self.count = 0
+        self.overflowed = False
+
+    def seen(self, seq: int, t: int) -> bool:
+        if self.count == 1 and seq == self.first and t == self.last_time:  # the first message, again
+            self.duplicates += 1
+            return True
+        self.count += 1
+        if self.count == 1:
+            self.first = seq
+        elif self.count == 2 and seq == self.first + 1:
+            self.checked = True
+            self.runs_lo, self.runs_hi = [self.first], [self.first]
+        if self.checked and not self.overflowed:
+            lo, hi = self.runs_lo, self.runs_hi
+            i = bisect_right(lo, seq) - 1
+            if i >= 0 and seq <= hi[i]:
+                self.duplicates += 1
+                return True
+            if i >= 0 and hi[i] + 1 == seq:
+                hi[i] = seq
+                if i + 1 < len(lo) and lo[i + 1] == seq + 1:  # joins the next run
+                    hi[i] = hi[i + 1]
+                    del lo[i + 1], hi[i + 1]
+            elif i + 1 < len(lo) and lo[i + 1] == seq + 1:
+                lo[i + 1] = seq
+            else:
+                lo.insert(i + 1, seq)
+                hi.insert(i + 1, seq)
+                if len(lo) > MAX_SEQUENCE_RUNS:
+                    self.overflowed = True
+                    self.runs_lo = self.runs_hi = []
+        if t < self.last_time:
+            self.backwards += 1
+        else:
+            self.last_time = t
+        return False
 
 
 @dataclass
@@ -383,6 +543,8 @@ class DatasetSummary:
     #: (start_ns, end_ns, label, text) of every message on /annotations
     annotations: list[tuple[int, int, str, str]] = field(default_factory=list)
     profile: str = ""
+    #: what reads but must be said (see DatasetReader.records)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def start_ns(self) -> int | None:
@@ -441,6 +603,8 @@ class DatasetReader:
         self.profile = ""
         self.truncated = False
         self.footer: Footer | None = None
+        self._said: set[str] = set()
+        self._reset()
 
     # ---- records
 
@@ -458,10 +622,48 @@ class DatasetReader:
         its last complete record, unless allow_truncated: then iteration ends
         after the last complete record (so after the last complete chunk) and
         ``self.truncated`` is set. Damage that is not a cut (a CRC mismatch, a
-        record whose fields overrun it, a decompression bomb) raises in
-        either case.
+        record whose fields overrun it, a missing DataEnd, a message on a
+        channel never defined, a time beyond int64, a decompression bomb)
+        raises in either case.
+
+        What reads but must be said is collected in ``self.warnings`` and
+        issued once as a :class:`DatasetWarning` when the iteration ends: CRCs
+        the file does not carry (so it could not be verified), chunks that
+        repeat an earlier one and messages whose sequence number repeats on
+        their channel (both read once: nothing is counted twice), receive
+        times that go back on a channel (chunks or records out of order).
         """
+        yield from self._scan(allow_truncated=allow_truncated, salvage=False)
+
+    def salvage(self) -> Iterator[Any]:
+        """Every record that can still be trusted, for ``seatrial recover``: never raises on damage.
+
+        Like ``records(allow_truncated=True)``, but a damaged record (a chunk
+        or attachment whose CRC fails, a record that does not parse, a length
+        that points nowhere) is skipped: a :class:`Skipped` item says where and
+        why, and reading goes on at the next record, found by its length or,
+        when the length itself is damaged, by scanning forward for the next
+        record that checks. Messages on channels never defined are yielded
+        (the caller counts them). The summary section's schemas and channels
+        are yielded too (they may define channels whose records were lost).
+        Raises only DatasetError for a file that is not MCAP at all.
+        """
+        yield from self._scan(allow_truncated=True, salvage=True)
+
+    def _reset(self) -> None:
         self.truncated = False
+        self.warnings = []
+        self.chunks_read = 0
+        self.verified = {"data_section": None, "summary": None}
+        self._chunk_keys: set[tuple] = set()
+        self._dup_chunks = 0
+        self._no_crc = {"chunks": 0, "attachments": 0, "data_section": False, "summary": False}
+        self._track: dict[int, _ChannelTrack] = {}
+        self._metadata_bytes = 0
+        self._map_entries = 0
+
+    def _scan(self, *, allow_truncated: bool, salvage: bool) -> Iterator[Any]:
+        self._reset()
         with self._open() as f:
             head = f.read(len(MCAP_MAGIC))
             if head != MCAP_MAGIC:
@@ -471,90 +673,278 @@ class DatasetReader:
                     yield from self._cut(allow_truncated, 0)
                     return
                 raise NotMcapError(self.path, "not an MCAP file")
-            data_crc = zlib.crc32(head)
-            offset = len(head)
-            in_data = True
-            first = True
+            state = _ScanState(data_crc=zlib.crc32(head), offset=len(head))
             while True:
-                prefix = f.read(9)
-                if len(prefix) < 9:
-                    yield from self._cut(allow_truncated, offset)
-                    return
-                opcode, length = struct.unpack("<BQ", prefix)
-                name = _record_name(opcode)
-                if first and opcode != Opcode.HEADER:
-                    raise CorruptDatasetError(self.path, "no header record after the MCAP magic (damaged or not MCAP)")
-                first = False
-                if length > self.max_record_bytes:
-                    if allow_truncated:
-                        self.truncated = True
-                        return
-                    raise LimitExceededError(
-                        self.path,
-                        f"{name} record at byte {offset} claims {_human_bytes(length)}, over the "
-                        f"{_human_bytes(self.max_record_bytes)} limit (corrupt or hostile file)",
-                    )
-                left = self.size - offset - 9
-                if length > left:
-                    if allow_truncated:
-                        self.truncated = True
-                        return
-                    if length > left + self.max_chunk_bytes:  # far beyond any cut
-                        raise LimitExceededError(
-                            self.path, f"{name} record at byte {offset} claims {_human_bytes(length)}, "
-                            f"more than the file's {_human_bytes(self.size)} (corrupt or hostile file)",
-                        )
-                    yield from self._cut(False, offset)
-                body = f.read(length)
-                if len(body) < length:  # the file shrank under us
-                    yield from self._cut(allow_truncated, offset)
-                    return
-                if in_data:
-                    if opcode == Opcode.DATA_END:
-                        in_data = False
-                    else:
-                        data_crc = zlib.crc32(body, zlib.crc32(prefix, data_crc))
-                if opcode == Opcode.MESSAGE_INDEX:
-                    # Message indexes only help seeking; a sequential reader
-                    # has the messages themselves. Their bytes are in the
-                    # data-section CRC above; parsing them would cost more
-                    # than reading the messages.
-                    offset += 9 + length
-                    continue
+                f.seek(state.offset)
                 try:
-                    record = _parse(opcode, body)
-                except _RecordOverrun:
-                    raise CorruptDatasetError(self.path, f"{name} record at byte {offset} is damaged (a field runs past its end)") from None
-                except UnicodeDecodeError:
-                    raise CorruptDatasetError(self.path, f"{name} record at byte {offset} is damaged (a string is not UTF-8)") from None
-                record_offset = offset
-                offset += 9 + length
-                if record is None:
-                    continue  # unknown record type: skipped, as the MCAP spec requires
-                if isinstance(record, DataEnd):
-                    if record.data_section_crc not in (0, data_crc):
-                        raise CorruptDatasetError(self.path, "data section CRC mismatch (the file is damaged)")
-                elif isinstance(record, Attachment):
-                    crc = struct.unpack_from("<I", body, length - 4)[0]
-                    if crc and crc != zlib.crc32(memoryview(body)[: length - 4]):
-                        raise CorruptDatasetError(self.path, f"attachment {record.name!r} at byte {record_offset}: CRC mismatch")
-                elif isinstance(record, Footer):
-                    self._check_summary_crc(f, record, record_offset)
-                    self.footer = record
-                    f.seek(record_offset + 9 + length)
-                    tail = f.read(len(MCAP_MAGIC))
-                    if tail != MCAP_MAGIC:
-                        if len(tail) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(tail):
-                            yield from self._cut(allow_truncated, offset)
-                            return
-                        raise CorruptDatasetError(self.path, "bad MCAP magic at the end of the file")
-                    yield record
-                    return
-                elif isinstance(record, Chunk):
-                    yield from self._chunk_records(record, record_offset)
+                    for item in self._next_record(f, state, allow_truncated, salvage):
+                        yield item
+                except CorruptDatasetError as exc:
+                    if not salvage:
+                        raise
+                    start = state.offset
+                    state.damaged = True
+                    nxt = self._resync(f, start + 1, state)
+                    end = self.size if nxt is None else nxt
+                    yield Skipped(start, end, exc.message)
+                    if nxt is None:
+                        self.truncated = True
+                        break
+                    state.offset = nxt
                     continue
-                self._note(record)
-                yield record
+                if state.done:
+                    break
+            self._finish(state)
+
+    def _next_record(self, f: IO[bytes], st: "_ScanState", allow_truncated: bool, salvage: bool) -> Iterator[Any]:
+        """Read, check and yield the record at ``st.offset`` (a chunk: its records); advance ``st``."""
+        offset = st.offset
+        prefix = f.read(9)
+        if len(prefix) < 9:
+            if salvage and len(prefix) and st.damaged:
+                raise CorruptDatasetError(self.path, f"{len(prefix)} stray bytes at the end")
+            st.done = True
+            yield from self._cut(allow_truncated, offset)
+            return
+        opcode, length = struct.unpack("<BQ", prefix)
+        name = _record_name(opcode)
+        if st.first and opcode != Opcode.HEADER:
+            raise CorruptDatasetError(self.path, "no header record after the MCAP magic (damaged or not MCAP)")
+        if length > self.max_record_bytes:
+            if allow_truncated and not salvage:
+                self.truncated = True
+                st.done = True
+                return
+            raise LimitExceededError(
+                self.path,
+                f"{name} record at byte {offset} claims {_human_bytes(length)}, over the "
+                f"{_human_bytes(self.max_record_bytes)} limit (corrupt or hostile file)",
+            )
+        left = self.size - offset - 9
+        if length > left:
+            if salvage:
+                raise CorruptDatasetError(self.path, f"{name} record at byte {offset} runs past the end of the file")
+            if allow_truncated:
+                self.truncated = True
+                st.done = True
+                return
+            if length > left + self.max_chunk_bytes:  # far beyond any cut
+                raise LimitExceededError(
+                    self.path, f"{name} record at byte {offset} claims {_human_bytes(length)}, "
+                    f"more than the file's {_human_bytes(self.size)} (corrupt or hostile file)",
+                )
+            yield from self._cut(False, offset)
+        if opcode == Opcode.METADATA:
+            self._metadata_bytes += length
+            if self._metadata_bytes > MAX_METADATA_BYTES:
+                raise LimitExceededError(
+                    self.path, f"metadata record at byte {offset}: the file's metadata passes the "
+                    f"{_human_bytes(MAX_METADATA_BYTES)} limit (corrupt or hostile file)",
+                )
+        # the data section ends at DataEnd; summary records before it, or data records after it, are damage
+        if st.in_data and opcode in _SUMMARY_ONLY:
+            raise CorruptDatasetError(
+                self.path, f"{name} record at byte {offset} inside the data section "
+                "(the DataEnd record is missing or damaged: the data cannot be verified)",
+            )
+        if not st.in_data and opcode in _DATA_ONLY:
+            raise CorruptDatasetError(self.path, f"{name} record at byte {offset} after the data section's end (damaged)")
+        body = f.read(length)
+        if len(body) < length:  # the file shrank under us
+            st.done = True
+            yield from self._cut(allow_truncated, offset)
+            return
+        if opcode == Opcode.MESSAGE_INDEX:
+            # Message indexes only help seeking; a sequential reader has the
+            # messages themselves. Their bytes are in the data-section CRC;
+            # parsing them would cost more than reading the messages.
+            st.advance(prefix, body)
+            return
+        try:
+            record = _parse(opcode, body, self)
+        except _RecordOverrun:
+            raise CorruptDatasetError(self.path, f"{name} record at byte {offset} is damaged (a field runs past its end)") from None
+        except UnicodeDecodeError:
+            raise CorruptDatasetError(self.path, f"{name} record at byte {offset} is damaged (a string is not UTF-8)") from None
+        if record is None:  # unknown record type: skipped, as the MCAP spec requires
+            st.advance(prefix, body)
+            return
+        if isinstance(record, Header):
+            if not st.first:
+                raise CorruptDatasetError(self.path, f"a second header record at byte {offset} (damaged)")
+        elif isinstance(record, DataEnd):
+            st.in_data = False
+            if record.data_section_crc == 0:
+                self._no_crc["data_section"] = True
+            elif not st.damaged:
+                if record.data_section_crc != st.data_crc:
+                    if salvage:
+                        self.verified["data_section"] = False
+                    else:
+                        raise CorruptDatasetError(self.path, "data section CRC mismatch (the file is damaged)")
+                else:
+                    self.verified["data_section"] = True
+        elif isinstance(record, Attachment):
+            crc = struct.unpack_from("<I", body, length - 4)[0]
+            if crc == 0:
+                self._no_crc["attachments"] += 1
+            elif crc != zlib.crc32(memoryview(body)[: length - 4]):
+                raise CorruptDatasetError(self.path, f"attachment {record.name[:80]!r} at byte {offset}: CRC mismatch")
+            self._check_time(record.log_time, f"attachment at byte {offset}")
+            self._check_time(record.create_time, f"attachment at byte {offset}")
+        elif isinstance(record, Metadata):
+            if record.name == DATASET_METADATA:
+                decode_metadata_values(record.metadata, self.path)  # refuses values no consumer could decode
+        elif isinstance(record, Footer):
+            if salvage:  # the summary's CRC is of no use to a recovery: the summary is rebuilt
+                st.done = True
+                return
+            self._check_summary_crc(f, record, offset)
+            self.footer = record
+            f.seek(offset + 9 + length)
+            tail = f.read(len(MCAP_MAGIC))
+            if tail != MCAP_MAGIC:
+                if len(tail) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(tail):
+                    st.done = True
+                    yield from self._cut(allow_truncated, offset + 9 + length)
+                    return
+                raise CorruptDatasetError(self.path, "bad MCAP magic at the end of the file")
+            st.done = True
+            yield record
+            return
+        elif isinstance(record, Message):
+            self._check_message(record, f"message at byte {offset}", salvage)
+        if isinstance(record, Chunk):
+            # checked whole before anything of it is yielded: a damaged chunk is skipped entire
+            records = self._chunk_records(record, offset, salvage)
+            st.first = False
+            st.advance(prefix, body)
+            for r in records:
+                if isinstance(r, Message):
+                    if self._is_duplicate(r):
+                        continue
+                else:
+                    self._note(r)
+                yield r
+            return
+        st.first = False
+        st.advance(prefix, body)
+        self._note(record)
+        if isinstance(record, Message) and self._is_duplicate(record):
+            return
+        yield record
+
+    def _check_time(self, t: int, where: str) -> None:
+        if t > MAX_TIME_NS:
+            raise CorruptDatasetError(self.path, f"{where}: time {t} ns is beyond int64 (damaged)")
+
+    def _check_message(self, m: Message, where: str, salvage: bool) -> None:
+        if m.log_time > MAX_TIME_NS or m.publish_time > MAX_TIME_NS:
+            raise CorruptDatasetError(self.path, f"{where}: time {max(m.log_time, m.publish_time)} ns is beyond int64 (damaged)")
+        if m.channel_id not in self.channels and not salvage:
+            raise CorruptDatasetError(self.path, f"{where}: message on unknown channel {m.channel_id} (its channel record is missing or damaged)")
+
+    def _is_duplicate(self, m: Message) -> bool:
+        """Track order and repeats per channel; True for a message already read (its sequence number seen)."""
+        tr = self._track.get(m.channel_id)
+        if tr is None:
+            tr = self._track[m.channel_id] = _ChannelTrack()
+        return tr.seen(m.sequence, m.log_time)
+
+    def _resync(self, f: IO[bytes], start: int, st: "_ScanState") -> int | None:
+        """The offset of the next record at or after ``start`` that reads and checks, or None."""
+        pos = start
+        block = 1 << 22
+        while pos < self.size - 9:
+            f.seek(pos)
+            buf = f.read(block + 9)
+            for m in _CANDIDATE.finditer(buf):
+                q = pos + m.start()
+                opcode, length = struct.unpack_from("<BQ", buf, m.start())
+                if length > self.size - q - 9 or length > self.max_record_bytes:
+                    continue
+                if self._checks_at(f, q, opcode, length, st):
+                    return q
+            pos += block
+        return None
+
+    def _checks_at(self, f: IO[bytes], q: int, opcode: int, length: int, st: "_ScanState") -> bool:
+        """Whether a record that reads and verifies starts at byte q (only records that can be verified count)."""
+        if opcode not in (Opcode.CHUNK, Opcode.ATTACHMENT, Opcode.DATA_END) and length > 1 << 20:
+            return False
+        f.seek(q + 9)
+        body = f.read(length)
+        try:
+            record = _parse(opcode, body, None)
+            if isinstance(record, Chunk):
+                if record.uncompressed_crc == 0 or record.uncompressed_size > self.max_chunk_bytes:
+                    return False
+                data = _decompress(record, record.uncompressed_size, self.path)
+                return zlib.crc32(data) == record.uncompressed_crc
+            if isinstance(record, Attachment):
+                crc = struct.unpack_from("<I", body, length - 4)[0]
+                return crc != 0 and crc == zlib.crc32(memoryview(body)[: length - 4])
+            if isinstance(record, DataEnd):
+                # the end of the data: the summary follows, or the footer
+                f.seek(q + 9 + length)
+                nxt = f.read(1)
+                return bool(nxt) and nxt[0] in (*_SUMMARY_ONLY, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.FOOTER)
+            if isinstance(record, (Schema, Channel, Metadata)):
+                # no CRC of their own: trusted only when the next record starts right after them
+                f.seek(q + 9 + length)
+                nxt = f.read(9)
+                if len(nxt) < 9:
+                    return False
+                op2, len2 = struct.unpack("<BQ", nxt)
+                return op2 in _RECORD_CLASSES and len2 <= self.size - (q + 9 + length) - 9
+        except (DatasetError, _RecordOverrun, UnicodeDecodeError):
+            return False
+        return False
+
+    def _finish(self, st: "_ScanState") -> None:
+        """Compose the warnings of a finished pass, and issue each once."""
+        no = self._no_crc
+        missing = []
+        if no["data_section"]:
+            missing.append("no data-section CRC")
+        if no["chunks"]:
+            missing.append(f"{no['chunks']} of {self.chunks_read} chunks without a CRC")
+        if no["attachments"]:
+            missing.append(f"{no['attachments']} attachments without a CRC")
+        if no["summary"]:
+            missing.append("no summary CRC")
+        if missing:
+            self.warnings.append(f"not verified: {', '.join(missing)} (the writer did not compute them)")
+        if self._dup_chunks:
+            self.warnings.append(f"{self._dup_chunks} chunks repeat an earlier chunk (each read once)")
+        for cid, tr in sorted(self._track.items()):
+            ch = self.channels.get(cid)
+            topic = ch.topic if ch is not None else f"channel {cid}"
+            if tr.duplicates:
+                self.warnings.append(f"{topic}: {tr.duplicates} messages repeat an earlier sequence number (each read once)")
+            if tr.backwards:
+                self.warnings.append(f"{topic}: receive time goes back {tr.backwards} times (chunks or records out of order)")
+            if tr.overflowed:
+                self.warnings.append(f"{topic}: sequence numbers too scattered to check for repeats")
+        for ch in self.channels.values():
+            mismatch = self._contract_mismatch(ch)
+            if mismatch:
+                self.warnings.append(mismatch)
+        for text in self.warnings:
+            if text not in self._said:
+                self._said.add(text)
+                warnings.warn(DatasetWarning(f"{self.path}: {text}"), stacklevel=4)
+
+    def _contract_mismatch(self, channel: Channel) -> str:
+        """Why a standard topic's channel does not carry the contract's message, or ''."""
+        from schemas.messages import TOPICS
+
+        want = TOPICS.get(channel.topic)
+        schema = self.schemas.get(channel.schema_id)
+        if want is None or schema is None or schema.name == want.DESCRIPTOR.full_name:
+            return ""
+        return (f"channel {channel.topic} carries {schema.name[:80]!r}, not the data contract's "
+                f"{want.DESCRIPTOR.full_name}")
 
     def _cut(self, allow_truncated: bool, offset: int) -> Iterator[Any]:
         if allow_truncated:
@@ -567,6 +957,7 @@ class DatasetReader:
 
     def _check_summary_crc(self, f: IO[bytes], footer: Footer, footer_offset: int) -> None:
         if footer.summary_crc == 0:
+            self._no_crc["summary"] = True
             return
         start = footer.summary_start or footer_offset
         end = footer_offset + 9 + 8 + 8  # through summary_offset_start
@@ -583,6 +974,7 @@ class DatasetReader:
             todo -= len(piece)
         if crc != footer.summary_crc:
             raise CorruptDatasetError(self.path, "summary section CRC mismatch (the file is damaged)")
+        self.verified["summary"] = True
 
     def _note(self, record) -> None:
         if isinstance(record, Schema):
@@ -593,7 +985,8 @@ class DatasetReader:
             self.library = record.library
             self.profile = record.profile
 
-    def _chunk_records(self, chunk: Chunk, offset: int) -> Iterator[Any]:
+    def _chunk_records(self, chunk: Chunk, offset: int, salvage: bool = False) -> Iterator[Any]:
+        """The records of a chunk, checked whole (CRC, structure, channels, times) before any is returned."""
         where = f"chunk at byte {offset}"
         size = chunk.uncompressed_size
         if size > self.max_chunk_bytes:
@@ -602,32 +995,62 @@ class DatasetReader:
                 f"{_human_bytes(self.max_chunk_bytes)} limit (corrupt or hostile file)",
             )
         data = _decompress(chunk, size, self.path, where)
-        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        if chunk.uncompressed_crc == 0:
+            self._no_crc["chunks"] += 1
+        elif zlib.crc32(data) != chunk.uncompressed_crc:
             raise CorruptDatasetError(self.path, f"{where}: CRC mismatch (the chunk is damaged)")
+        self.chunks_read += 1
+        key = (chunk.message_start_time, chunk.message_end_time, size, chunk.uncompressed_crc or zlib.crc32(data))
+        if key in self._chunk_keys:
+            self._dup_chunks += 1
+            return iter(())
+        self._chunk_keys.add(key)
         view = memoryview(data)
         n = len(data)
         pos = 0
-        while pos < n:
+        parsed: dict[int, Any] = {}  # offset -> Schema/Channel record
+        known = set(self.channels)
+        while pos < n:  # check the whole chunk first; no objects made for its messages yet
             if n - pos < 9:
                 raise CorruptDatasetError(self.path, f"{where}: damaged (a record header runs past the chunk's end)")
             opcode, length = struct.unpack_from("<BQ", data, pos)
             pos += 9
             if length > n - pos:
                 raise CorruptDatasetError(self.path, f"{where}: damaged ({_record_name(opcode)} record runs past the chunk's end)")
-            if opcode == Opcode.MESSAGE:  # the hot path: parsed in place
+            if opcode == Opcode.MESSAGE:
                 if length < _MESSAGE_FIXED:
                     raise CorruptDatasetError(self.path, f"{where}: damaged message record (shorter than its fixed fields)")
-                channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos)
-                yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
-                              data=data[pos + _MESSAGE_FIXED:pos + length])
+                channel_id, _, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, pos)
+                if log_time > MAX_TIME_NS or publish_time > MAX_TIME_NS:
+                    raise CorruptDatasetError(self.path, f"{where}: a message's time {max(log_time, publish_time)} ns is beyond int64 (damaged)")
+                if channel_id not in known and not salvage:
+                    raise CorruptDatasetError(self.path, f"{where}: message on unknown channel {channel_id} (its channel record is missing or damaged)")
             elif opcode in _CHUNK_RECORDS:
                 try:
-                    record = _parse(opcode, view[pos:pos + length])
+                    record = _parse(opcode, view[pos:pos + length], self)
                 except (_RecordOverrun, UnicodeDecodeError):
                     raise CorruptDatasetError(self.path, f"{where}: damaged {_record_name(opcode)} record") from None
-                self._note(record)
-                yield record
+                if isinstance(record, Channel):
+                    known.add(record.id)
+                parsed[pos - 9] = record
             pos += length
+        return self._chunk_items(data, parsed)
+
+    @staticmethod
+    def _chunk_items(data: bytes, parsed: dict[int, Any]) -> Iterator[Any]:
+        """The records of a checked chunk, messages made one at a time."""
+        n = len(data)
+        pos = 0
+        head = _MESSAGE_HEAD.unpack_from
+        while pos < n:
+            opcode, length = struct.unpack_from("<BQ", data, pos)
+            if opcode == Opcode.MESSAGE:
+                channel_id, sequence, log_time, publish_time = head(data, pos + 9)
+                yield Message(channel_id=channel_id, sequence=sequence, log_time=log_time, publish_time=publish_time,
+                              data=data[pos + 9 + _MESSAGE_FIXED:pos + 9 + length])
+            elif pos in parsed:
+                yield parsed[pos]
+            pos += 9 + length
 
     # ---- messages
 
@@ -662,6 +1085,9 @@ class DatasetReader:
         schema = self.schemas.get(channel.schema_id)
         if schema is None:
             raise CorruptDatasetError(self.path, f"channel {channel.topic} has no schema")
+        mismatch = self._contract_mismatch(channel)
+        if mismatch:  # its messages would decode as the wrong thing, or not at all
+            raise CorruptDatasetError(self.path, mismatch)
         if schema.encoding != "protobuf":
             raise DatasetError(self.path, f"channel {channel.topic}: schema encoding {schema.encoding!r} is not protobuf")
         cls = MESSAGE_TYPES.get(schema.name)
@@ -727,7 +1153,7 @@ class DatasetReader:
         return DatasetSummary(
             path=self.path, size_bytes=self.size, channels=channels, metadata=metadata,
             attachments=attachments, chunks=chunks, library=self.library, truncated=self.truncated,
-            annotations=sorted(annotations), profile=self.profile,
+            annotations=sorted(annotations), profile=self.profile, warnings=list(self.warnings),
         )
 
     def attachment(self, name: str) -> bytes | None:

@@ -197,10 +197,26 @@ def layout(message_class) -> Layout:
     return got
 
 
+#: longest table or attachment file name stem; file systems allow 255 bytes for a whole name
+MAX_STEM = 100
+
+
 def file_stem(topic: str) -> str:
-    """The table name of a topic: ``/gnss/fix`` -> ``gnss_fix``."""
+    """The table name of a topic: ``/gnss/fix`` -> ``gnss_fix`` (a long one shortened, see :func:`_short`)."""
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", topic.strip("/")).strip("_")
-    return stem or "root"
+    return _short(stem or "root", topic)
+
+
+def _short(stem: str, original: str) -> str:
+    """A stem of at most MAX_STEM characters: a long one keeps its start and gains a hash of the original.
+
+    The topic or attachment name itself travels in dataset.json, so nothing is lost.
+    """
+    if len(stem) <= MAX_STEM:
+        return stem
+    import hashlib
+
+    return f"{stem[:MAX_STEM - 9]}_{hashlib.sha1(original.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
 
 
 def topic_for_stem(stem: str) -> str | None:
@@ -554,6 +570,10 @@ def _encode_metadata(values: dict[str, Any]) -> dict[str, str]:
 def _safe_attachment_name(name: str, used: set[str]) -> str:
     base = os.path.basename(name.replace("\\", "/")) or "attachment"
     base = re.sub(r"[^A-Za-z0-9_.-]+", "_", base).lstrip(".") or "attachment"
+    if len(base) > MAX_STEM:
+        stem, dot, ext = base.rpartition(".")
+        ext = ext[:20] if dot and 0 < len(ext) <= 20 else ""
+        base = _short(stem if ext else base, name) + (f".{ext}" if ext else "")
     if base.endswith((".csv", ".parquet")):
         base += ".bin"
     cand, k = base, 2

@@ -15,6 +15,7 @@ import importlib
 import os
 import pkgutil
 import sys
+import warnings
 
 import seatrial.commands as _commands
 
@@ -68,6 +69,23 @@ def _is_expected(exc: BaseException) -> bool:
     return module in {"schemas", "recorder", "nav", "viz", "sim", "seatrial"} or isinstance(exc, (ValueError, OSError))
 
 
+def _say_warning(fallback):
+    """A dataset's warnings as one line each on stderr (``seatrial: warning: trial.mcap: ...``), each said once."""
+    said: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        from schemas.dataset import DatasetWarning
+
+        if not issubclass(category, DatasetWarning):
+            return fallback(message, category, filename, lineno, file, line)
+        text = str(message).strip().splitlines()[0] if str(message).strip() else category.__name__
+        if text not in said:
+            said.add(text)
+            print(f"seatrial: warning: {text}", file=sys.stderr)
+
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -76,7 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     debug = args.debug or bool(os.environ.get("SEATRIAL_DEBUG"))
     try:
-        return int(args._run(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _say_warning(warnings.showwarning)
+            return int(args._run(args) or 0)
     except KeyboardInterrupt:
         if debug:
             raise

@@ -65,7 +65,9 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
     (topic -> ``count``, ``schema``, ``encoding``, ``rate_hz`` (1 / median
     period), ``mean_rate_hz`` ((count - 1) / span), ``median_period_s``, ``first_ns``, ``last_ns``, ``gap_count``),
     ``gaps`` (topic -> list of ``start_ns``, ``end_ns``, ``duration_s``; only
-    channels with gaps), ``metadata`` (record name -> values, the
+    channels with gaps), ``warnings`` (lines the reader had to say: CRCs not
+    carried, chunks or records repeated or out of order, channels whose schema
+    is not the contract's), ``metadata`` (record name -> values, the
     ``seatrial.dataset`` values decoded from JSON), ``attachments`` (``name``,
     ``media_type``, ``size_bytes``), ``annotations`` (``start_ns``, ``end_ns``,
     ``label``, ``text``).
@@ -74,7 +76,13 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
 
     from schemas.dataset import DATASET_METADATA, DatasetReader, decode_metadata_values
 
-    s = DatasetReader(path).summary()
+    import warnings
+
+    from schemas.dataset import DatasetWarning
+
+    with warnings.catch_warnings():  # said in the report instead
+        warnings.simplefilter("ignore", DatasetWarning)
+        s = DatasetReader(path).summary()
     channels: dict[str, dict] = {}
     gaps: dict[str, list] = {}
     for topic, c in sorted(s.channels.items()):
@@ -122,6 +130,7 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
         "metadata": metadata,
         "attachments": [{"name": n, "media_type": m, "size_bytes": size} for n, m, size in s.attachments],
         "annotations": [{"start_ns": a, "end_ns": b, "label": label, "text": text} for a, b, label, text in s.annotations],
+        "warnings": list(s.warnings),
     }
 
 
@@ -217,6 +226,8 @@ def _overview(report: dict) -> list[str]:
         lines.append("time span: no messages")
     if report["library"]:
         lines.append(f"written by: {report['library']}")
+    for text in report.get("warnings", []):
+        lines.append(f"warning: {text}")
     return lines
 
 
