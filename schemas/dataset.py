@@ -49,6 +49,8 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from schemas.messages import MESSAGE_TYPES, SCHEMA_VERSION, GnssFix, LocationFix
 
 DATASET_METADATA = "seatrial.dataset"
+#: metadata record ``seatrial recover`` leaves in its output: what it skipped, lost and could not verify
+RECOVER_METADATA = "seatrial.recover"
 PROFILE = ""  # plain protobuf channels, no ROS profile
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -410,30 +412,43 @@ def _parse(opcode: int, body: bytes | memoryview, budget: "DatasetReader | None"
                 raise _RecordOverrun()
             return Message.read(stream, len(body))
         if opcode == Opcode.METADATA:
-            name = stream.read_prefixed_string()
-            return Metadata(name=name, metadata=_read_map(stream, budget))
+            name, pos = _string_at(body, 0)
+            return Metadata(name=name, metadata=_map_at(body, pos, budget))
         if opcode == Opcode.CHANNEL:
-            cid, schema_id = stream.read2(), stream.read2()
-            topic, encoding = stream.read_prefixed_string(), stream.read_prefixed_string()
+            cid, schema_id = struct.unpack_from("<HH", body, 0)
+            topic, pos = _string_at(body, 4)
+            encoding, pos = _string_at(body, pos)
             return Channel(id=cid, schema_id=schema_id, topic=topic, message_encoding=encoding,
-                           metadata=_read_map(stream, budget))
+                           metadata=_map_at(body, pos, budget))
         return cls.read(stream)
     except (EndOfFile, struct.error):
         raise _RecordOverrun() from None
 
 
-def _read_map(stream: ReadDataStream, budget: "DatasetReader | None") -> dict[str, str]:
-    end = stream.read4()
-    end += stream.count
+def _string_at(body, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    if n > len(body) - pos:
+        raise _RecordOverrun()
+    return str(body[pos:pos + n], "utf-8"), pos + n
+
+
+def _map_at(body, pos: int, budget: "DatasetReader | None") -> dict[str, str]:
+    """An MCAP map that must end inside its record, its entries counted against the budget."""
+    (size,) = struct.unpack_from("<I", body, pos)
+    pos += 4
+    end = pos + size
+    if end > len(body):
+        raise _RecordOverrun()
     out: dict[str, str] = {}
-    while stream.count < end:
+    while pos < end:
         if budget is not None:
             budget._map_entries += 1
             if budget._map_entries > MAX_METADATA_ENTRIES:
                 raise LimitExceededError(budget.path, f"more than {MAX_METADATA_ENTRIES} metadata entries (corrupt or hostile file)")
-        key = stream.read_prefixed_string()
-        out[key] = stream.read_prefixed_string()
-    if stream.count != end:
+        key, pos = _string_at(body, pos)
+        out[key], pos = _string_at(body, pos)
+    if pos != end:
         raise _RecordOverrun()
     return out
 
@@ -445,6 +460,8 @@ class Skipped:
     start: int   # byte offsets in the file, [start, end)
     end: int
     reason: str
+    #: nothing good follows: the end of a file cut short (or damaged to its end)
+    cut: bool = False
 
 
 @dataclass
@@ -471,14 +488,15 @@ class _ChannelTrack:
     so a file in order costs one run per channel.
     """
 
-    __slots__ = ("first", "checked", "runs_lo", "runs_hi", "last_time", "backwards", "duplicates", "overflowed", "count")
+    __slots__ = ("first", "checked", "runs_lo", "runs_hi", "last_time", "last_seq", "backwards", "duplicates", "overflowed",
+                 "count")
 
     def __init__(self):
         self.first: int | None = None
         self.checked = False
         self.runs_lo: list[int] = []
         self.runs_hi: list[int] = []
-        self.last_time = -1
+        self.last_time = self.last_seq = -1
         self.backwards = self.duplicates = self.count = 0
         self.overflowed = False
 
@@ -511,10 +529,12 @@ class _ChannelTrack:
                 if len(lo) > MAX_SEQUENCE_RUNS:
                     self.overflowed = True
                     self.runs_lo = self.runs_hi = []
-        if t < self.last_time:
+        # out of order: the sequence number goes back on a numbered channel (a
+        # recorder's receive time may step once, when its clock model takes
+        # over from the host clock); else the receive time goes back
+        if (seq < self.last_seq) if self.checked else (t < self.last_time):
             self.backwards += 1
-        else:
-            self.last_time = t
+        self.last_time, self.last_seq = t, seq
         return False
 
 
@@ -661,6 +681,7 @@ class DatasetReader:
         self._track: dict[int, _ChannelTrack] = {}
         self._metadata_bytes = 0
         self._map_entries = 0
+        self._recover_notes: list[dict[str, str]] = []
 
     def _scan(self, *, allow_truncated: bool, salvage: bool) -> Iterator[Any]:
         self._reset()
@@ -686,7 +707,7 @@ class DatasetReader:
                     state.damaged = True
                     nxt = self._resync(f, start + 1, state)
                     end = self.size if nxt is None else nxt
-                    yield Skipped(start, end, exc.message)
+                    yield Skipped(start, end, exc.message, cut=nxt is None)
                     if nxt is None:
                         self.truncated = True
                         break
@@ -795,9 +816,16 @@ class DatasetReader:
         elif isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
                 decode_metadata_values(record.metadata, self.path)  # refuses values no consumer could decode
+            elif record.name == RECOVER_METADATA:
+                self._recover_notes.append(dict(record.metadata))
         elif isinstance(record, Footer):
-            if salvage:  # the summary's CRC is of no use to a recovery: the summary is rebuilt
+            if salvage:  # the summary is rebuilt; its CRC says whether its Statistics can be trusted
                 st.done = True
+                try:
+                    self._check_summary_crc(f, record, offset)
+                except CorruptDatasetError:
+                    self.verified["summary"] = False
+                yield record
                 return
             self._check_summary_crc(f, record, offset)
             self.footer = record
@@ -915,6 +943,15 @@ class DatasetReader:
             missing.append("no summary CRC")
         if missing:
             self.warnings.append(f"not verified: {', '.join(missing)} (the writer did not compute them)")
+        for note in self._recover_notes:  # a recovered file says what its recovery could not vouch for
+            what = f"recovered from a {note.get('input', 'damaged')} file"
+            if note.get("unverified"):
+                self.warnings.append(f"{what}: {note['unverified']} could not be verified (see its {RECOVER_METADATA} metadata)")
+            lost = note.get("messages_lost", "0")
+            if lost == "unknown":
+                self.warnings.append(f"{what}: how many of its messages were lost is not known")
+            elif lost != "0":
+                self.warnings.append(f"{what}: {lost} of its messages lost")
         if self._dup_chunks:
             self.warnings.append(f"{self._dup_chunks} chunks repeat an earlier chunk (each read once)")
         for cid, tr in sorted(self._track.items()):
@@ -923,7 +960,8 @@ class DatasetReader:
             if tr.duplicates:
                 self.warnings.append(f"{topic}: {tr.duplicates} messages repeat an earlier sequence number (each read once)")
             if tr.backwards:
-                self.warnings.append(f"{topic}: receive time goes back {tr.backwards} times (chunks or records out of order)")
+                what = "sequence number" if tr.checked else "receive time"
+                self.warnings.append(f"{topic}: {what} goes back {tr.backwards} times (chunks or records out of order)")
             if tr.overflowed:
                 self.warnings.append(f"{topic}: sequence numbers too scattered to check for repeats")
         for ch in self.channels.values():
@@ -1214,5 +1252,6 @@ def _read_bounded(reader, limit: int) -> bytes:
 
 __all__ = [
     "ChannelSummary", "CorruptDatasetError", "DATASET_METADATA", "DatasetError", "DatasetReader", "DatasetSummary",
+    "DatasetWarning", "RECOVER_METADATA", "Skipped",
     "DatasetWriter", "LimitExceededError", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
 ]

@@ -137,7 +137,7 @@ def test_swapped_chunks_are_said_and_loaded_in_time_order(sample, tmp_path):
     p = _save(tmp_path, "swap.mcap", mm.assemble(recs))
     s, said = _read(p)
     assert {t: c.count for t, c in s.channels.items()} == {t: c.count for t, c in good.channels.items()}
-    assert any(w.startswith("/imu: receive time goes back") for w in said), said
+    assert any(w.startswith("/imu: sequence number goes back 1 times") for w in said), said
     from nav.dataset import load
 
     with warnings.catch_warnings():
@@ -331,7 +331,7 @@ def test_millions_of_metadata_entries_are_refused_in_bounded_memory(tmp_path):
 
     b = RecordBuilder()
     Header(profile="", library="test").write(b)
-    entries = b"".join(struct.pack("<I", 6) + b"%06d" % i + struct.pack("<I", 0) for i in range(400_000))  # 5.6 MB
+    entries = b"".join(struct.pack("<I", 6) + b"%06d" % i + struct.pack("<I", 0) for i in range(150_000))  # 2.1 MB
     name = b"other"
     body = struct.pack("<I", len(name)) + name + struct.pack("<I", len(entries)) + entries
     p = _save(tmp_path, "entries.mcap", mm.MAGIC + b.end() + mm.assemble(

@@ -1,9 +1,9 @@
-"""seatrial recover: make a cut-short recording a valid, indexed MCAP."""
+"""seatrial recover: save what survives of a cut-short or damaged recording as a valid, indexed MCAP."""
 
 from __future__ import annotations
 
 NAME = "recover"
-HELP = "turn a truncated recording (killed recorder, power cut) into a valid indexed MCAP"
+HELP = "save what survives of a truncated or damaged recording (killed recorder, power cut, bad copy) as a valid indexed MCAP"
 ORDER = 12
 
 
@@ -20,8 +20,23 @@ def run(args) -> int:
     span = ""
     if r.first_ns is not None:
         span = f", {(r.last_ns - r.first_ns) / 1e9:.1f} s of data"
-    how = "cut short" if r.truncated else "complete"
+    damaged = [s for s in r.skipped if s[2] and not (r.truncated and s is r.skipped[-1])]
+    how = "damaged" if damaged else ("cut short" if r.truncated else "complete")
     print(f"{r.output}: {r.messages} messages on {r.channels} channels{span} (the input was {how})")
-    if r.damaged:
-        print(f"  stopped at a damaged record: {r.damaged}")
+    for start, end, why in r.skipped[:20]:
+        print(f"  skipped bytes {start}-{end} ({end - start} bytes): {why}")
+    if len(r.skipped) > 20:
+        print(f"  ... and {len(r.skipped) - 20} more damaged spans skipped")
+    if r.lost is None:
+        print("  messages lost: unknown (the input's summary did not survive to count them)")
+    elif r.lost:
+        print(f"  messages lost: {r.lost} (counted against the input's own statistics)")
+    if r.orphans:
+        n = sum(r.orphans.values())
+        ids = ", ".join(str(k) for k in sorted(r.orphans))
+        print(f"  {n} messages left out: no record of their channel ({ids}) survived, so nothing can decode them")
+    if r.unverified:
+        print(f"  not verified (kept, and marked in the output's seatrial.recover metadata): {', '.join(r.unverified)}")
+    for note in r.notes:
+        print(f"  note: {note}")
     return 0
