@@ -66,6 +66,17 @@ class RecoverResult:
     #: what the reader said about the input (repeated chunks read once, time going back, ...)
     notes: list[str] = field(default_factory=list)
 
+    @property
+    def input_state(self) -> str:
+        """``damaged`` (something in it was skipped or lost), ``cut short`` or ``complete``."""
+        return _input_state(self.damaged, self.orphans, self.lost, self.truncated)
+
+
+def _input_state(damaged: str, orphans: dict, lost: int | None, truncated: bool) -> str:
+    if damaged or orphans or (lost and not truncated):
+        return "damaged"
+    return "cut short" if truncated else "complete"
+
 
 def recover(source: str | os.PathLike, output: str | os.PathLike, *, overwrite: bool = False) -> RecoverResult:
     """Copy every good record of ``source`` into a new indexed MCAP at ``output``.
@@ -168,10 +179,10 @@ def _copy(reader, src, dst, schemas, channels, stats) -> RecoverResult:
                 raise RecoverError(f"{src}: nothing to recover (the file ends inside its header)")
             unverified = _unverified(reader, metadata, prior)
             lost = None if stats is None else max(0, stats.message_count - messages)
-            damage = [s for s in skipped if not s.cut]
+            damaged = next((s.reason for s in skipped if not s.cut), "")
             note = {
                 "source": os.path.basename(str(src)),
-                "input": "damaged" if damage else ("cut short" if reader.truncated else "complete"),
+                "input": _input_state(damaged, orphans, lost, reader.truncated),
                 "messages_recovered": str(messages),
                 "messages_lost": "unknown" if lost is None else str(lost),
                 "skipped": "; ".join(f"bytes {s.start}-{s.end}: {s.reason}" for s in skipped[:20])
@@ -189,7 +200,6 @@ def _copy(reader, src, dst, schemas, channels, stats) -> RecoverResult:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    damaged = next((s.reason for s in skipped if not s.cut), "")
     return RecoverResult(
         source=str(src), output=str(dst), messages=messages, channels=len(channel_ids), truncated=reader.truncated,
         damaged=damaged, first_ns=first, last_ns=last, counts=counts,

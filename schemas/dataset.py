@@ -705,7 +705,9 @@ class DatasetReader:
                         raise
                     start = state.offset
                     state.damaged = True
-                    nxt = self._resync(f, start + 1, state)
+                    nxt = self._after(f, start)
+                    if nxt is None:
+                        nxt = self._resync(f, start + 1, state)
                     end = self.size if nxt is None else nxt
                     yield Skipped(start, end, exc.message, cut=nxt is None)
                     if nxt is None:
@@ -878,6 +880,24 @@ class DatasetReader:
         if tr is None:
             tr = self._track[m.channel_id] = _ChannelTrack()
         return tr.seen(m.sequence, m.log_time)
+
+    def _after(self, f: IO[bytes], start: int) -> int | None:
+        """The end of the damaged record at ``start`` when its length leads to another plausible record, else None."""
+        f.seek(start)
+        prefix = f.read(9)
+        if len(prefix) < 9:
+            return None
+        length = struct.unpack_from("<Q", prefix, 1)[0]
+        nxt = start + 9 + length
+        if length > self.size - start - 9:
+            return None
+        f.seek(nxt)
+        head = f.read(9)
+        if len(head) == 9:
+            op2, len2 = struct.unpack("<BQ", head)
+            if op2 in _RECORD_CLASSES and len2 <= self.size - nxt - 9:
+                return nxt
+        return None
 
     def _resync(self, f: IO[bytes], start: int, st: "_ScanState") -> int | None:
         """The offset of the next record at or after ``start`` that reads and checks, or None."""

@@ -20,9 +20,7 @@ def run(args) -> int:
     span = ""
     if r.first_ns is not None:
         span = f", {(r.last_ns - r.first_ns) / 1e9:.1f} s of data"
-    damaged = [s for s in r.skipped if s[2] and not (r.truncated and s is r.skipped[-1])]
-    how = "damaged" if damaged else ("cut short" if r.truncated else "complete")
-    print(f"{r.output}: {r.messages} messages on {r.channels} channels{span} (the input was {how})")
+    print(f"{r.output}: {r.messages} messages on {r.channels} channels{span} (the input was {r.input_state})")
     for start, end, why in r.skipped[:20]:
         print(f"  skipped bytes {start}-{end} ({end - start} bytes): {why}")
     if len(r.skipped) > 20:
