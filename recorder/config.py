@@ -167,6 +167,11 @@ class TrialConfig:
 
 # --------------------------------------------------------------------------- parsing
 
+#: most devices one recorder takes (one reader thread each)
+MAX_DEVICES = 256
+#: largest read a capture file is cut into (bytes)
+MAX_CHUNK_BYTES = 16 * 2**20
+
 _DEVICE_KEYS = {
     "transport", "protocol", "latency_s", "mounting", "model", "rate_hz", "topic_prefix", "pps",
     "max_line", "reconnect_min_s", "reconnect_max_s", "silence_s",
@@ -185,6 +190,27 @@ def _num(where: str, value: Any, *, lo: float | None = None, hi: float | None = 
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         raise ConfigError(path, f"{where}: {value!r} is out of range [{lo}, {hi}]")
     return float(value)
+
+
+def _int(where: str, value: Any, *, lo: int, hi: int, path=None) -> int:
+    """A whole number in [lo, hi] (TOML integers only: not a string, a bool or 1.5)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(path, f"{where}: expected a whole number, got {value!r}")
+    if not lo <= value <= hi:
+        raise ConfigError(path, f"{where}: {value!r} is out of range [{lo}, {hi}]")
+    return value
+
+
+def _bool(where: str, value: Any, path=None) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(path, f"{where}: expected true or false, got {value!r}")
+    return value
+
+
+def _str(where: str, value: Any, path=None) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(path, f"{where}: expected a string, got {value!r}")
+    return value
 
 
 def _vec3(where: str, value: Any, path) -> tuple[float, float, float]:
@@ -241,6 +267,8 @@ def _device(name: str, t: dict[str, Any], path) -> DeviceConfig:
                 options["path"] = str(pathlib.Path(path).parent / p)
         _num(f"{where}.bytes_per_s", options.get("bytes_per_s", 0), lo=0, path=path)
         _num(f"{where}.speed", options.get("speed", 1.0), lo=1e-3, path=path)
+        _int(f"{where}.chunk_bytes", options.get("chunk_bytes", 256), lo=1, hi=MAX_CHUNK_BYTES, path=path)
+        _bool(f"{where}.loop", options.get("loop", False), path=path)
     m = t.get("mounting", {})
     if not isinstance(m, dict):
         raise ConfigError(path, f"{where}.mounting: expected a table")
@@ -276,26 +304,41 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
+    except RecursionError:  # tomllib recurses into nested arrays and inline tables
+        raise ConfigError(path, "not a trial config: arrays or tables nest deeper than TOML readers can follow") from None
     unknown = sorted(set(data) - {"trial", "output", "clock", "devices"})
     if unknown:
         raise ConfigError(path, f"unknown table {unknown[0]!r}")
     trial = data.get("trial", {})
+    if not isinstance(trial, dict):
+        raise ConfigError(path, "trial: expected a table")
+    bad = sorted(set(trial) - {"name", "vessel", "notes"})
+    if bad:
+        raise ConfigError(path, f"trial: unknown key {bad[0]!r}")
+    for key in ("name", "vessel", "notes"):
+        _str(f"trial.{key}", trial.get(key, ""), path)
     devices_t = data.get("devices")
     if not isinstance(devices_t, dict) or not devices_t:
         raise ConfigError(path, "no [devices.<name>] tables: nothing to record")
+    if len(devices_t) > MAX_DEVICES:
+        raise ConfigError(path, f"devices: {len(devices_t)} devices, more than the {MAX_DEVICES} one recorder takes")
     devices = tuple(_device(name, t, path) for name, t in devices_t.items())
     o = data.get("output", {})
+    if not isinstance(o, dict):
+        raise ConfigError(path, "output: expected a table")
     bad = sorted(set(o) - {"fsync", "flush_interval_s", "rotate_size_mb", "rotate_duration_s", "diagnostics_interval_s"})
     if bad:
         raise ConfigError(path, f"output: unknown key {bad[0]!r}")
     output = OutputConfig(
-        fsync=bool(o.get("fsync", True)),
+        fsync=_bool("output.fsync", o.get("fsync", True), path),
         flush_interval_s=_num("output.flush_interval_s", o.get("flush_interval_s", 0.5), lo=0.01, hi=1.0, path=path),
         rotate_size_bytes=int(_num("output.rotate_size_mb", o.get("rotate_size_mb", 0), lo=0, path=path) * 1e6),
         rotate_duration_s=_num("output.rotate_duration_s", o.get("rotate_duration_s", 0), lo=0, path=path),
         diagnostics_interval_s=_num("output.diagnostics_interval_s", o.get("diagnostics_interval_s", 1.0), lo=0.05, hi=60, path=path),
     )
     c = data.get("clock", {})
+    if not isinstance(c, dict):
+        raise ConfigError(path, "clock: expected a table")
     bad = sorted(set(c) - {"source", "window", "max_drift_ppm", "max_step_s"})
     if bad:
         raise ConfigError(path, f"clock: unknown key {bad[0]!r}")

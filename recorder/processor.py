@@ -379,8 +379,14 @@ class Processor:
 
     # ---- periodic
 
-    def tick(self, mono_ns: int) -> None:
-        """Diagnostics and clock at the configured interval; silence detection."""
+    def tick(self, mono_ns: int, received: dict[str, int] | None = None) -> None:
+        """Diagnostics and clock at the configured interval; silence detection.
+
+        received : device name -> monotonic ns of its last read as the reader
+            thread got it. Silence is judged on it when given: a writer working
+            through a backlog has not reached a device's newest data yet, and
+            that is not the device's silence.
+        """
         self.flush_stale(mono_ns)
         if self._last_tick_mono is None:
             self._last_tick_mono = mono_ns
@@ -389,9 +395,12 @@ class Processor:
             return
         for st in self.devices.values():
             if st.connected and not st.silent and st.last_data_mono is not None:
-                if mono_ns - st.last_data_mono > st.config.silence_s * 1e9:
+                last = st.last_data_mono
+                if received is not None:
+                    last = max(last, received.get(st.config.name, last))
+                if mono_ns - last > st.config.silence_s * 1e9:
                     st.silent = True
-                    st.gap_start_ns = self.clock.to_utc(st.last_data_mono)
+                    st.gap_start_ns = self.clock.to_utc(last)
                     self.flush_device(st.config.name, mono_ns)
                     self._publish_diagnostics(mono_ns, f"{st.config.name}: silent for {st.config.silence_s:g} s")
                     what = "no data" if st.bytes == 0 else "no data any more"

@@ -1,8 +1,13 @@
 """A live recording: one reader thread per device, one writer loop.
 
 Reader threads do nothing but blocking reads (pyserial, sockets, capture
-files) and put ``(kind, device, monotonic_ns, payload)`` on one unbounded
-queue, so a slow disk never makes a device drop bytes. The writer loop (the
+files) and put ``(kind, device, monotonic_ns, payload)`` on one queue, so a
+disk that stalls for a while never makes a device drop bytes. The queue is
+bounded (``QUEUE_BYTES`` of data waiting): when a device is faster than the
+disk for good (a 100 Mbit stream, a capture of ``/dev/zero``), a capture
+file's reader waits for room, and a live device's excess reads are dropped,
+counted per device (``dropped_bytes`` in the result and the diagnostics) and
+said once; memory stays flat either way. The writer loop (the
 calling thread) takes them in order, runs them through the
 :class:`recorder.processor.Processor` (raw record, parse, time), writes them,
 and at least every ``flush_interval_s`` of wall time closes the chunk and
@@ -33,15 +38,18 @@ from recorder.errors import (
     DeviceDisconnected,
     DeviceError,
     OutputError,
+    RecorderError,
 )
 from recorder.output import Output
 from recorder.processor import Processor
 from recorder.transports import PpsLine, make_transport
 
-DATA, CONNECTED, DISCONNECTED, ERROR, FINISHED, PPS = range(6)
+DATA, CONNECTED, DISCONNECTED, ERROR, FINISHED, PPS, DROPPING = range(7)
 HOST_STEP_NS = 500_000_000  # a host clock that moved this much against monotonic has been stepped
 LOW_DISK_S = 600.0           # warn when the disk holds less than this much more recording
 BEHIND_READS = 10_000        # warn when this many reads wait in the queue
+DRAIN_NS = 100_000_000       # the writer loop looks up from the queue at least this often (wall time)
+QUEUE_BYTES = 64 * 2**20     # most data waiting for the writer; past it a file waits, a live device drops
 
 
 @dataclass
@@ -115,6 +123,13 @@ class Recorder:
         self.warning = ""
         self._last_warning_mono = -10**18
         self.queue_peak = 0
+        #: the most data bytes that waited in the queue at once
+        self.queue_peak_bytes = 0
+        self._budget = _ByteBudget(QUEUE_BYTES)
+        #: data bytes each live device read that did not fit the queue (dropped)
+        self.dropped_bytes = [0] * len(config.devices)
+        #: monotonic ns of each device's last read, as its reader got it (silence is judged on these)
+        self._last_rx: list[int | None] = [None] * len(config.devices)
 
     # ---- files
 
@@ -180,10 +195,20 @@ class Recorder:
                                  name=f"pps-{dev.name}", daemon=True).start()
             try:
                 read = transport.read
+                budget, wait = self._budget, dev.transport == "file"  # a capture waits; a live device cannot
                 while not stop.is_set():
                     data, source = read()
                     if data:
-                        q.put((DATA, idx, mono(), data, source))
+                        t = mono()
+                        self._last_rx[idx] = t
+                        if budget.take(len(data), wait, stop):
+                            if wait:
+                                self._last_rx[idx] = mono()  # waiting for room is not the device's silence
+                            q.put((DATA, idx, t, data, source))
+                        elif not wait:
+                            if not self.dropped_bytes[idx]:
+                                q.put((DROPPING, idx, t, ""))
+                            self.dropped_bytes[idx] += len(data)
             except CaptureFinished:
                 q.put((FINISHED, idx, mono(), ""))
                 return
@@ -215,7 +240,15 @@ class Recorder:
         """Record until stop(), the duration, or the end of every capture file."""
         for i, d in enumerate(self.config.devices):
             t = threading.Thread(target=self._reader, args=(i, d), name=f"reader-{d.name}", daemon=True)
-            t.start()
+            try:
+                t.start()
+            except RuntimeError as exc:  # the system's thread limit: stop cleanly, the file finished
+                self._reader_stop.set()
+                for started in self._threads:
+                    started.join(timeout=1.0)
+                self.output.close()
+                raise RecorderError(f"cannot start a reader thread for device {d.name} ({exc}); "
+                                    f"{len(self._threads)} devices were started: record fewer at once") from None
             self._threads.append(t)
         o = self.config.output
         flush_ns = int(o.flush_interval_s * 1e9)
@@ -228,7 +261,7 @@ class Recorder:
             while not self._stop.is_set():
                 self._drain(finished, first_timeout=0.05)
                 now = self._mono()
-                self.processor.tick(now)
+                self.processor.tick(now, self._received())
                 if now - last_flush >= flush_ns:
                     self.output.flush()
                     last_flush = now
@@ -265,8 +298,10 @@ class Recorder:
             if not ok and self.output.failed is None:
                 self.output.abort()
         dur = (self._mono() - self.start_mono) / 1e9
+        dropped = dict(zip(self._names, self.dropped_bytes))
         devs = {n: {"messages": s.messages, "bytes": s.bytes, "reconnects": s.reconnects,
-                    "ever_connected": s.ever_connected, "last_error": s.last_error, **s.errors()}
+                    "ever_connected": s.ever_connected, "last_error": s.last_error, **s.errors(),
+                    "dropped_bytes": dropped.get(n, 0)}
                 for n, s in self.processor.devices.items()}
         return RecordResult(files=list(self.output.files), messages=self.output.messages, duration_s=dur,
                             devices=devs, stopped_by=self.stopped_by)
@@ -278,11 +313,13 @@ class Recorder:
         except queue.Empty:
             return
         proc, names = self.processor, self._names
+        started = self._mono()
         n = 0
         while True:
             kind = item[0]
             name = names[item[1]]
             if kind == DATA:
+                self._budget.give(len(item[3]))
                 proc.data(name, item[2], item[3], item[4])
             elif kind == PPS:
                 self.clock.observe_pps(item[2])
@@ -295,15 +332,25 @@ class Recorder:
             elif kind == FINISHED:
                 proc.finished(name, item[2])
                 finished.add(item[1])
+            elif kind == DROPPING:
+                text = (f"{name}: the writer cannot keep up: dropping this device's reads beyond the "
+                        f"{QUEUE_BYTES / 2**20:g} MiB queue (counted in the diagnostics)")
+                proc.note(text, item[2])
+                self._alert(text)
             n += 1
-            if n >= 2000:  # come back for the flush and the status line
-                break
+            if n >= 2000 or (n % 16 == 0 and self._mono() - started > DRAIN_NS):  # come back for the flush,
+                break                                                              # the status line, the duration
             try:
                 item = q.get_nowait()
             except queue.Empty:
                 break
         size = q.qsize()
         self.queue_peak = max(self.queue_peak, size)
+        self.queue_peak_bytes = max(self.queue_peak_bytes, self._budget.peak)
+
+    def _received(self) -> dict[str, int]:
+        """Each device's last read time as its reader got it, whether or not the writer has reached it yet."""
+        return {name: t for name, t in zip(self._names, self._last_rx) if t is not None}
 
     def _watch_resources(self, now: int) -> None:
         """Note (once a minute at most) a disk about to fill up, or a writer falling behind."""
@@ -329,6 +376,32 @@ class Recorder:
             self._last_host_offset = off
             self.processor.note(f"host clock stepped by {step / 1e9:+.3f} s (ignored: data is timed by the "
                                 f"monotonic clock and GNSS)", now)
+
+
+class _ByteBudget:
+    """The bytes of data waiting in the queue, bounded: ``take`` before putting, ``give`` after taking out."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.used = 0
+        self.peak = 0
+        self._cond = threading.Condition()
+
+    def take(self, n: int, wait: bool, stop: threading.Event) -> bool:
+        """Room for n bytes (True), or False: no room and not to wait, or stopped while waiting."""
+        with self._cond:
+            while self.used and self.used + n > self.limit:  # one read larger than the bound still passes alone
+                if not wait or stop.is_set():
+                    return False
+                self._cond.wait(0.05)
+            self.used += n
+            self.peak = max(self.peak, self.used)
+            return True
+
+    def give(self, n: int) -> None:
+        with self._cond:
+            self.used -= n
+            self._cond.notify_all()
 
 
 class _AnyEvent:
