@@ -650,8 +650,9 @@ class DatasetReader:
         issued once as a :class:`DatasetWarning` when the iteration ends: CRCs
         the file does not carry (so it could not be verified), chunks that
         repeat an earlier one and messages whose sequence number repeats on
-        their channel (both read once: nothing is counted twice), receive
-        times that go back on a channel (chunks or records out of order).
+        their channel (both read once: nothing is counted twice), sequence
+        numbers that skip (records lost), sequence numbers or receive times
+        that go back on a channel (chunks or records out of order).
         """
         yield from self._scan(allow_truncated=allow_truncated, salvage=False)
 
@@ -682,6 +683,8 @@ class DatasetReader:
         self._metadata_bytes = 0
         self._map_entries = 0
         self._recover_notes: list[dict[str, str]] = []
+        self._messages_read = 0
+        self._statistics: Statistics | None = None
 
     def _scan(self, *, allow_truncated: bool, salvage: bool) -> Iterator[Any]:
         self._reset()
@@ -853,6 +856,7 @@ class DatasetReader:
                 if isinstance(r, Message):
                     if self._is_duplicate(r):
                         continue
+                    self._messages_read += 1
                 else:
                     self._note(r)
                 yield r
@@ -860,8 +864,12 @@ class DatasetReader:
         st.first = False
         st.advance(prefix, body)
         self._note(record)
-        if isinstance(record, Message) and self._is_duplicate(record):
-            return
+        if isinstance(record, Message):
+            if self._is_duplicate(record):
+                return
+            self._messages_read += 1
+        elif isinstance(record, Statistics):
+            self._statistics = record
         yield record
 
     def _check_time(self, t: int, where: str) -> None:
@@ -972,6 +980,10 @@ class DatasetReader:
                 self.warnings.append(f"{what}: how many of its messages were lost is not known")
             elif lost != "0":
                 self.warnings.append(f"{what}: {lost} of its messages lost")
+        stats = self._statistics
+        if stats is not None and not self.truncated and stats.message_count != self._messages_read:
+            self.warnings.append(f"the summary counts {stats.message_count} messages, the data section holds "
+                                 f"{self._messages_read} (records or chunks lost or added)")
         if self._dup_chunks:
             self.warnings.append(f"{self._dup_chunks} chunks repeat an earlier chunk (each read once)")
         for cid, tr in sorted(self._track.items()):
@@ -982,6 +994,11 @@ class DatasetReader:
             if tr.backwards:
                 what = "sequence number" if tr.checked else "receive time"
                 self.warnings.append(f"{topic}: {what} goes back {tr.backwards} times (chunks or records out of order)")
+            if tr.checked and not tr.overflowed and len(tr.runs_lo) > 1:
+                lo, hi = tr.runs_lo, tr.runs_hi
+                missing = sum(lo[i + 1] - hi[i] - 1 for i in range(len(lo) - 1))
+                self.warnings.append(f"{topic}: {missing} messages missing (its sequence numbers skip "
+                                     f"{len(lo) - 1} times: records or chunks lost)")
             if tr.overflowed:
                 self.warnings.append(f"{topic}: sequence numbers too scattered to check for repeats")
         for ch in self.channels.values():

@@ -342,3 +342,20 @@ def test_millions_of_metadata_entries_are_refused_in_bounded_memory(tmp_path):
             DatasetReader(p).summary()
 
     _bounded(read, max_peak_bytes=80 * 2**20)
+
+
+def test_a_chunk_hidden_as_an_unknown_record_is_said_as_missing_messages(sample, tmp_path):
+    """A forger turns a chunk into an unknown record (which readers must skip) and recomputes the CRCs:
+    the sequence numbers that skip give it away."""
+    good, _ = _read(sample)
+    recs = mm.split(sample.read_bytes())
+    i = next(i for i in mm.chunk_indices(recs)[1:-1] if all(op != Opcode.CHANNEL for op, _ in mm.chunk_inner(recs[i][1])[1]))
+    lost = sum(1 for op, _ in mm.chunk_inner(recs[i][1])[1] if op == Opcode.MESSAGE)
+    recs[i][0] = 0x66
+    p = _save(tmp_path, "hidden.mcap", mm.assemble(recs))
+    s, said = _read(p)
+    assert s.channels["/imu"].count < good.channels["/imu"].count
+    missing = good.channels["/imu"].count - s.channels["/imu"].count
+    assert f"/imu: {missing} messages missing (its sequence numbers skip 1 times: records or chunks lost)" in said, said
+    total = sum(c.count for c in good.channels.values())
+    assert f"the summary counts {total} messages, the data section holds {total - lost} (records or chunks lost or added)" in said
