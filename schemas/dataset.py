@@ -132,6 +132,34 @@ def decode_metadata_values(raw: dict[str, str], path: str | os.PathLike | None =
     return out
 
 
+def _check_dataset_info(info: dict[str, Any], path) -> None:
+    """The ``seatrial.dataset`` values the navigation reads have the contract's shape, or CorruptDatasetError.
+
+    ``mounting``: device -> {``lever_arm_m``: 3 numbers, ``misalignment_deg``:
+    3 numbers}; ``outage_start_ns``: an integer (or null); ``sensors``: an object.
+    """
+    def bad(what: str):
+        raise CorruptDatasetError(path, f"{DATASET_METADATA} metadata: {what} (damaged)")
+
+    mounting = info.get("mounting")
+    if mounting is not None:
+        if not isinstance(mounting, dict):
+            bad("'mounting' is not an object")
+        for device, m in mounting.items():
+            if not isinstance(m, dict):
+                bad(f"'mounting' of {device[:40]!r} is not an object")
+            for key in ("lever_arm_m", "misalignment_deg"):
+                v = m.get(key)
+                if v is not None and not (isinstance(v, list) and len(v) == 3
+                                          and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+                    bad(f"'mounting' {device[:40]!r} {key} is not 3 numbers")
+    t = info.get("outage_start_ns")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, int) or not 0 <= t <= MAX_TIME_NS):
+        bad("'outage_start_ns' is not a time in int64 ns")
+    if info.get("sensors") is not None and not isinstance(info["sensors"], dict):
+        bad("'sensors' is not an object")
+
+
 def _json_depth(text: str) -> int:
     """The deepest bracket nesting of a JSON text, brackets inside strings not counted (an upper bound otherwise)."""
     if "[" not in text and "{" not in text:
@@ -819,8 +847,8 @@ class DatasetReader:
             self._check_time(record.log_time, f"attachment at byte {offset}")
             self._check_time(record.create_time, f"attachment at byte {offset}")
         elif isinstance(record, Metadata):
-            if record.name == DATASET_METADATA:
-                decode_metadata_values(record.metadata, self.path)  # refuses values no consumer could decode
+            if record.name == DATASET_METADATA:  # refuses values no consumer could use
+                _check_dataset_info(decode_metadata_values(record.metadata, self.path), self.path)
             elif record.name == RECOVER_METADATA:
                 self._recover_notes.append(dict(record.metadata))
         elif isinstance(record, Footer):
