@@ -500,6 +500,7 @@ class _ScanState:
     first: bool = True
     done: bool = False
     damaged: bool = False  # salvage skipped something: the data-section CRC can no longer be checked
+    deferred: "CorruptDatasetError | None" = None  # a metadata record refused, said at DataEnd
 
     def advance(self, prefix: bytes, body: bytes) -> None:
         if self.in_data:
@@ -748,6 +749,8 @@ class DatasetReader:
                     continue
                 if state.done:
                     break
+            if state.deferred is not None:
+                raise state.deferred
             self._finish(state)
 
     def _next_record(self, f: IO[bytes], st: "_ScanState", allow_truncated: bool, salvage: bool) -> Iterator[Any]:
@@ -838,6 +841,8 @@ class DatasetReader:
                         raise CorruptDatasetError(self.path, "data section CRC mismatch (the file is damaged)")
                 else:
                     self.verified["data_section"] = True
+            if st.deferred is not None:
+                raise st.deferred
         elif isinstance(record, Attachment):
             crc = struct.unpack_from("<I", body, length - 4)[0]
             if crc == 0:
@@ -848,7 +853,16 @@ class DatasetReader:
             self._check_time(record.create_time, f"attachment at byte {offset}")
         elif isinstance(record, Metadata):
             if record.name == DATASET_METADATA:  # refuses values no consumer could use
-                _check_dataset_info(decode_metadata_values(record.metadata, self.path), self.path)
+                try:
+                    _check_dataset_info(decode_metadata_values(record.metadata, self.path), self.path)
+                except CorruptDatasetError as exc:
+                    if salvage:
+                        raise
+                    # held back, not yielded: said at the data section's end, unless its CRC names the damage first
+                    st.deferred = st.deferred or exc
+                    st.first = False
+                    st.advance(prefix, body)
+                    return
             elif record.name == RECOVER_METADATA:
                 self._recover_notes.append(dict(record.metadata))
         elif isinstance(record, Footer):
