@@ -285,18 +285,20 @@ def test_nan_imu_values_are_said_in_one_line_not_a_numpy_warning(tmp_path, capsy
 
 
 def _bounded(fn, max_peak_bytes=64 * 2**20, max_seconds=5.0):
+    """fn's time (measured alone) and its peak of Python allocations (tracemalloc, which slows it) are bounded."""
     import time
     import tracemalloc
 
-    tracemalloc.start()
     t0 = time.perf_counter()
+    fn()
+    assert time.perf_counter() - t0 < max_seconds
+    tracemalloc.start()
     try:
         fn()
     finally:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
     assert peak < max_peak_bytes, f"peak {peak / 2**20:.0f} MiB"
-    assert time.perf_counter() - t0 < max_seconds
 
 
 def test_900_mib_metadata_value_is_refused_unread(tmp_path):
