@@ -6,7 +6,7 @@ disk that stalls for a while never makes a device drop bytes. The queue is
 bounded (``QUEUE_BYTES`` of data waiting): when a device is faster than the
 disk for good (a 100 Mbit stream, a capture of ``/dev/zero``), a capture
 file's reader waits for room, and a live device's excess reads are dropped,
-counted per device (``dropped_bytes`` in the result and the diagnostics) and
+counted per device (``dropped_bytes`` in the result and the summary) and
 said once; memory stays flat either way. The writer loop (the
 calling thread) takes them in order, runs them through the
 :class:`recorder.processor.Processor` (raw record, parse, time), writes them,
@@ -334,7 +334,7 @@ class Recorder:
                 finished.add(item[1])
             elif kind == DROPPING:
                 text = (f"{name}: the writer cannot keep up: dropping this device's reads beyond the "
-                        f"{QUEUE_BYTES / 2**20:g} MiB queue (counted in the diagnostics)")
+                        f"{QUEUE_BYTES / 2**20:g} MiB queue (counted; the total is in the summary)")
                 proc.note(text, item[2])
                 self._alert(text)
             n += 1

@@ -113,7 +113,7 @@ def test_a_live_device_faster_than_the_writer_drops_its_excess_counts_it_and_say
     assert dropped > 0 and dropped % (256 * 1024) == 0
     said = [a for a in alerts if "dropping" in a]
     assert said == ["fast: the writer cannot keep up: dropping this device's reads beyond the 4 MiB queue "
-                    "(counted in the diagnostics)"], alerts
+                    "(counted; the total is in the summary)"], alerts
     assert rec.queue_peak_bytes <= 4 * 2**20 + 256 * 1024
     from schemas.dataset import DatasetReader
 

@@ -124,7 +124,8 @@ def run(args) -> int:
                 continue
             errs = d["checksum_errors"] + d["parse_errors"]
             print(f"  {name}: {d['messages']} messages, {d['bytes']} bytes, {errs} bad sentences/frames, "
-                  f"{d['garbage_bytes']} garbage bytes, {d['reconnects']} reconnects, {d['dropped']} dropped by the device")
+                  f"{d['garbage_bytes']} garbage bytes, {d['reconnects']} reconnects, {d['dropped']} dropped by the device"
+                  + (f", {d['dropped_bytes']} bytes dropped (the writer could not keep up)" if d.get("dropped_bytes") else ""))
     silent = result.silent_devices
     if silent:
         why = "; ".join(f"{n}: {_why_nothing(result.devices[n])}" for n in silent)
