@@ -185,8 +185,13 @@ def _content(path) -> tuple:
     return msgs, meta, att
 
 
-def _run_commands(path, out_dir) -> dict[str, tuple[str, str]]:
-    """command -> (outcome, detail): 'ok' or 'error' (expected, one line) or 'crash' (a traceback)."""
+def _run_commands(path, out_dir, seconds: float | None = SECONDS_PER_COMMAND) -> dict[str, tuple[str, str]]:
+    """command -> (outcome, detail): 'ok' or 'error' (expected, one line) or 'crash' (a traceback).
+
+    ``seconds=None`` runs without a deadline: the warm-up, whose first replay may compile the
+    methods for longer than a command may take (an alarm inside numba's compiler would leave
+    them uncompiled, and every variant would compile again).
+    """
     from nav.replay import replay
     from schemas.tabular import export_dataset
     from seatrial.commands.info import build_report
@@ -198,7 +203,8 @@ def _run_commands(path, out_dir) -> dict[str, tuple[str, str]]:
                        ("export", lambda: export_dataset(path, out_dir / "export"))):
         t0 = time.perf_counter()
         try:
-            with warnings.catch_warnings(record=True) as caught, _deadline(SECONDS_PER_COMMAND, name):
+            with warnings.catch_warnings(record=True) as caught, (
+                    _deadline(seconds, name) if seconds else contextlib.nullcontext()):
                 warnings.simplefilter("always")
                 got = call()
             said += [str(w.message) for w in caught if issubclass(w.category, DatasetWarning)]
@@ -230,7 +236,7 @@ def test_mutation_fuzz_in_process(original, tmp_path):
     data = original.read_bytes()
     base = _content(original)
     rng = np.random.default_rng(SEED)
-    _run_commands(original, tmp_path / "warm")  # compile and import once, before the memory baseline
+    _run_commands(original, tmp_path / "warm", seconds=None)  # compile and import once, before the memory baseline
     hwm0 = _vm_hwm()
     tally: dict[str, dict[str, int]] = {}
     failures = []
