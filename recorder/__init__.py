@@ -2,9 +2,7 @@
 
 - :mod:`recorder.config`     the trial config (TOML): devices, transports, mounting, latency
 - :mod:`recorder.transports` serial (pyserial URLs), UDP (multicast, IEC 61162-450), TCP, capture files; PPS lines
-- :mod:`recorder.framing`    NMEA sentences out of a byte stream, resync on garbage
-- :mod:`recorder.nmea`       NMEA 0183 (pynmea2) to the data contract's messages
-- :mod:`recorder.imu`        IMU binary frames to ``/imu``
+- :mod:`recorder.protocols`  one file per device protocol (decoder + encoder), one registry
 - :mod:`recorder.clock`      monotonic -> GNSS-disciplined UTC (ZDA/RMC, PPS)
 - :mod:`recorder.processor`  one read in: raw record, parsed messages, diagnostics
 - :mod:`recorder.output`     files: crash-safe flushing, rotation, full disk

@@ -21,7 +21,7 @@ A trial config is a TOML file (``docs/recorder.md`` explains every key and
     transport = "serial"        # serial | udp | tcp | file
     port = "/dev/ttyUSB0"       # a path or a pyserial URL (socket://, rfc2217://, loop://)
     baudrate = 115200
-    protocol = "nmea"           # nmea | imu-frame | raw
+    protocol = "nmea"           # a recorder.protocols name: nmea | imu-frame | ubx | sbf | raw ...
     latency_s = 0.05            # receive time minus time of validity, s
     [devices.gnss.mounting]
     lever_arm_m = [1.2, 0.0, -8.5]      # from the reference point (IMU), body FRD, m
@@ -39,10 +39,16 @@ import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
+from recorder import protocols
 from recorder.errors import ConfigError
 
 TRANSPORTS = ("serial", "udp", "tcp", "file")
-PROTOCOLS = ("nmea", "imu-frame", "raw")
+
+
+def __getattr__(name: str):
+    if name == "PROTOCOLS":  # the registry's names, looked up when asked (protocol modules load lazily)
+        return tuple(protocols.names())
+    raise AttributeError(name)
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,8 @@ class DeviceConfig:
     topic_prefix : prepended to the standard topics ("" -> "/gnss/fix")
     pps : modem line carrying the GNSS PPS on a serial port ("dcd", "cts", "dsr", "ri") or ""
     max_line : longest NMEA sentence accepted, characters
+    protocol_options : the ``[devices.<name>.protocol_options]`` table, handed to the decoder
+        (``recorder.protocols.Context.options``)
     reconnect_min_s, reconnect_max_s : reconnect backoff bounds, s
     silence_s : no bytes for this long is recorded as a gap, s
     """
@@ -96,6 +104,7 @@ class DeviceConfig:
     topic_prefix: str = ""
     pps: str = ""
     max_line: int = 256
+    protocol_options: dict[str, Any] = field(default_factory=dict)
     reconnect_min_s: float = 0.1
     reconnect_max_s: float = 2.0
     silence_s: float = 5.0
@@ -169,7 +178,7 @@ class TrialConfig:
 
 _DEVICE_KEYS = {
     "transport", "protocol", "latency_s", "mounting", "model", "rate_hz", "topic_prefix", "pps",
-    "max_line", "reconnect_min_s", "reconnect_max_s", "silence_s",
+    "max_line", "reconnect_min_s", "reconnect_max_s", "silence_s", "protocol_options",
 }
 _TRANSPORT_KEYS = {
     "serial": {"port", "baudrate", "bytesize", "parity", "stopbits", "rtscts", "xonxoff"},
@@ -203,8 +212,12 @@ def _device(name: str, t: dict[str, Any], path) -> DeviceConfig:
     if transport not in TRANSPORTS:
         raise ConfigError(path, f"{where}.transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}")
     protocol = t.get("protocol", "nmea")
-    if protocol not in PROTOCOLS:
-        raise ConfigError(path, f"{where}.protocol: expected one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    known = protocols.names()
+    if protocol not in known:
+        raise ConfigError(path, f"{where}.protocol: expected one of {', '.join(known)}, got {protocol!r}")
+    protocol_options = t.get("protocol_options", {})
+    if not isinstance(protocol_options, dict):
+        raise ConfigError(path, f"{where}.protocol_options: expected a table")
     allowed = _DEVICE_KEYS | _TRANSPORT_KEYS[transport]
     unknown = sorted(set(t) - allowed)
     if unknown:
@@ -265,7 +278,7 @@ def _device(name: str, t: dict[str, Any], path) -> DeviceConfig:
         rate_hz=_num(f"{where}.rate_hz", t.get("rate_hz", 0.0), lo=0, hi=1e6, path=path),
         topic_prefix=str(t.get("topic_prefix", "")).rstrip("/"), pps=pps,
         max_line=int(_num(f"{where}.max_line", t.get("max_line", 256), lo=16, hi=65536, path=path)),
-        reconnect_min_s=rmin, reconnect_max_s=rmax,
+        protocol_options=dict(protocol_options), reconnect_min_s=rmin, reconnect_max_s=rmax,
         silence_s=_num(f"{where}.silence_s", t.get("silence_s", 5.0), lo=0.01, path=path),
     )
 
@@ -307,8 +320,10 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
     )
     if clock.source and clock.source not in devices_t:
         raise ConfigError(path, f"clock.source: no device named {clock.source!r}")
-    if clock.source and next(d for d in devices if d.name == clock.source).protocol != "nmea":
-        raise ConfigError(path, f"clock.source: {clock.source!r} is not an nmea device (the clock needs ZDA or RMC)")
+    if clock.source and not protocols.get(next(d for d in devices if d.name == clock.source).protocol).time_source:
+        sources = ", ".join(n for n in protocols.names() if protocols.get(n).time_source)
+        raise ConfigError(path, f"clock.source: {clock.source!r} is not an nmea device or another GNSS time "
+                                f"source ({sources}): the clock needs GNSS time")
     return TrialConfig(
         name=str(trial.get("name", "")), vessel=str(trial.get("vessel", "")), notes=str(trial.get("notes", "")),
         devices=devices, output=output, clock=clock, source_text=text, path=path,

@@ -7,15 +7,26 @@ record of a file, so that a re-parse reproduces the live recording:
 1. map the read's monotonic time to UTC through the clock model (never the
    wall clock), kept non-decreasing per device;
 2. keep the bytes as ``RawBytes`` on ``/raw/<device>`` (live only);
-3. frame and parse them (NMEA or IMU frames), feeding GNSS time to the clock;
-4. hand every message to the sink ``sink(topic, message, log_time_ns)``.
+3. decode them with the device's protocol decoder (``recorder.protocols``),
+   feeding GNSS time to the clock;
+4. hand every message to the sink ``sink(topic, message, log_time_ns)``, at
+   its receive time.
 
 Until the clock device's first GNSS time, the other devices' reads are held
-(raw records still written at once) and parsed when it comes, with it, so
+and parsed when it comes, with it, so
 that their messages do not carry the host's time; the hold is bounded
 (``HOLD_SYNC_NS``, ``HOLD_SYNC_READS``), then the host's time is used. It
 depends only on the reads and their monotonic times, so a re-parse holds and
 releases the same reads.
+
+Raw records are written at once, their ``RawBytes.time_ns`` the receive
+time through the clock model in force (the host's, until the first GNSS
+time). Their log time never goes backwards per channel: when the first GNSS
+time (or a refit) is earlier than the host's guess, the log time stays at the
+last one until the model catches up, so a reader in log-time order (the mcap
+library's default) rebuilds the bytes in the order they came. A host clock
+more than ``RAW_PIN_MAX_NS`` ahead is let step back (and told in diagnostics)
+rather than pinning every raw record to one time.
 
 It also keeps the per-device counters, gaps and rates, and on :meth:`tick`
 publishes ``/recorder/diagnostics`` and ``/recorder/clock`` at the configured
@@ -26,11 +37,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from recorder import protocols
 from recorder.clock import Clock
 from recorder.config import DeviceConfig, TrialConfig
-from recorder.framing import NmeaFramer, strip_iec450, tag_block_valid
-from recorder.imu import ImuParser
-from recorder.nmea import NmeaParser
 from schemas.messages import DeviceStatus, Diagnostics, RawBytes
 
 TOPIC_DIAGNOSTICS = "/recorder/diagnostics"
@@ -42,13 +51,15 @@ TOPIC_CLOCK = "/recorder/clock"
 #: that time (not the host's), for at most this long (host monotonic ns) or this many reads
 HOLD_SYNC_NS = 5_000_000_000
 HOLD_SYNC_READS = 50_000
+#: a /raw record's log time never goes back by up to this much (it stays at the last one until
+#: the clock catches up: host time, then an earlier GNSS time); a larger step back is let through
+RAW_PIN_MAX_NS = 60_000_000_000
 
 
 @dataclass
 class DeviceState:
     config: DeviceConfig
-    parser: object
-    framer: NmeaFramer | None
+    decoder: object               # recorder.protocols decoder, None for "raw"
     raw_topic: str
     connected: bool = False
     ever_connected: bool = False
@@ -56,11 +67,9 @@ class DeviceState:
     reads: int = 0
     messages: int = 0
     reconnects: int = 0
-    tag_errors: int = 0
-    tag_lost: int = 0             # datagrams missing from IEC 61162-450 line counts
-    tag_lines: dict = field(default_factory=dict)
     parser_failures: int = 0
     last_t_rx: int = 0
+    raw_log_ns: int = -(1 << 62)  # log time of the last /raw record (kept non-decreasing)
     clock_epoch: int = 0
     last_data_mono: int | None = None
     gap_start_ns: int = 0         # open gap (disconnected or silent), 0 if none
@@ -76,20 +85,14 @@ class DeviceState:
 
     def errors(self) -> dict[str, int]:
         """Error counters for diagnostics and the status line."""
-        p = self.parser
-        c = getattr(p, "counts", {})
-        if self.framer is not None:
-            return {
-                "checksum_errors": c.get("checksum_errors", 0) + self.tag_errors,
-                "parse_errors": c.get("parse_errors", 0) + self.framer.half_sentences + self.framer.long_lines + self.parser_failures,
-                "unknown_sentences": c.get("unknown_sentences", 0),
-                "garbage_bytes": self.framer.garbage_bytes,
-                "dropped": self.tag_lost,
-            }
-        if isinstance(p, ImuParser):
-            return {"checksum_errors": p.crc_errors, "parse_errors": self.parser_failures, "unknown_sentences": 0,
-                    "garbage_bytes": p.garbage_bytes, "dropped": p.counts["dropped"]}
-        return {"checksum_errors": 0, "parse_errors": 0, "unknown_sentences": 0, "garbage_bytes": 0, "dropped": 0}
+        c = self.decoder.counts() if self.decoder is not None else {}
+        return {
+            "checksum_errors": c.get("checksum_errors", 0),
+            "parse_errors": c.get("parse_errors", 0) + self.parser_failures,
+            "unknown_sentences": c.get("unknown", 0),
+            "garbage_bytes": c.get("garbage_bytes", 0),
+            "dropped": c.get("dropped", 0),
+        }
 
     def error_total(self) -> int:
         e = self.errors()
@@ -122,7 +125,7 @@ class Processor:
         self.on_message = on_message
         self.output_info = output_info
         self.on_alert = on_alert
-        self.clock_device = config.clock.source or self._first_nmea()
+        self.clock_device = config.clock.source or self._first_time_source()
         self.devices: dict[str, DeviceState] = {}
         for d in config.devices:
             self.devices[d.name] = self._state(d)
@@ -133,27 +136,23 @@ class Processor:
         # reads of devices other than the clock device, held until the clock's first GNSS time:
         # (name, mono_ns, data, source); None once released (or when there is no GNSS clock)
         clock_dev = self.devices.get(self.clock_device)
-        holding = clock_dev is not None and clock_dev.config.protocol == "nmea" and not clock.synced
+        holding = (clock_dev is not None and protocols.get(clock_dev.config.protocol).time_source
+                   and not clock.synced)
         self._held: list | None = [] if holding else None
         self._held_since: int | None = None
 
-    def _first_nmea(self) -> str:
+    def _first_time_source(self) -> str:
         for d in self.config.devices:
-            if d.protocol == "nmea":
+            if protocols.get(d.protocol).time_source:
                 return d.name
         return ""
 
     def _state(self, d: DeviceConfig) -> DeviceState:
-        framer = None
-        if d.protocol == "nmea":
-            observe = self._observe if d.name == self.clock_device else None
-            parser = NmeaParser(d.name, d.latency_ns, d.topic_prefix, observe_time=observe)
-            framer = NmeaFramer(d.max_line)
-        elif d.protocol == "imu-frame":
-            parser = ImuParser(d.name, d.latency_ns, d.rate_hz, d.topic_prefix)
-        else:
-            parser = None
-        return DeviceState(config=d, parser=parser, framer=framer, raw_topic=f"/raw/{d.name}")
+        context = protocols.Context(
+            device=d.name, latency_ns=d.latency_ns, rate_hz=d.rate_hz, topic_prefix=d.topic_prefix,
+            observe_time=self._observe if d.name == self.clock_device else None,
+            options={"max_line": d.max_line, **d.protocol_options})
+        return DeviceState(config=d, decoder=protocols.decoder(d.protocol, context), raw_topic=f"/raw/{d.name}")
 
     def _observe(self, mono_ns: int, utc_ns: int, source: str) -> None:
         event = self.clock.observe(mono_ns, utc_ns, source)
@@ -205,11 +204,24 @@ class Processor:
                 self._alert(st, "up", f"receiving again after {(t_rx - st.gap_start_ns) / 1e9:.1f} s of silence")
             self._close_gap(st, t_rx, "silent")
         if self.write_raw:
-            self._emit(st.raw_topic, RawBytes(time_ns=t_rx, device=name, data=data, monotonic_ns=mono_ns,
-                                              sequence=seq, source=source), t_rx)
-        parser = st.parser
-        if parser is None:
-            return
+            self._write_raw(st, mono_ns, t_rx, data, source, seq)
+        if st.decoder is not None:
+            self._decode(st, name, mono_ns, t_rx, data, source)
+
+    def _write_raw(self, st: DeviceState, mono_ns: int, t_rx: int, data: bytes, source: str, seq: int) -> None:
+        log = t_rx
+        if log < st.raw_log_ns:
+            back = st.raw_log_ns - log
+            if back <= RAW_PIN_MAX_NS:
+                log = st.raw_log_ns
+            else:
+                self.note(f"{st.config.name}: /raw log time steps back {back / 1e9:.1f} s (the host clock was "
+                          f"that far from GNSS time before the first fix)", mono_ns)
+        st.raw_log_ns = log
+        self._emit(st.raw_topic, RawBytes(time_ns=t_rx, device=st.config.name, data=data, monotonic_ns=mono_ns,
+                                          sequence=seq, source=source), log)
+
+    def _decode(self, st: DeviceState, name: str, mono_ns: int, t_rx: int, data: bytes, source: str) -> None:
         held = self._held
         if held is not None:
             if name != self.clock_device:
@@ -238,8 +250,8 @@ class Processor:
             prev = last.get(name)
             if prev is not None:
                 t = max(t, prev[1])  # never reorder a device's data
-                if mono - prev[0] > HOLD_NS and st.parser.has_pending():  # as the writer loop's ticks do
-                    out = st.parser.flush()
+                if mono - prev[0] > HOLD_NS and st.decoder.has_pending():  # as the writer loop's ticks do
+                    out = st.decoder.flush()
                     for topic, message in out:
                         self._emit(topic, message, prev[1])
                     st.messages += len(out)
@@ -255,9 +267,8 @@ class Processor:
                       f"the first {len(held)} reads are timed by the host clock", mono_ns)
 
     def _parse_emit(self, st: DeviceState, name: str, mono_ns: int, t_rx: int, data: bytes, source: str) -> None:
-        parser = st.parser
         try:
-            out = self._parse(st, parser, mono_ns, t_rx, data, source)
+            out = st.decoder.feed(data, mono_ns, t_rx, source)
         except Exception as exc:  # a parser bug: the bytes are kept raw, the recording goes on
             st.parser_failures += 1
             st.last_error = f"parser failed: {type(exc).__name__}: {exc}"
@@ -269,46 +280,12 @@ class Processor:
         st.messages += len(out)
         st._rate_count += len(out)
 
-    def _parse(self, st: DeviceState, parser, mono_ns: int, t_rx: int, data: bytes, source: str) -> list:
-        if st.framer is None:
-            return parser.feed(data, mono_ns, t_rx)
-        if source and data.startswith(b"UdPbC"):
-            data = strip_iec450(data)
-        sentences = st.framer.feed(data)
-        if not sentences:
-            return []
-        for tag, _ in sentences:
-            if tag:
-                if not tag_block_valid(tag):
-                    st.tag_errors += 1
-                else:
-                    self._count_lines(st, tag)
-        return parser.feed(sentences, mono_ns, t_rx)
-
-    @staticmethod
-    def _count_lines(st: DeviceState, tag: bytes) -> None:
-        """IEC 61162-450 tag blocks number each source's lines (n:1..999): a jump is a lost datagram."""
-        source, line = b"", None
-        for part in tag.split(b"*", 1)[0].split(b","):
-            if part.startswith(b"s:"):
-                source = part[2:]
-            elif part.startswith(b"n:") and part[2:].isdigit():
-                line = int(part[2:])
-        if line is None:
-            return
-        last = st.tag_lines.get(source)
-        st.tag_lines[source] = line
-        if last is not None:
-            gap = (line - last) % 999
-            if gap > 1:
-                st.tag_lost += gap - 1
-
     def flush_device(self, name: str, mono_ns: int) -> None:
         """Emit what a device's parser holds back (it went quiet or away)."""
         st = self.devices[name]
-        if st.parser is None:
+        if st.decoder is None:
             return
-        out = st.parser.flush()
+        out = st.decoder.flush()
         t = max(st.last_t_rx, 0)
         for topic, message in out:
             self._emit(topic, message, t)
@@ -318,7 +295,7 @@ class Processor:
     def flush_stale(self, mono_ns: int) -> None:
         """Emit what waits for a partner on devices quiet for HOLD_NS (live: each tick; reparse: each record)."""
         for name, st in self.devices.items():
-            p = st.parser
+            p = st.decoder
             if p is not None and st.last_data_mono is not None and mono_ns - st.last_data_mono > HOLD_NS and p.has_pending():
                 self.flush_device(name, mono_ns)
 

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from mcap.records import Attachment, Message, Metadata
 
+from recorder import protocols
 from recorder.clock import Clock
 from recorder.config import DeviceConfig, TrialConfig, parse_config
 from recorder.errors import ConfigError, ReparseError
@@ -39,9 +40,8 @@ from recorder.processor import Processor
 from schemas.dataset import DatasetReader, DatasetWriter
 from schemas.messages import ClockModel, RawBytes
 
-#: topics a parser can produce (under a device's topic prefix)
-PARSED_TOPICS = ("/gnss/fix", "/gnss/location", "/gnss/velocity", "/heading", "/attitude/reference",
-                 "/dvl", "/dvl/water", "/depth", "/imu")
+#: topics a decoder can produce (under a device's topic prefix); a protocol adds its own
+PARSED_TOPICS = protocols.STANDARD_TOPICS
 
 
 @dataclass
@@ -92,7 +92,7 @@ def _config_from(reader: DatasetReader, override: TrialConfig | None):
         for name, meta in raw_channels.items():
             protocol = meta.get("protocol", "raw")
             devices.append(DeviceConfig(
-                name=name, transport="file", protocol=protocol if protocol in ("nmea", "imu-frame", "raw") else "raw",
+                name=name, transport="file", protocol=protocol if protocol in protocols.names() else "raw",
                 options={"path": reader.path}, latency_s=float(meta.get("latency_s", 0) or 0),
                 rate_hz=float(meta.get("rate_hz", 0) or 0), topic_prefix=meta.get("topic_prefix", ""),
             ))
@@ -113,7 +113,7 @@ def reparse(source: str | os.PathLike, output: str | os.PathLike, *, config: Tri
     names = {d.name for d in cfg.devices}
     produced = set()
     for d in cfg.devices:
-        produced.update(d.topic_prefix + t for t in PARSED_TOPICS)
+        produced.update(d.topic_prefix + t for t in PARSED_TOPICS + protocols.get(d.protocol).topics)
     tmp = dst.with_name(f".{dst.name}.partial")
     parsed: dict[str, int] = {}
     raw_records = copied = 0

@@ -3,8 +3,10 @@
 The same encoders serve the simulator (:func:`trial_wire` turns a SimResult
 into each device's byte stream, for ``sim.devices`` to play into pseudo
 terminals and sockets) and the tests that check the recorder parses them
-back. Sentences are built with pynmea2 (checksum included) and end in CRLF;
-IMU frames come from ``schemas.imu_frame.encode_many``.
+back. The encoders live beside their decoders in ``recorder.protocols`` (NMEA
+sentences in ``recorder.protocols.nmea``, built with pynmea2, checksum
+included, CRLF; IMU frames in ``recorder.protocols.imu_frame``); this module
+turns a SimResult into streams of them.
 
 Field precision (what a parser can recover; values are rounded, not cut):
 
@@ -47,18 +49,31 @@ stream each payload came from.
 
 from __future__ import annotations
 
-import datetime as _dt
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pynmea2
 
-from schemas.imu_frame import FRAME_LENGTH, encode_many
-
-KNOT_MPS = 1852.0 / 3600.0
-FOOT_M = 0.3048
-FATHOM_M = 1.8288
+from recorder.protocols.imu_frame import FRAME_LENGTH, encode_many
+from recorder.protocols.nmea import (  # the encoders live beside their decoders
+    FATHOM_M,
+    FOOT_M,
+    KNOT_MPS,
+    checksum_ok,
+    dbt,
+    ddmm,
+    dpt,
+    gga,
+    gst,
+    hdt,
+    hhmmss,
+    rmc,
+    rot,
+    vbw,
+    vhw,
+    vtg,
+    xdr_roll_pitch,
+    zda,
+)
 
 
 @dataclass
@@ -86,161 +101,6 @@ class WireStream:
     def data(self) -> bytes:
         """All payloads, concatenated as on the line."""
         return b"".join(self.payloads)
-
-
-# --------------------------------------------------------------------------- field formatting
-
-
-def _line(msg: pynmea2.NMEASentence) -> bytes:
-    return (str(msg) + "\r\n").encode("ascii")
-
-
-def _num(value: float, digits: int) -> str:
-    """A number with fixed decimals, or an empty field for NaN/None."""
-    if value is None or value != value:
-        return ""
-    return f"{value:.{digits}f}"
-
-
-def _utc(t_ns: int) -> _dt.datetime:
-    return _dt.datetime(1970, 1, 1, tzinfo=_dt.timezone.utc) + _dt.timedelta(microseconds=int(t_ns) // 1000)
-
-
-def hhmmss(t_ns: int) -> str:
-    """UTC time of day as hhmmss.ss (rounded to 0.01 s)."""
-    cs_total = (int(t_ns) + 5_000_000) // 10_000_000
-    day_cs = cs_total % (86400 * 100)
-    h, rem = divmod(day_cs, 360000)
-    m, rem = divmod(rem, 6000)
-    s, cs = divmod(rem, 100)
-    return f"{h:02d}{m:02d}{s:02d}.{cs:02d}"
-
-
-def _date(t_ns: int) -> _dt.date:
-    cs_total = (int(t_ns) + 5_000_000) // 10_000_000  # the same rounding as the time of day
-    return (_dt.datetime(1970, 1, 1) + _dt.timedelta(seconds=cs_total // 100)).date()
-
-
-def ddmm(value_deg: float, is_lat: bool) -> tuple[str, str]:
-    """Degrees to NMEA ddmm.mmmmmmm / dddmm.mmmmmmm and hemisphere (7 decimals of minutes)."""
-    hemi = ("N" if value_deg >= 0 else "S") if is_lat else ("E" if value_deg >= 0 else "W")
-    units = round(abs(value_deg) * 60.0 * 1e7)  # 1e-7 minutes
-    deg, mins = divmod(units, 60 * 10**7)
-    whole, frac = divmod(mins, 10**7)
-    width = 2 if is_lat else 3
-    return f"{deg:0{width}d}{whole:02d}.{frac:07d}", hemi
-
-
-# --------------------------------------------------------------------------- sentence encoders
-
-
-def gga(t_ns: int, lat_deg: float, lon_deg: float, altitude_msl_m: float, geoid_separation_m: float,
-        quality: int = 4, satellites: int = 16, hdop: float = 0.8, correction_age_s: float | None = 1.0,
-        station_id: str = "0000", talker: str = "GP") -> bytes:
-    """GGA: time, position, fix quality, satellites, HDOP, altitude above the geoid, geoid separation."""
-    lat, ns = ddmm(lat_deg, True)
-    lon, ew = ddmm(lon_deg, False)
-    age = "" if correction_age_s is None or correction_age_s != correction_age_s else f"{correction_age_s:.1f}"
-    return _line(pynmea2.GGA(talker, "GGA", (
-        hhmmss(t_ns), lat, ns, lon, ew, str(int(quality)), f"{int(satellites):02d}", f"{hdop:.1f}",
-        f"{altitude_msl_m:.3f}", "M", f"{geoid_separation_m:.3f}", "M", age, station_id if age else "")))
-
-
-def rmc(t_ns: int, lat_deg: float, lon_deg: float, speed_kn: float, course_deg: float, *, valid: bool = True,
-        mode: str = "R", talker: str = "GP") -> bytes:
-    """RMC: time, status, position, speed over ground (kn), course (deg true), date, mode."""
-    lat, ns = ddmm(lat_deg, True)
-    lon, ew = ddmm(lon_deg, False)
-    return _line(pynmea2.RMC(talker, "RMC", (
-        hhmmss(t_ns), "A" if valid else "V", lat, ns, lon, ew, _num(speed_kn, 3), _num(course_deg, 2),
-        f"{_date(t_ns):%d%m%y}", "", "", mode)))
-
-
-def vtg(speed_kn: float, course_deg: float, *, mode: str = "R", talker: str = "GP") -> bytes:
-    """VTG: course over ground (deg true), speed in knots and km/h, mode."""
-    return _line(pynmea2.VTG(talker, "VTG", (
-        _num(course_deg, 2), "T", "", "M", _num(speed_kn, 3), "N", _num(speed_kn * KNOT_MPS * 3.6, 3), "K", mode)))
-
-
-def zda(t_ns: int, talker: str = "GP") -> bytes:
-    """ZDA: UTC time and date, zone 00:00."""
-    d = _date(t_ns)
-    return _line(pynmea2.ZDA(talker, "ZDA", (hhmmss(t_ns), f"{d.day:02d}", f"{d.month:02d}", f"{d.year:04d}", "00", "00")))
-
-
-def gst(t_ns: int, sd_north_m: float, sd_east_m: float, sd_down_m: float, rms_m: float | None = None,
-        talker: str = "GP") -> bytes:
-    """GST: RMS of range residuals, error ellipse (semi-major/minor sd, orientation), lat/lon/alt sd (m)."""
-    major, minor = max(sd_north_m, sd_east_m), min(sd_north_m, sd_east_m)
-    orient = 0.0 if sd_north_m >= sd_east_m else 90.0
-    rms = rms_m if rms_m is not None else math.hypot(sd_north_m, sd_east_m)
-    return _line(pynmea2.GST(talker, "GST", (
-        hhmmss(t_ns), f"{rms:.3f}", f"{major:.3f}", f"{minor:.3f}", f"{orient:.1f}",
-        f"{sd_north_m:.3f}", f"{sd_east_m:.3f}", f"{sd_down_m:.3f}")))
-
-
-def hdt(heading_deg: float, talker: str = "HE") -> bytes:
-    """HDT: true heading, 0.01 deg, in [0, 360)."""
-    h = round(heading_deg % 360.0, 2) % 360.0
-    return _line(pynmea2.HDT(talker, "HDT", (f"{h:.2f}", "T")))
-
-
-def rot(rate_deg_min: float, *, valid: bool = True, talker: str = "HE") -> bytes:
-    """ROT: rate of turn, deg/min, negative when the bow turns to port; status A/V."""
-    return _line(pynmea2.ROT(talker, "ROT", (_num(rate_deg_min, 2), "A" if valid else "V")))
-
-
-def vbw(water_long_mps: float, water_trans_mps: float, ground_long_mps: float, ground_trans_mps: float,
-        *, water_valid: bool = True, ground_valid: bool = True, talker: str = "VD") -> bytes:
-    """VBW: water and ground speed along (x) and across (y, starboard +) the DVL, knots, with A/V status.
-
-    NaN speeds and invalid tracks leave the speed fields empty and send status V.
-    """
-    def pair(a, b, ok):
-        ok = ok and a == a and b == b
-        return (_num(a / KNOT_MPS, 3) if ok else "", _num(b / KNOT_MPS, 3) if ok else "", "A" if ok else "V")
-
-    w = pair(water_long_mps, water_trans_mps, water_valid)
-    g = pair(ground_long_mps, ground_trans_mps, ground_valid)
-    return _line(pynmea2.VBW(talker, "VBW", (*w, *g)))
-
-
-def vhw(speed_mps: float, heading_true_deg: float | None = None, talker: str = "VD") -> bytes:
-    """VHW: speed through the water along the bow (kn and km/h); heading true if given."""
-    hd = "" if heading_true_deg is None else f"{heading_true_deg % 360.0:.2f}"
-    return _line(pynmea2.VHW(talker, "VHW", (
-        hd, "T", "", "M", _num(speed_mps / KNOT_MPS, 3), "N", _num(speed_mps * 3.6, 3), "K")))
-
-
-def xdr_roll_pitch(roll_deg: float, pitch_deg: float, talker: str = "YX") -> bytes:
-    """XDR with two angular transducers: pitch (bow up +) and roll (starboard down +), degrees."""
-    return _line(pynmea2.XDR(talker, "XDR", ("A", _num(pitch_deg, 3), "D", "PITCH", "A", _num(roll_deg, 3), "D", "ROLL")))
-
-
-def dpt(depth_m: float, offset_m: float = 0.0, max_range_m: float | None = None, talker: str = "SD") -> bytes:
-    """DPT: depth below the transducer (m), offset (+ to the waterline, - to the keel), maximum range."""
-    fields = [_num(depth_m, 2), f"{offset_m:.2f}"]
-    if max_range_m is not None:
-        fields.append(f"{max_range_m:.1f}")
-    return _line(pynmea2.DPT(talker, "DPT", tuple(fields)))
-
-
-def dbt(depth_m: float, talker: str = "SD") -> bytes:
-    """DBT: depth below the transducer in feet, metres and fathoms."""
-    return _line(pynmea2.DBT(talker, "DBT", (
-        _num(depth_m / FOOT_M, 2), "f", _num(depth_m, 2), "M", _num(depth_m / FATHOM_M, 2), "F")))
-
-
-def checksum_ok(sentence: bytes) -> bool:
-    """True when an NMEA sentence's *hh checksum matches its body."""
-    s = sentence.decode("ascii").strip()
-    if not s.startswith(("$", "!")) or "*" not in s:
-        return False
-    body, cs = s[1:].rsplit("*", 1)
-    x = 0
-    for ch in body.encode("ascii"):
-        x ^= ch
-    return f"{x:02X}" == cs.upper()
 
 
 # --------------------------------------------------------------------------- device streams

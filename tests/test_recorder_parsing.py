@@ -16,9 +16,9 @@ import _recorder_streams as S
 from recorder.clock import Clock
 from recorder.config import parse_config
 from recorder.errors import ConfigError
-from recorder.framing import NmeaFramer, strip_iec450, tag_block_valid
-from recorder.imu import ImuParser
-from recorder.nmea import KNOT_MPS, NmeaParser, nearest_day
+from recorder.protocols import Context
+from recorder.protocols.imu_frame import ImuFrameDecoder
+from recorder.protocols.nmea import KNOT_MPS, NmeaFramer, NmeaParser, nearest_day, strip_iec450, tag_block_valid
 from schemas.imu_frame import STATUS_TIME_NOT_SYNCED, encode_many
 
 GGA = b"$GPGGA,235930.00,3533.0000000,N,13948.0000000,E,4,14,0.8,3.210,M,36.700,M,1.0,0000*"
@@ -213,12 +213,12 @@ def test_imu_frames_with_noise_gaps_and_unsynced_counter_timing():
     keep = [i for i in range(n) if not 50 <= i < 55]  # 5 frames lost by the device
     data = b"".join(frames[i * L:(i + 1) * L] + (rng.integers(0, 256, 7, dtype=np.uint8).tobytes() if i % 37 == 0 else b"")
                     for i in keep)
-    p = ImuParser("imu", latency_ns=0, rate_hz=100.0)
+    p = ImuFrameDecoder(Context("imu", latency_ns=0, rate_hz=100.0))
     out = []
     for i in range(0, len(data), 61):
         out += p.feed(data[i:i + 61], 0, 0)
     assert len(out) == len(keep)
-    assert p.counts["dropped"] == 5
+    assert p.counts()["dropped"] == 5
     got_t = np.array([m.time_ns for _, m in out])
     np.testing.assert_array_equal(got_t, t[keep])  # synced: exact; unsynced: from counter at 100 Hz
     g = np.array([[m.angular_velocity_b.x, m.angular_velocity_b.y, m.angular_velocity_b.z] for _, m in out])

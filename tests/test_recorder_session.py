@@ -120,7 +120,7 @@ def test_a_parser_bug_costs_parsed_messages_not_the_recording():
     def broken(*_a, **_k):
         raise ZeroDivisionError("a bug")
 
-    p.devices["gyro"].parser.feed = broken
+    p.devices["gyro"].decoder.feed = broken
     p.data("gyro", 1, _hdt(1.0))
     p.data("gyro", 2, _hdt(2.0))
     assert [t for t, _ in out] == ["/raw/gyro", "/raw/gyro"]

@@ -51,7 +51,12 @@ from typing import Any
 COUNT_KEYS = ("checksum_errors", "parse_errors", "unknown", "garbage_bytes", "dropped", "messages")
 
 #: modules that register a protocol, imported on the first lookup
-_MODULES: list[str] = []
+_MODULES: list[str] = ["nmea", "imu_frame"]
+
+#: the standard topics a decoder may publish (under the device's topic prefix); ``reparse``
+#: regenerates them. A protocol publishing others names them in ``Protocol.topics``.
+STANDARD_TOPICS = ("/gnss/fix", "/gnss/location", "/gnss/velocity", "/heading", "/attitude/reference",
+                   "/dvl", "/dvl/water", "/depth", "/imu")
 
 
 @dataclass(frozen=True)
@@ -83,17 +88,19 @@ class Protocol:
     Attributes
     ----------
     name : the config's ``protocol`` value, e.g. ``"nmea"``, ``"pd0"``
-    decoder : the decoder class, called with a :class:`Context`
+    decoder : the decoder class, called with a :class:`Context`; None: bytes kept raw only
     description : one line for ``--help`` and error messages
     import_name : the ``seatrial import <name>`` of its log files, or "" if none
     time_source : True when its decoder can feed the clock model (GNSS time)
+    topics : topics it publishes beyond :data:`STANDARD_TOPICS` (``reparse`` regenerates them)
     """
 
     name: str
-    decoder: Callable[[Context], Any]
+    decoder: Callable[[Context], Any] | None
     description: str
     import_name: str = ""
     time_source: bool = False
+    topics: tuple[str, ...] = ()
 
 
 _REGISTRY: dict[str, Protocol] = {}
@@ -132,8 +139,18 @@ def names() -> list[str]:
 
 
 def decoder(name: str, context: Context):
-    """A new decoder for one device."""
-    return get(name).decoder(context)
+    """A new decoder for one device; None for a protocol whose bytes are only kept raw."""
+    factory = get(name).decoder
+    return None if factory is None else factory(context)
 
 
-__all__ = ["COUNT_KEYS", "Context", "Protocol", "decoder", "get", "names", "register"]
+def importable() -> dict[str, Protocol]:
+    """``seatrial import`` name -> protocol, for every protocol with an ``import_name``."""
+    _load()
+    return {p.import_name: p for p in _REGISTRY.values() if p.import_name}
+
+
+register(Protocol("raw", None, "bytes kept in /raw/<device> only, not decoded"))
+
+__all__ = ["COUNT_KEYS", "STANDARD_TOPICS", "Context", "Protocol", "decoder", "get", "importable", "names",
+           "register"]

@@ -1,4 +1,8 @@
-"""IMU binary frames (``schemas/imu_frame.md``) to ``/imu`` messages.
+"""The IMU binary frame of ``schemas/imu_frame.md``: decoder (to ``/imu``) and encoder.
+
+Registered as ``imu-frame``. The codec itself (spec, CRC, ``encode_many`` the
+simulator uses, ``FrameScanner``) is ``schemas.imu_frame``, built from the
+machine-readable spec; this file is the protocol's one entry point.
 
 Frames are found by :class:`schemas.imu_frame.FrameScanner` (resync on the
 sync word, CRC checked) and unpacked with a ``struct`` built from the same
@@ -17,11 +21,14 @@ from __future__ import annotations
 
 import struct
 
+from recorder.protocols import Context, Protocol, register
 from schemas.imu_frame import (
+    FRAME_LENGTH,
     SCALES,
     SPEC,
     STATUS_TIME_NOT_SYNCED,
     FrameScanner,
+    encode_many,
     gps_to_utc_ns,
 )
 from schemas.messages import Imu
@@ -37,36 +44,31 @@ _GPS0_NS = int(gps_to_utc_ns(0, 0))
 _WEEK_NS = 604_800 * 10**9
 
 
-class ImuParser:
-    """Parse one IMU device's byte stream.
+class ImuFrameDecoder:
+    """Decode one IMU device's byte stream (see :mod:`recorder.protocols`).
 
-    Parameters
-    ----------
-    device : str, device name (frame_id)
-    latency_ns : int, ns, receive time minus time of validity (only for unsynchronized frames)
-    rate_hz : float, Hz, nominal sample rate (counter-based timing of unsynchronized frames)
-    prefix : str, topic prefix
+    From the context: ``device`` (frame_id), ``latency_ns`` (receive time minus time of
+    validity, only for unsynchronized frames), ``rate_hz`` (counter-based timing of
+    unsynchronized frames), ``topic_prefix``.
     """
 
-    def __init__(self, device: str, latency_ns: int = 0, rate_hz: float = 0.0, prefix: str = ""):
-        self.device = device
-        self.latency_ns = int(latency_ns)
+    def __init__(self, context: Context):
+        self.device = context.device
+        self.latency_ns = int(context.latency_ns)
+        rate_hz = context.rate_hz
         self.period_ns = int(round(1e9 / rate_hz)) if rate_hz > 0 else 0
-        self.topic = prefix + "/imu"
+        self.topic = context.topic_prefix + "/imu"
         self.scanner = FrameScanner()
         self._last_counter: int | None = None
         self._anchor: tuple[int, int] | None = None  # (counter, time_ns) of the last synced frame
-        self.counts = {"messages": 0, "dropped": 0, "unsynced": 0}
+        self._messages = self._dropped = self.unsynced = 0
 
-    @property
-    def garbage_bytes(self) -> int:
-        return self.scanner.garbage_bytes
+    def counts(self) -> dict[str, int]:
+        sc = self.scanner
+        return {"checksum_errors": sc.crc_errors, "parse_errors": 0, "unknown": 0,
+                "garbage_bytes": sc.garbage_bytes, "dropped": self._dropped, "messages": self._messages}
 
-    @property
-    def crc_errors(self) -> int:
-        return self.scanner.crc_errors
-
-    def feed(self, data: bytes, mono_ns: int, t_rx_ns: int) -> list[tuple[str, Imu]]:
+    def feed(self, data: bytes, mono_ns: int, t_rx_ns: int, source: str = "") -> list[tuple[str, Imu]]:
         frames = self.scanner.feed(data)
         if not frames:
             return []
@@ -85,13 +87,13 @@ class ImuParser:
             if last is not None:
                 gap = (c - last) % _U32
                 if 1 < gap < _U32 // 2:
-                    self.counts["dropped"] += gap - 1
+                    self._dropped += gap - 1
             self._last_counter = c
             st = v[ist]
             week = v[iw]
             tow = (v[ims] * 1000 + v[ius]) * 1000
             if st & STATUS_TIME_NOT_SYNCED:
-                self.counts["unsynced"] += 1
+                self.unsynced += 1
                 if self._anchor is not None and self.period_ns:
                     ac, at = self._anchor
                     dc = (c - ac) % _U32
@@ -110,7 +112,7 @@ class ImuParser:
             f = m.specific_force_b
             f.x, f.y, f.z = v[iax] * ax, v[iax + 1] * ay, v[iax + 2] * az
             out.append((topic, m))
-        self.counts["messages"] += n
+        self._messages += n
         return out
 
     def has_pending(self) -> bool:
@@ -120,4 +122,6 @@ class ImuParser:
         return []
 
 
-__all__ = ["ImuParser"]
+register(Protocol("imu-frame", ImuFrameDecoder, "the IMU binary frame of schemas/imu_frame.md"))
+
+__all__ = ["FRAME_LENGTH", "ImuFrameDecoder", "encode_many"]
