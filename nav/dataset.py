@@ -316,7 +316,8 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None) -> Tri
         if cls is None:
             cls = decoders[channel_id] = reader.message_class(channel)
         msg = _parse(cls, record.data, reader.path, topic)
-        rows[topic].append((record.publish_time or msg.time_ns or record.log_time, rowfn[topic](msg)))
+        if topic != "/gnss/fix" or not msg.invalid:  # an invalid fix (GnssFix.invalid) is kept in the file, not a fix
+            rows[topic].append((record.publish_time or msg.time_ns or record.log_time, rowfn[topic](msg)))
 
     out: dict[str, Stream] = {}
     for topic, (group, cols) in _EXTRACT.items():

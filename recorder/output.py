@@ -28,6 +28,7 @@ from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 
 from recorder.errors import DiskFullError, OutputError
+from recorder.processor import write_message
 from schemas.dataset import MCAP_MAGIC, DatasetWriter
 
 _FULL = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
@@ -222,7 +223,7 @@ class Output:
         if dw is None:
             raise OutputError(self.current, "the output is closed")
         try:
-            dw.write(topic, message, log_time_ns)
+            write_message(dw, topic, message, log_time_ns)  # an invalid GNSS fix is not mirrored to the map
         except OSError as exc:
             raise self._fail(exc) from None
         self.messages += 1

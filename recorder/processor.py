@@ -99,6 +99,20 @@ class DeviceState:
         return e["checksum_errors"] + e["parse_errors"] + (1 if e["garbage_bytes"] else 0)
 
 
+def write_message(writer, topic: str, message, log_time_ns: int) -> None:
+    """Write one decoded message to a ``schemas.dataset.DatasetWriter``.
+
+    A ``/gnss/fix`` marked ``invalid`` (no fix, no or out-of-range position) is kept on
+    ``/gnss/fix`` but not mirrored to ``/gnss/location``, so that a map (Foxglove) never
+    draws it as a position; everything else goes through ``writer.write``.
+    """
+    if topic == "/gnss/fix" and message.invalid:
+        writer.write_serialized(topic, type(message), message.SerializeToString(), log_time_ns,
+                                message.time_ns or log_time_ns)
+    else:
+        writer.write(topic, message, log_time_ns)
+
+
 class Processor:
     """Turn device reads into the recording's messages.
 
@@ -426,4 +440,4 @@ class Processor:
             self.publish_clock(mono_ns)
 
 
-__all__ = ["TOPIC_CLOCK", "TOPIC_DIAGNOSTICS", "DeviceState", "Processor"]
+__all__ = ["TOPIC_CLOCK", "TOPIC_DIAGNOSTICS", "DeviceState", "Processor", "write_message"]

@@ -36,7 +36,7 @@ from recorder.clock import Clock
 from recorder.config import DeviceConfig, TrialConfig, parse_config
 from recorder.errors import ConfigError, ReparseError
 from recorder.output import check_output_path
-from recorder.processor import Processor
+from recorder.processor import Processor, write_message
 from schemas.dataset import DatasetReader, DatasetWriter
 from schemas.messages import ClockModel, RawBytes
 
@@ -120,7 +120,7 @@ def reparse(source: str | os.PathLike, output: str | os.PathLike, *, config: Tri
     try:
         with DatasetWriter(tmp) as writer:
             def sink(topic, message, log_time_ns):
-                writer.write(topic, message, log_time_ns)
+                write_message(writer, topic, message, log_time_ns)
                 parsed[topic] = parsed.get(topic, 0) + 1
 
             processor = None

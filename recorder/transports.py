@@ -287,6 +287,22 @@ def make_transport(device: DeviceConfig) -> Transport:
     return {"serial": SerialTransport, "udp": UdpTransport, "tcp": TcpTransport, "file": FileTransport}[device.transport](device)
 
 
+def check_captures(devices) -> None:
+    """Every ``file`` device's capture can be opened: a replay of a file that is not there is
+    one error line before the recording starts (DeviceError ``<path>: cannot open capture of
+    <device>: <reason>``), never a reconnect loop; serial ports and sockets are retried."""
+    for d in devices:
+        if d.transport != "file":
+            continue
+        path = d.options["path"]
+        try:
+            with open(path, "rb"):
+                pass
+        except OSError as exc:
+            reason = exc.strerror or _short(exc)
+            raise DeviceError(f"{path}: cannot open capture of device {d.name!r}: {reason}") from None
+
+
 # --------------------------------------------------------------------------- PPS
 
 _LINES = {"dcd": termios.TIOCM_CD, "cts": termios.TIOCM_CTS, "dsr": termios.TIOCM_DSR, "ri": termios.TIOCM_RI}
@@ -351,5 +367,5 @@ def _short(exc: BaseException) -> str:
 
 __all__ = [
     "FileTransport", "PpsLine", "SerialTransport", "TcpTransport", "Transport", "UdpTransport",
-    "make_transport",
+    "check_captures", "make_transport",
 ]

@@ -415,10 +415,9 @@ class NmeaParser:
         fix.satellites = int(d[6]) if d[6] else 0
         hdop = _f(d[7])
         fix.hdop = _nonneg(hdop)
-        bad += not math.isnan(hdop) and math.isnan(fix.hdop)
         fix.correction_age_s = _f(d[12]) if len(d) > 12 else NAN
         fix.invalid = bool(fix.quality == 0 or math.isnan(lat) or math.isnan(fix.height_m) or bad)
-        self.counts["parse_errors"] += bad
+        self.counts["parse_errors"] += bad + (not math.isnan(hdop) and math.isnan(fix.hdop))  # HDOP: NaN only
         fix.sd_north_m = fix.sd_east_m = fix.sd_down_m = NAN
         self._flush_fix(out)
         gst = self._last_gst

@@ -91,6 +91,9 @@ def run(args) -> int:
         else:
             print(line, file=sys.stderr, flush=True)
 
+    from recorder.transports import check_captures
+
+    check_captures(config.devices)  # a capture file that is not there: one line, not a retry loop
     rec = Recorder(
         config, args.output, duration_s=args.duration,
         rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
