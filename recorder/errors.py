@@ -56,7 +56,11 @@ class RecoverError(RecorderError):
     """A truncated dataset cannot be recovered."""
 
 
+class LogImportError(RecorderError):
+    """A device log cannot be imported (unreadable, no time to place it on, no data)."""
+
+
 __all__ = [
     "CaptureFinished", "ConfigError", "DeviceDisconnected", "DeviceError", "DiskFullError",
-    "OutputError", "RecorderError", "RecoverError", "ReparseError",
+    "LogImportError", "OutputError", "RecorderError", "RecoverError", "ReparseError",
 ]

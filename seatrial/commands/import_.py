@@ -1,9 +1,10 @@
-"""``seatrial import csv DIR -o trial.mcap``: tables from another system into a dataset."""
+"""``seatrial import csv DIR -o trial.mcap``: tables from another system into a dataset;
+``seatrial import <protocol> LOG... -o trial.mcap``: a device's own log through its decoder."""
 
 from __future__ import annotations
 
 NAME = "import"
-HELP = "build a dataset from a folder of CSV or Parquet tables (one per stream)"
+HELP = "build a dataset from a folder of CSV or Parquet tables, or from device logs (nmea, ...)"
 ORDER = 32
 DESCRIPTION = (
     "Build a seatrial dataset (MCAP) from a folder of tables: the output of `seatrial export`, or "
@@ -12,15 +13,29 @@ DESCRIPTION = (
     "raw_<device>.csv, ...). Times are int ns UTC (time_ns, optional log_time_ns), rows sorted "
     "by time; units and frames as in the column names (README, 'Exported tables: columns'). A dataset.json beside "
     "the tables gives metadata and attachments; without it a config.toml is attached. Every "
-    "cell is checked: a bad one stops the import with the file and row named."
+    "cell is checked: a bad one stops the import with the file and row named. "
+    "With a protocol name instead (nmea, and every other registered protocol with an importer), the "
+    "files are a device's own logs, decoded by the recorder's decoder: a receive time at the start "
+    "of each line (ISO 8601 or epoch seconds) is used when present; an NMEA log without one takes "
+    "its date from its RMC/ZDA sentences, or --date. The bytes are kept in /raw/<device>."
 )
 
 
+
 def add_arguments(parser) -> None:
-    parser.add_argument("format", choices=("csv", "parquet"), help="table format")
-    parser.add_argument("directory", help="folder holding the tables")
+    parser.add_argument("format", metavar="FORMAT",
+                        help="csv or parquet (tables), or the protocol of device logs: nmea, ubx, sbf, and "
+                             "every other registered protocol with an importer")
+    parser.add_argument("inputs", nargs="+", metavar="INPUT",
+                        help="folder holding the tables (csv, parquet), or the log files (a protocol)")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
     parser.add_argument("--force", action="store_true", help="replace the output file if it exists")
+    parser.add_argument("--device", default="", metavar="NAME",
+                        help="device name of a log (frame_id, /raw/NAME; default the protocol's name)")
+    parser.add_argument("--date", metavar="YYYY-MM-DD",
+                        help="UTC date of a log whose sentences carry a time of day only")
+    parser.add_argument("--latency", type=float, default=0.0, metavar="S",
+                        help="receive time minus time of validity of a log's untimed data (default 0)")
 
 
 def run(args) -> int:
@@ -29,6 +44,20 @@ def run(args) -> int:
 
     from schemas.tabular import TableError, import_tables
 
+    if args.format not in ("csv", "parquet"):
+        from recorder.log_import import import_logs
+
+        r = import_logs(args.format, args.inputs, args.output, device=args.device, date=args.date,
+                        latency_s=args.latency, overwrite=args.force)
+        total = sum(r.messages.values())
+        errors = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in r.counts.items() if v and k != "messages")
+        print(f"wrote {total} messages ({', '.join(f'{t} {n}' for t, n in sorted(r.messages.items()))}) and "
+              f"{r.raw_records} raw records to {r.output}; line times: {r.time_form}"
+              + (f"; {errors}" if errors else ""), file=sys.stderr)
+        return 0
+    if len(args.inputs) != 1:
+        raise TableError(args.inputs[1], f"import {args.format} takes one folder")
+    args.directory = args.inputs[0]
     out = pathlib.Path(args.output)
     if out.exists() and not args.force:
         raise TableError(str(out), "exists (use --force to replace it)")
