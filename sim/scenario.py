@@ -176,6 +176,8 @@ def _validate_ranges(data: dict, label: str) -> None:
         raise ScenarioError(f"{label}: {key}: {why}")
 
     sc = data["scenario"]
+    if data["wire"]["gnss_protocol"] not in ("nmea", "ubx", "sbf"):  # sim.wire.GNSS_WIRES
+        bad("wire.gnss_protocol", f"expected nmea, ubx or sbf, got {data['wire']['gnss_protocol']!r}")
     if sc["duration_s"] <= 0:
         bad("scenario.duration_s", "must be positive")
     for dev in ("imu", "dvl", "gnss", "gyrocompass", "fog", "depth"):

@@ -38,6 +38,13 @@ DPT       depth below the transducer 0.01 m; offset to the waterline
 DBT       depth below the transducer in feet 0.01, metres 0.01, fathoms 0.01
 IMU       schemas/imu_frame.md: rates 1e-7 rad/s, specific force 1e-6 m/s^2,
           temperature 0.01 degC, time of week 1 us
+NAV-PVT   (``wire.gnss_protocol = "ubx"``) time 1 ns; lat, lon 1e-7 deg;
+          height, height above the geoid 1 mm; hAcc (root sum square of
+          the n and e sd), vAcc 1 mm; velocity NED 1 mm/s; course 1e-5
+          deg; no HDOP, no correction age
+PVTGeo-   (``wire.gnss_protocol = "sbf"``) time 1 ms; lat, lon, height
+detic     float64; undulation, velocity, course float32; accuracies 0.01 m
+          (2DRMS, 2 sigma); correction age 0.01 s; no HDOP
 ========  ==============================================================
 
 Timing: a device starts sending a payload at ``t_valid + latency`` plus the
@@ -53,6 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from recorder.protocols import sbf, ubx
 from recorder.protocols.imu_frame import FRAME_LENGTH, encode_many
 from recorder.protocols.nmea import (  # the encoders live beside their decoders
     FATHOM_M,
@@ -158,6 +166,35 @@ def gnss_wire(result, latency_s: float = 0.03, baud: float = 115200, talker: str
     return b.stream()
 
 
+def _gnss_binary_wire(result, kind: str, encode, latency_s: float, baud: float) -> WireStream:
+    fix, vel = result.streams["gnss_fix"], result.streams["gnss_vel"]
+    b = _Builder(latency_s, baud)
+    lat = np.rad2deg(fix["lat_rad"]).tolist()
+    lon = np.rad2deg(fix["lon_rad"]).tolist()
+    course = np.rad2deg(vel["course_rad"]).tolist()
+    v_n = vel["v_n"].tolist()
+    for i, t in enumerate(fix["t_ns"].tolist()):
+        sd_h = float(np.hypot(fix["sd_n_m"][i], fix["sd_e_m"][i]))
+        b.epoch(t, i, [(kind, encode(t, lat[i], lon[i], float(fix["height_m"][i]), float(fix["geoid_separation_m"][i]),
+                                     quality=int(fix["quality"][i]), satellites=int(fix["satellites"][i]), sd_h_m=sd_h,
+                                     sd_v_m=float(fix["sd_d_m"][i]), vel_ned_mps=v_n[i], course_deg=course[i]))])
+    return b.stream()
+
+
+def gnss_ubx_wire(result, latency_s: float = 0.03, baud: float = 115200) -> WireStream:
+    """A u-blox NAV-PVT (``recorder.protocols.ubx.nav_pvt``) for every fix."""
+    return _gnss_binary_wire(result, "NAV-PVT", ubx.nav_pvt, latency_s, baud)
+
+
+def gnss_sbf_wire(result, latency_s: float = 0.03, baud: float = 115200) -> WireStream:
+    """A Septentrio PVTGeodetic block (``recorder.protocols.sbf.pvt_geodetic``) for every fix."""
+    return _gnss_binary_wire(result, "PVTGeodetic", sbf.pvt_geodetic, latency_s, baud)
+
+
+#: the scenario's ``wire.gnss_protocol``: the GNSS receiver's wire format
+GNSS_WIRES = {"nmea": None, "ubx": gnss_ubx_wire, "sbf": gnss_sbf_wire}
+
+
 def imu_wire(result, latency_s: float = 0.001, baud: float = 921600) -> WireStream:
     """One binary frame (schemas/imu_frame.md) per IMU sample."""
     s = result.streams["imu"]
@@ -220,13 +257,20 @@ def fog_wire(result, latency_s: float = 0.005, baud: float = 115200, talker: str
 def trial_wire(result) -> dict[str, WireStream]:
     """Every enabled device's wire output for a SimResult: "gnss", "imu", "dvl", "gyrocompass", "fog".
 
-    Latencies and bauds come from the scenario's ``[wire]`` table.
+    Latencies and bauds come from the scenario's ``[wire]`` table, the GNSS receiver's format from
+    its ``gnss_protocol`` ("nmea", "ubx" for u-blox NAV-PVT, "sbf" for Septentrio PVTGeodetic).
     """
     sc = result.scenario
     w = sc["wire"]
     out: dict[str, WireStream] = {}
     if "gnss_fix" in result.streams:
-        out["gnss"] = gnss_wire(result, w["gnss_latency_s"], w["gnss_baud"], sc.get("gnss.talker"))
+        protocol = w.get("gnss_protocol", "nmea")
+        if protocol not in GNSS_WIRES:
+            raise ValueError(f"wire.gnss_protocol: expected one of {', '.join(GNSS_WIRES)}, got {protocol!r}")
+        if protocol == "nmea":
+            out["gnss"] = gnss_wire(result, w["gnss_latency_s"], w["gnss_baud"], sc.get("gnss.talker"))
+        else:
+            out["gnss"] = GNSS_WIRES[protocol](result, w["gnss_latency_s"], w["gnss_baud"])
     if "imu" in result.streams:
         out["imu"] = imu_wire(result, w["imu_latency_s"], w["imu_baud"])
     if "dvl" in result.streams:
@@ -240,6 +284,6 @@ def trial_wire(result) -> dict[str, WireStream]:
 
 
 __all__ = [
-    "WireStream", "checksum_ok", "dbt", "ddmm", "dpt", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
+    "GNSS_WIRES", "WireStream", "checksum_ok", "gnss_sbf_wire", "gnss_ubx_wire", "dbt", "ddmm", "dpt", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
     "hdt", "hhmmss", "imu_wire", "rmc", "rot", "trial_wire", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
 ]

@@ -51,7 +51,7 @@ from typing import Any
 COUNT_KEYS = ("checksum_errors", "parse_errors", "unknown", "garbage_bytes", "dropped", "messages")
 
 #: modules that register a protocol, imported on the first lookup
-_MODULES: list[str] = ["nmea", "imu_frame"]
+_MODULES: list[str] = ["nmea", "imu_frame", "ubx", "sbf"]
 
 #: the standard topics a decoder may publish (under the device's topic prefix); ``reparse``
 #: regenerates them. A protocol publishing others names them in ``Protocol.topics``.
