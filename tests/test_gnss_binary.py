@@ -250,3 +250,13 @@ rate_hz = 100
         assert len(back) <= 1 and np.all(back < -RAW_PIN_MAX_NS)
     notes = " ".join(m.message for m, _ in topics["/recorder/diagnostics"])
     assert "/raw log time steps back" in notes
+    # reparse finds the ubx decoder in the registry and reproduces the parsed channels byte for byte
+    from recorder.reparse import reparse
+    from schemas.dataset import DatasetReader
+
+    reparse(out, tmp_path / "again.mcap")
+
+    def parsed(path):
+        return [(t, raw.data) for t, _, raw in DatasetReader(path).decoded() if t in ("/gnss/fix", "/gnss/velocity", "/imu")]
+
+    assert parsed(tmp_path / "again.mcap") == parsed(out)
