@@ -260,3 +260,23 @@ rate_hz = 100
         return [(t, raw.data) for t, _, raw in DatasetReader(path).decoded() if t in ("/gnss/fix", "/gnss/velocity", "/imu")]
 
     assert parsed(tmp_path / "again.mcap") == parsed(out)
+
+
+def test_protocol_options_in_the_config_reach_the_decoder():
+    from recorder.clock import Clock
+    from recorder.config import parse_config
+    from recorder.errors import ConfigError
+    from recorder.processor import Processor
+
+    cfg = parse_config('[devices.gnss]\ntransport = "udp"\nport = 1\nprotocol = "ubx"\n'
+                       '[devices.gnss.protocol_options]\nnmea = true\n')
+    assert cfg.devices[0].protocol_options == {"nmea": True}
+    out = []
+    p = Processor(cfg, Clock(T0), lambda topic, m, t: out.append(topic), write_bookkeeping=False)
+    p.data("gnss", 1, ubx.nav_pvt(T0, 35.5, 139.8, 40.0, 36.7) + gga(T0, 35.5, 139.8, 3.3, 36.7))
+    p.close(2)
+    assert out.count("/gnss/fix") == 2  # the GGA between the UBX frames too, as asked
+    with pytest.raises(ConfigError, match="protocol_options: expected a table"):
+        parse_config('[devices.gnss]\ntransport = "udp"\nport = 1\nprotocol_options = 3\n')
+    with pytest.raises(ConfigError, match=r"protocol: expected one of .*nmea.*ubx.*got 'pd9'"):
+        parse_config('[devices.gnss]\ntransport = "udp"\nport = 1\nprotocol = "pd9"\n')
