@@ -136,6 +136,66 @@ def _first_gnss_time(protocol: protocols.Protocol, device: str, datas: list[byte
     return None
 
 
+def _read(paths: list[str]) -> list[bytes]:
+    datas = []
+    for p in paths:
+        try:
+            datas.append(pathlib.Path(p).read_bytes())
+        except OSError as exc:
+            raise LogImportError(f"{p}: {exc.strerror or exc}") from None
+    return datas
+
+
+def _line_form(paths: list[str], datas: list[bytes]) -> str:
+    forms = [detect_line_times(d[:64 * 1024]) for d in datas]
+    for path, form in zip(paths, forms):
+        if form != forms[0]:
+            raise LogImportError(f"{path}: line times are {form}, those of {paths[0]} are {forms[0]}: "
+                                 f"import them separately")
+    return forms[0]
+
+
+def _start_ns(protocol, device: str, paths: list[str], datas: list[bytes], form: str, date: str | None) -> int:
+    """Where untimed data starts: noon of ``--date``, the log's first full GNSS date-time, or 0
+    (a protocol that carries its own full time); one error line for a time-of-day log without."""
+    if date is not None:
+        try:
+            d = _dt.date.fromisoformat(date)
+        except ValueError:
+            raise LogImportError(f"--date {date!r}: expected YYYY-MM-DD") from None
+        return (d - _dt.date(1970, 1, 1)).days * DAY_NS + DAY_NS // 2  # noon: any time of day is that date
+    if form != "none" or not protocol.time_source:
+        return 0
+    first = _first_gnss_time(protocol, device, datas)
+    if first is None:
+        raise LogImportError(f"{paths[0]}: no date in the log (no RMC or ZDA) and no time on its lines: "
+                             f"give the date of the trial with --date YYYY-MM-DD")
+    return first
+
+
+class _Writer:
+    """Raw records and decoded messages into one DatasetWriter, log times non-decreasing."""
+
+    def __init__(self, writer: DatasetWriter, raw_topic: str, device: str, start_ns: int):
+        self.w, self.raw_topic, self.device = writer, raw_topic, device
+        self.latest = start_ns  # the latest message time: the receive time of untimed data
+        self.log = -(1 << 62)
+        self.raw_records = 0
+        self.messages: dict[str, int] = {}
+
+    def raw(self, t_rx: int, piece: bytes) -> None:
+        self.log = max(self.log, t_rx)
+        self.w.write(self.raw_topic, RawBytes(time_ns=t_rx, device=self.device, data=piece, monotonic_ns=t_rx,
+                                              sequence=self.raw_records), self.log)
+        self.raw_records += 1
+
+    def decoded(self, items) -> None:
+        for topic, message in items:
+            write_message(self.w, topic, message, self.log)
+            self.messages[topic] = self.messages.get(topic, 0) + 1
+            self.latest = max(self.latest, getattr(message, "time_ns", 0))
+
+
 def import_logs(protocol_name: str, files, output, *, device: str = "", date: str | None = None,
                 latency_s: float = 0.0, overwrite: bool = False) -> ImportResult:
     """Decode device logs with a registered protocol into a new dataset at ``output``."""
@@ -148,73 +208,35 @@ def import_logs(protocol_name: str, files, output, *, device: str = "", date: st
         raise LogImportError(f"{protocol_name}: no log files given")
     dst = pathlib.Path(output)
     check_output_path(output, overwrite=overwrite, source=paths[0])
-    datas = []
-    for p in paths:
-        try:
-            datas.append(pathlib.Path(p).read_bytes())
-        except OSError as exc:
-            raise LogImportError(f"{p}: {exc.strerror or exc}") from None
+    datas = _read(paths)
     device = device or protocol.name
-    forms = [detect_line_times(d[:64 * 1024]) for d in datas]
-    if len(set(forms)) > 1:
-        raise LogImportError(f"{paths[forms.index(forms[-1])]}: line times are {forms[-1]}, "
-                             f"those of {paths[0]} are {forms[0]}: import them separately")
-    form = forms[0]
-    around = 0
-    if date is not None:
-        try:
-            d = _dt.date.fromisoformat(date)
-        except ValueError:
-            raise LogImportError(f"--date {date!r}: expected YYYY-MM-DD") from None
-        around = (d - _dt.date(1970, 1, 1)).days * DAY_NS + DAY_NS // 2  # noon: any time of day is that date
-    elif form == "none" and protocol.time_source:
-        first = _first_gnss_time(protocol, device, datas)
-        if first is None:
-            raise LogImportError(f"{paths[0]}: no date in the log (no RMC or ZDA) and no time on its lines: "
-                                 f"give the date of the trial with --date YYYY-MM-DD")
-        around = first
-    context = protocols.Context(device=device, latency_ns=int(round(latency_s * 1e9)),
-                                options={"max_line": 1024})
-    decoder = protocol.decoder(context)
+    form = _line_form(paths, datas)
+    start = _start_ns(protocol, device, paths, datas, form, date)
+    decoder = protocol.decoder(protocols.Context(device=device, latency_ns=int(round(latency_s * 1e9)),
+                                                 options={"max_line": 1024}))
     tmp = dst.with_name(f".{dst.name}.partial")
-    messages: dict[str, int] = {}
-    raw_records = 0
-    raw_topic = f"/raw/{device}"
     try:
         with DatasetWriter(tmp) as writer:
             writer.add_metadata("seatrial.import", {"protocol": protocol.name, "files": ", ".join(paths),
                                                     "line_times": form, "date": date or ""})
-            writer.channel(raw_topic, RawBytes, {"device": device, "protocol": protocol.name, "transport": "file",
-                                                 "latency_s": repr(latency_s), "rate_hz": "0.0", "topic_prefix": ""})
-            latest = around   # the latest message time: the receive time of untimed data
-            log = -(1 << 62)  # log times kept non-decreasing
-
-            def out(items, t_log):
-                nonlocal latest
-                for topic, message in items:
-                    write_message(writer, topic, message, t_log)
-                    messages[topic] = messages.get(topic, 0) + 1
-                    t = getattr(message, "time_ns", 0)
-                    if t > latest:
-                        latest = t
-
+            writer.channel(f"/raw/{device}", RawBytes, {
+                "device": device, "protocol": protocol.name, "transport": "file", "latency_s": repr(latency_s),
+                "rate_hz": "0.0", "topic_prefix": ""})
+            w = _Writer(writer, f"/raw/{device}", device, start)
             for path, data in zip(paths, datas):
                 reads = _timed_lines(data, form, path) if form != "none" else ((None, p) for p in _pieces(data))
                 for t, piece in reads:
-                    t_rx = latest if t is None else t
-                    log = max(log, t_rx)
-                    writer.write(raw_topic, RawBytes(time_ns=t_rx, device=device, data=piece, monotonic_ns=t_rx,
-                                                     sequence=raw_records), log)
-                    raw_records += 1
-                    out(decoder.feed(piece, t_rx, t_rx), log)
-            out(decoder.flush(), log)
-            if raw_records == 0:
+                    t_rx = w.latest if t is None else t
+                    w.raw(t_rx, piece)
+                    w.decoded(decoder.feed(piece, t_rx, t_rx))
+            w.decoded(decoder.flush())
+            if w.raw_records == 0:
                 raise LogImportError(f"{paths[0]}: empty: nothing to import")
         os.replace(tmp, dst)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return ImportResult(output=str(dst), time_form=form, raw_records=raw_records, messages=messages,
+    return ImportResult(output=str(dst), time_form=form, raw_records=w.raw_records, messages=w.messages,
                         counts=decoder.counts())
 
 

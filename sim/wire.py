@@ -284,6 +284,6 @@ def trial_wire(result) -> dict[str, WireStream]:
 
 
 __all__ = [
-    "GNSS_WIRES", "WireStream", "checksum_ok", "gnss_sbf_wire", "gnss_ubx_wire", "dbt", "ddmm", "dpt", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
+    "FATHOM_M", "FOOT_M", "GNSS_WIRES", "KNOT_MPS", "WireStream", "checksum_ok", "gnss_sbf_wire", "gnss_ubx_wire", "dbt", "ddmm", "dpt", "dvl_wire", "fog_wire", "gga", "gnss_wire", "gst", "gyrocompass_wire",
     "hdt", "hhmmss", "imu_wire", "rmc", "rot", "trial_wire", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
 ]

@@ -67,7 +67,7 @@ import re
 
 import pynmea2
 
-from recorder.protocols import COUNT_KEYS, Context, Protocol, register
+from recorder.protocols import Context, Protocol, register
 from schemas.messages import Attitude, Depth, Dvl, GnssFix, GnssVelocity, Heading
 
 KNOT_MPS = 1852.0 / 3600.0
@@ -857,7 +857,7 @@ register(Protocol("nmea", NmeaDecoder, "NMEA 0183 sentences (IEC 61162-450 datag
                   import_name="nmea", time_source=True))
 
 __all__ = [
-    "COUNT_KEYS", "IEC_450_HEADER", "KNOT_MPS", "KNOWN", "NmeaDecoder", "NmeaFramer", "NmeaParser",
+    "IEC_450_HEADER", "KNOT_MPS", "KNOWN", "NmeaDecoder", "NmeaFramer", "NmeaParser",
     "angle_field_deg", "checksum_ok", "dbt", "ddmm", "dpt", "gga", "gst", "hdt", "hhmmss", "nearest_day",
     "rmc", "rot", "strip_iec450", "tag_block_valid", "tod_field_ns", "vbw", "vhw", "vtg", "xdr_roll_pitch", "zda",
 ]
