@@ -37,7 +37,17 @@ At the bottom of the protocol's file::
                       import_name="pd0", time_source=False))
 
 and its module name in :data:`_MODULES` below (imported lazily on first use, so
-that the recorder does not import every vendor's parser at start-up).
+that the recorder does not import every vendor's parser at start-up). That is
+all: the config's ``protocol`` check, :class:`recorder.processor.Processor`,
+``seatrial reparse``, ``seatrial import <import_name>`` and the diagnostics'
+counters find it here. A decoder publishing topics beyond
+:data:`STANDARD_TOPICS` names them in ``Protocol.topics`` (``reparse``
+regenerates those). ``raw`` is the protocol without a decoder (bytes kept in
+``/raw/<device>`` only). Binary protocols with a sync word and a length field
+can build on :class:`recorder.protocols.framed.FramedDecoder`.
+
+Registered here: ``nmea`` (nmea.py), ``imu-frame`` (imu_frame.py), ``ubx``
+(ubx.py, pyubx2), ``sbf`` (sbf.py, pysbf2), ``raw``.
 """
 
 from __future__ import annotations
