@@ -280,3 +280,16 @@ def test_protocol_options_in_the_config_reach_the_decoder():
         parse_config('[devices.gnss]\ntransport = "udp"\nport = 1\nprotocol_options = 3\n')
     with pytest.raises(ConfigError, match=r"protocol: expected one of .*nmea.*ubx.*got 'pd9'"):
         parse_config('[devices.gnss]\ntransport = "udp"\nport = 1\nprotocol = "pd9"\n')
+
+
+def test_the_simulators_sbf_receiver_decodes_back():
+    result = sim.simulate("tokyo-bay", seed=2, duration_s=10.0, overrides={"wire.gnss_protocol": "sbf"})
+    wire = sim.trial_wire(result)["gnss"]
+    assert set(wire.kinds) == {"PVTGeodetic"}
+    out = _feed(protocols.decoder("sbf", protocols.Context("gnss")), wire.data(), 333)
+    fixes = [m for t, m in out if t == "/gnss/fix"]
+    fix = result.streams["gnss_fix"]
+    np.testing.assert_array_equal([f.time_ns for f in fixes], fix["t_ns"])  # on whole ms already
+    np.testing.assert_allclose([f.latitude_deg for f in fixes], np.rad2deg(fix["lat_rad"]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose([f.height_m for f in fixes], fix["height_m"], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal([f.quality for f in fixes], fix["quality"])
