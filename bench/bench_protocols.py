@@ -1,63 +1,64 @@
-"""Decode rates of recorder.protocols' device decoders (one core, 4 KiB reads, as the recorder feeds them).
+"""Decode rate of every registered protocol's decoder on the simulator's own wire output.
 
-    python bench/bench_protocols.py
+    python bench/bench_protocols.py [--seconds 120]
 
-PD0 on the shared real files (../shared/data/pd0); PD6, Water Linked and
-Xsens on encoded streams of the same kind as the simulator's.
+Simulates the default trial, encodes it as each protocol (NMEA GNSS, gyrocompass, FOG and
+DVL sentences; IMU frames; u-blox NAV-PVT and ESF-RAW; Septentrio PVTGeodetic and AttEuler),
+feeds the bytes to a fresh decoder in 512-byte reads and prints messages per second of CPU.
 """
 
 from __future__ import annotations
 
+import argparse
 import pathlib
 import sys
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from recorder.protocols import Context, decoder, pd6, waterlinked, xsens  # noqa: E402
-
-DATA = ROOT.parent / "shared" / "data" / "pd0"
-if not DATA.is_dir():
-    DATA = pathlib.Path("/work/shared/data/pd0")
+import sim  # noqa: E402
+from recorder import protocols  # noqa: E402
+from recorder.protocols import sbf, ubx  # noqa: E402
 
 
-def rate(protocol: str, data: bytes, options=None, rate_hz: float = 0.0) -> tuple[float, float, int]:
-    """(MB/s, messages/s, messages) of one pass in 4 KiB reads (best of 3)."""
-    best = None
-    for _ in range(3):
-        dec = decoder(protocol, Context("dev", rate_hz=rate_hz, options=dict(options or {})))
-        n = 0
-        t0 = time.perf_counter()
-        for i in range(0, len(data), 4096):
-            n += len(dec.feed(data[i : i + 4096], 0, 0))
-        dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
-    return len(data) / best / 1e6, n / best, n
+def _rate(name: str, data: bytes, rate_hz: float = 0.0) -> tuple[int, float]:
+    dec = protocols.decoder(name, protocols.Context("dev", rate_hz=rate_hz))
+    t0 = time.process_time()
+    n = 0
+    for i in range(0, len(data), 512):
+        n += len(dec.feed(data[i:i + 512], i, 1_603_846_800 * 10**9))
+    n += len(dec.flush())
+    return n, time.process_time() - t0
 
 
-def main() -> int:
-    rows = []
-    for name in ("RDI_withBT.000", "winriver01.PD0", "vmdas01_wh.ENX", "RDI_7f79.000"):
-        path = DATA / name
-        if path.exists():
-            rows.append((f"pd0 {name}", *rate("pd0", path.read_bytes(), {"time": "rtc"})))
-    rng = np.random.default_rng(0)
-    t0 = 1_700_000_000_000_000_000
-    pd6_data = b"".join(pd6.encode_ping(t0 + k * 10**9, tuple(rng.normal(0, 1, 3))) for k in range(5000))
-    rows.append(("pd6 (SA TS BI BD)", *rate("pd6", pd6_data)))
-    wl = b"".join(waterlinked.encode_velocity(t0 + k * 10**8, rng.normal(0, 1, 3)) for k in range(5000))
-    rows.append(("waterlinked velocity", *rate("waterlinked", wl)))
-    xs = b"".join(xsens.encode_mtdata2(k, t0 + k * 10**7, rng.normal(0, 1, 3), rng.normal(0, 1, 3))
-                  for k in range(20000))
-    rows.append(("xsens MTData2", *rate("xsens", xs, rate_hz=100.0)))
-    print(f"{'stream':<28} {'MB/s':>8} {'messages/s':>12} {'messages':>9}")
-    for name, mbs, mps, n in rows:
-        print(f"{name:<28} {mbs:8.1f} {mps:12.0f} {n:9d}")
-    return 0
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=120.0, help="trial length simulated (s)")
+    args = ap.parse_args()
+    res = sim.simulate("tokyo-bay", seed=1, duration_s=args.seconds)
+    wire = sim.trial_wire(res)
+    fix, vel, imu = res.streams["gnss_fix"], res.streams["gnss_vel"], res.streams["imu"]
+    lat, lon = np.rad2deg(fix["lat_rad"]), np.rad2deg(fix["lon_rad"])
+    cases = {
+        "nmea (GNSS: GGA RMC VTG ZDA GST)": ("nmea", wire["gnss"].data(), 0.0),
+        "nmea (gyrocompass, FOG, DVL)": ("nmea", wire["gyrocompass"].data() + wire["fog"].data() + wire["dvl"].data(), 0.0),
+        "imu-frame": ("imu-frame", wire["imu"].data(), 100.0),
+        "ubx NAV-PVT": ("ubx", sim.wire.gnss_ubx_wire(res).data(), 0.0),
+        "ubx ESF-RAW (10 samples a frame)": ("ubx", b"".join(
+            ubx.esf_raw([(int(k), imu["omega_ib_b"][k], imu["f_ib_b"][k], 25.0) for k in range(j, min(j + 10, len(imu["t_ns"])))])
+            for j in range(0, len(imu["t_ns"]), 10)), 0.0),
+        "sbf PVTGeodetic + AttEuler": ("sbf", b"".join(
+            sbf.pvt_geodetic(int(t), lat[i], lon[i], fix["height_m"][i], fix["geoid_separation_m"][i],
+                             vel_ned_mps=vel["v_n"][i]) + sbf.att_euler(int(t), 10.0, 1.0, 2.0)
+            for i, t in enumerate(fix["t_ns"])), 0.0),
+    }
+    for label, (name, data, rate) in cases.items():
+        n, cpu = _rate(name, data, rate)
+        print(f"{label:36s} {n:7d} messages, {len(data) / 1e6:6.2f} MB in {cpu:6.3f} s CPU: "
+              f"{n / cpu:10,.0f} messages/s, {len(data) / cpu / 1e6:6.2f} MB/s")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

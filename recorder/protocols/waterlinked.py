@@ -170,6 +170,6 @@ def encode_position(t_ns: int, x_m: float, y_m: float, z_m: float, *, sd_m: floa
 
 
 register(Protocol("waterlinked", WaterLinkedDecoder, "Water Linked DVL-A50/A125 JSON over TCP (velocity, "
-                  "position_local)", import_name="waterlinked"))
+                  "position_local)", import_name="waterlinked", topics=("/dvl/position",)))
 
 __all__ = ["WaterLinkedDecoder", "encode_position", "encode_velocity"]
