@@ -23,7 +23,16 @@ full date-time in the file (RMC/ZDA, what the decoder hands the clock model),
 else ``--date``, else the import stops with one line saying so.
 
 The bytes are kept in ``/raw/<device>`` (one record per line or per
-``CHUNK`` bytes), with the channel metadata ``seatrial reparse`` reads.
+``CHUNK`` bytes), with the channel metadata ``seatrial reparse`` reads. In a
+file without line times, raw records before the first decoded time wait for
+it, so that the raw channel's log times start with the data's.
+
+Options. A decoder class may name the options its protocol needs for files
+(``import_options``, e.g. PD0's ``{"time": "rtc"}``: ensembles timed by their
+own clock); the caller's ``options`` override them. What the decoder says of
+the file after reading it (``import_notes()``, e.g. PD0's
+``gps_minus_ensemble_time_s``) and its counts go into the ``seatrial.import``
+metadata and the result.
 """
 
 from __future__ import annotations
@@ -33,7 +42,7 @@ import os
 import pathlib
 import re
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from recorder import protocols
 from recorder.errors import LogImportError
@@ -60,6 +69,8 @@ class ImportResult:
     raw_records: int
     messages: dict[str, int]
     counts: dict[str, int]             # the decoder's counts()
+    notes: dict = field(default_factory=dict)  # the decoder's import_notes()
+    undecoded_tail_bytes: int = 0      # bytes left in the decoder at the end (a cut-off last frame)
 
 
 def _frac_ns(digits: bytes | None) -> int:
@@ -182,23 +193,48 @@ class _Writer:
         self.log = -(1 << 62)
         self.raw_records = 0
         self.messages: dict[str, int] = {}
+        self.held: list[bytes] | None = [] if start_ns == 0 else None  # untimed pieces before any time
 
-    def raw(self, t_rx: int, piece: bytes) -> None:
+    def raw(self, t_rx: int | None, piece: bytes) -> None:
+        """One raw record; ``None``: no time of its own (stamped with the latest decoded time)."""
+        if t_rx is None:
+            if self.held is not None:
+                self.held.append(piece)
+                return
+            t_rx = self.latest
+        self._raw(t_rx, piece)
+
+    def _raw(self, t_rx: int, piece: bytes) -> None:
         self.log = max(self.log, t_rx)
         self.w.write(self.raw_topic, RawBytes(time_ns=t_rx, device=self.device, data=piece, monotonic_ns=t_rx,
                                               sequence=self.raw_records), self.log)
         self.raw_records += 1
 
     def decoded(self, items) -> None:
+        items = list(items)
+        if self.held is not None:
+            times = [t for _, m in items if (t := getattr(m, "time_ns", 0))]
+            if times:
+                self.latest = max(self.latest, min(times))
+                self.release()
         for topic, message in items:
-            write_message(self.w, topic, message, self.log)
+            write_message(self.w, topic, message, max(self.log, self.latest))
             self.messages[topic] = self.messages.get(topic, 0) + 1
             self.latest = max(self.latest, getattr(message, "time_ns", 0))
 
+    def release(self) -> None:
+        """Write the held pieces at the first decoded time (or 0 if nothing had a time)."""
+        held, self.held = self.held, None
+        for piece in held or ():
+            self._raw(self.latest, piece)
+
 
 def import_logs(protocol_name: str, files, output, *, device: str = "", date: str | None = None,
-                latency_s: float = 0.0, overwrite: bool = False) -> ImportResult:
-    """Decode device logs with a registered protocol into a new dataset at ``output``."""
+                latency_s: float = 0.0, overwrite: bool = False, options: dict | None = None) -> ImportResult:
+    """Decode device logs with a registered protocol into a new dataset at ``output``.
+
+    ``options`` are protocol options (``Context.options``), over the decoder's ``import_options``.
+    """
     protocol = protocols.importable().get(protocol_name)
     if protocol is None:
         known = ", ".join(sorted(protocols.importable()))
@@ -212,13 +248,11 @@ def import_logs(protocol_name: str, files, output, *, device: str = "", date: st
     device = device or protocol.name
     form = _line_form(paths, datas)
     start = _start_ns(protocol, device, paths, datas, form, date)
-    decoder = protocol.decoder(protocols.Context(device=device, latency_ns=int(round(latency_s * 1e9)),
-                                                 options={"max_line": 1024}))
+    opts = {"max_line": 1024, **(getattr(protocol.decoder, "import_options", None) or {}), **(options or {})}
+    decoder = protocol.decoder(protocols.Context(device=device, latency_ns=int(round(latency_s * 1e9)), options=opts))
     tmp = dst.with_name(f".{dst.name}.partial")
     try:
         with DatasetWriter(tmp) as writer:
-            writer.add_metadata("seatrial.import", {"protocol": protocol.name, "files": ", ".join(paths),
-                                                    "line_times": form, "date": date or ""})
             writer.channel(f"/raw/{device}", RawBytes, {
                 "device": device, "protocol": protocol.name, "transport": "file", "latency_s": repr(latency_s),
                 "rate_hz": "0.0", "topic_prefix": ""})
@@ -226,18 +260,24 @@ def import_logs(protocol_name: str, files, output, *, device: str = "", date: st
             for path, data in zip(paths, datas):
                 reads = _timed_lines(data, form, path) if form != "none" else ((None, p) for p in _pieces(data))
                 for t, piece in reads:
+                    w.raw(t, piece)
                     t_rx = w.latest if t is None else t
-                    w.raw(t_rx, piece)
                     w.decoded(decoder.feed(piece, t_rx, t_rx))
             w.decoded(decoder.flush())
+            w.release()
             if w.raw_records == 0:
                 raise LogImportError(f"{paths[0]}: empty: nothing to import")
+            counts = {k: int(v) for k, v in decoder.counts().items()}
+            notes = dict(decoder.import_notes()) if hasattr(decoder, "import_notes") else {}
+            writer.add_metadata("seatrial.import", {
+                "protocol": protocol.name, "files": ", ".join(paths), "line_times": form, "date": date or "",
+                **counts, **notes})
         os.replace(tmp, dst)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return ImportResult(output=str(dst), time_form=form, raw_records=w.raw_records, messages=w.messages,
-                        counts=decoder.counts())
+                        counts=counts, notes=notes, undecoded_tail_bytes=int(getattr(decoder, "pending_bytes", 0)))
 
 
 __all__ = ["CHUNK", "ImportResult", "detect_line_times", "import_logs"]

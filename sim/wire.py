@@ -60,6 +60,7 @@ stream each payload came from.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np

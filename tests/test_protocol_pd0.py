@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from recorder.protocols import pd0
-from recorder.protocols.importer import ImportFileError, import_files
+from recorder.log_import import LogImportError, import_logs
 from schemas.dataset import DatasetReader
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D, DVL_VELOCITY_FRAME_NED, DVL_VELOCITY_FRAME_SHIP
 from tests._protocol_harness import blocks, decode_reads
@@ -274,7 +274,7 @@ def test_encoder_round_trip(coordinates, frame):
 def test_import_files_writes_messages_and_the_raw_bytes(tmp_path):
     out = tmp_path / "w.mcap"
     src = DATA / "winriver01.PD0"
-    r = import_files("pd0", [src], out, device="adcp")
+    r = import_logs("pd0", [src], out, device="adcp")
     assert r.messages["/dvl"] == 262 and r.messages["/gnss/fix"] == 34
     assert r.counts["checksum_errors"] == 0 and r.undecoded_tail_bytes == 0
     raw, dvl, last = b"", [], {}
@@ -291,25 +291,16 @@ def test_import_files_writes_messages_and_the_raw_bytes(tmp_path):
     assert abs(offset - (4 * 3600 + 26.0)) < 1.0 and r.notes["fixes"] == 34
     assert float(DatasetReader(out).metadata()["seatrial.import"]["gps_minus_ensemble_time_s"]) == offset
     # imported again with that offset, the ensembles are in UTC
-    again = import_files("pd0", [src], tmp_path / "utc.mcap", {"rtc_offset_s": offset})
+    again = import_logs("pd0", [src], tmp_path / "utc.mcap", options={"rtc_offset_s": offset})
     assert abs(again.notes["gps_minus_ensemble_time_s"]) < 1e-6
     assert dvl[0].frame_id == "adcp" and dvl[0].ensemble == 224
-    with pytest.raises(ImportFileError, match="no such file"):
-        import_files("pd0", [tmp_path / "nope.000"], tmp_path / "x.mcap")
-
-
-def _import_command_takes(protocol: str) -> bool:
-    r = subprocess.run([sys.executable, "-m", "seatrial", "import", "--help"], capture_output=True, text=True,
-                       cwd=str(ROOT), env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
-    return protocol in r.stdout
+    with pytest.raises(LogImportError, match="(?i)no such file"):
+        import_logs("pd0", [tmp_path / "nope.000"], tmp_path / "x.mcap")
 
 
 @needs_data
-@pytest.mark.skipif(not _import_command_takes("pd0"), reason="needs the generic `seatrial import <protocol>` "
-                    "(another branch): runs after the merge")
 def test_seatrial_import_pd0_cli(tmp_path):
-    """`seatrial import pd0 FILE... -o out.mcap` (NEEDS the generic importer command, which calls
-    recorder.protocols.importer.import_files; skipped only while that command does not list pd0)."""
+    """`seatrial import pd0 FILE... -o out.mcap`: the generic importer (recorder.log_import) with PD0's decoder."""
     out = tmp_path / "t.mcap"
     r = subprocess.run([sys.executable, "-m", "seatrial", "import", "pd0", str(DATA / "RDI_withBT.000"),
                         str(DATA / "winriver01.PD0"), "-o", str(out)], capture_output=True, text=True,
@@ -335,8 +326,8 @@ def test_nav_reads_earth_frame_velocities_as_no_body_velocity(tmp_path):
     """nav.dataset gives the methods no DVL lock for earth-frame (NED) velocities, a lock for ship-frame ones."""
     from nav.dataset import load
     earth, ship = tmp_path / "e.mcap", tmp_path / "s.mcap"
-    import_files("pd0", [DATA / "RDI_withBT.000"], earth)
-    import_files("pd0", [DATA / "winriver01.PD0"], ship)
+    import_logs("pd0", [DATA / "RDI_withBT.000"], earth)
+    import_logs("pd0", [DATA / "winriver01.PD0"], ship)
     frames = {p: {m.velocity_frame for _t, m, _r in DatasetReader(p).decoded(["/dvl"])} for p in (earth, ship)}
     assert frames == {earth: {DVL_VELOCITY_FRAME_NED}, ship: {DVL_VELOCITY_FRAME_SHIP}}
     locked = sum(m.bottom_lock for _t, m, _r in DatasetReader(earth).decoded(["/dvl"]))

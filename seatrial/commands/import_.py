@@ -34,8 +34,34 @@ def add_arguments(parser) -> None:
                         help="device name of a log (frame_id, /raw/NAME; default the protocol's name)")
     parser.add_argument("--date", metavar="YYYY-MM-DD",
                         help="UTC date of a log whose sentences carry a time of day only")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="a protocol option for the decoder (repeatable; a number, true/false or text), "
+                             "e.g. --option rtc_offset_s=14425.9 for a PD0 instrument clock in local time")
     parser.add_argument("--latency", type=float, default=0.0, metavar="S",
                         help="receive time minus time of validity of a log's untimed data (default 0)")
+
+
+def _options(items: list[str]) -> dict:
+    """--option KEY=VALUE items as a dict (numbers and true/false converted)."""
+    from recorder.log_import import LogImportError
+
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise LogImportError(f"--option {item!r}: expected KEY=VALUE")
+        low = value.lower()
+        if low in ("true", "false"):
+            out[key] = low == "true"
+            continue
+        try:
+            out[key] = int(value)
+        except ValueError:
+            try:
+                out[key] = float(value)
+            except ValueError:
+                out[key] = value
+    return out
 
 
 def run(args) -> int:
@@ -48,12 +74,14 @@ def run(args) -> int:
         from recorder.log_import import import_logs
 
         r = import_logs(args.format, args.inputs, args.output, device=args.device, date=args.date,
-                        latency_s=args.latency, overwrite=args.force)
+                        latency_s=args.latency, overwrite=args.force, options=_options(args.option))
         total = sum(r.messages.values())
         errors = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in r.counts.items() if v and k != "messages")
         print(f"wrote {total} messages ({', '.join(f'{t} {n}' for t, n in sorted(r.messages.items()))}) and "
               f"{r.raw_records} raw records to {r.output}; line times: {r.time_form}"
               + (f"; {errors}" if errors else ""), file=sys.stderr)
+        for key, value in r.notes.items():
+            print(f"  {key} = {value}", file=sys.stderr)
         return 0
     if len(args.inputs) != 1:
         raise TableError(args.inputs[1], f"import {args.format} takes one folder")
