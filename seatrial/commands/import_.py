@@ -21,6 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("directory", help="folder holding the tables")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
     parser.add_argument("--force", action="store_true", help="replace the output file if it exists")
+    parser.add_argument("--mapping", metavar="MAP.toml", default=None,
+                        help="a mapping (docs/dataset.md): which file and column is which quantity, units, time, axes")
 
 
 def run(args) -> int:
@@ -34,7 +36,12 @@ def run(args) -> int:
         raise TableError(str(out), "exists (use --force to replace it)")
     if out.is_dir():
         raise TableError(str(out), "is a directory")
-    counts = import_tables(args.directory, out, args.format)
+    if getattr(args, "mapping", None):
+        from schemas.mapping import import_mapped
+
+        counts = import_mapped(args.directory, args.mapping, out, args.format)
+    else:
+        counts = import_tables(args.directory, out, args.format)
     n = len(counts)
     print(f"wrote {sum(counts.values())} messages on {n} channel{'' if n == 1 else 's'} to {out}", file=sys.stderr)
     return 0
