@@ -156,6 +156,7 @@ def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str
             raise ReplayError(f"config for unknown method {k!r}")
     modules = {n: load_method(n) for n in names}
     trial = path_or_trial if isinstance(path_or_trial, Trial) else load(path_or_trial)
+    trial = __import__("nav.calibration").calibration.apply(trial)  # the dataset's calibration metadata (seatrial check --apply)
     t_out = resolve_outage_start(trial, outage_start)
     seen = blind(trial, t_out)
     traces: dict[str, Trace] = {}

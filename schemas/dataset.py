@@ -790,3 +790,47 @@ __all__ = [
     "ChannelSummary", "CorruptDatasetError", "DATASET_METADATA", "DatasetError", "DatasetReader", "DatasetSummary",
     "DatasetWriter", "LimitExceededError", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
 ]
+
+
+def rewrite_with_info(src: str | os.PathLike, dst: str | os.PathLike, update: dict[str, Any]) -> None:
+    """Copy a dataset record by record into ``dst``, with ``update`` merged into its ``seatrial.dataset`` metadata.
+
+    Schemas, channels (with their metadata), every message (log and publish
+    time, sequence and bytes as they are), attachments and other metadata
+    records are carried over unchanged.
+    """
+    from mcap.records import Attachment, Channel, Message, Metadata, Schema
+
+    reader = DatasetReader(src)
+    out = open(dst, "wb")
+    try:
+        writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        writer.start(profile=PROFILE, library=f"seatrial {_version()}")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        seen_info = False
+        for record in reader.records():
+            if isinstance(record, Schema):
+                if record.id not in schema_ids:
+                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                if record.id not in channel_ids:
+                    channel_ids[record.id] = writer.register_channel(
+                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), dict(record.metadata))
+            elif isinstance(record, Message):
+                writer.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
+                                   record.sequence)
+            elif isinstance(record, Attachment):
+                writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
+            elif isinstance(record, Metadata):
+                values = dict(record.metadata)
+                if record.name == DATASET_METADATA and not seen_info:
+                    seen_info = True
+                    values.update({k: _meta_value(v) for k, v in update.items()})
+                writer.add_metadata(record.name, values)
+        if not seen_info:
+            writer.add_metadata(DATASET_METADATA, {"schema_version": str(SCHEMA_VERSION),
+                                                   **{k: _meta_value(v) for k, v in update.items()}})
+        writer.finish()
+    finally:
+        out.close()

@@ -1,0 +1,697 @@
+"""Check a dataset's frames, units, timing and mounting before trusting it.
+
+Interface::
+
+    check(trial) -> Report          # Report.findings: list of Finding; Report.summary: dict
+    Report.calibration() -> dict    # what ``seatrial check --apply`` stores; nav.calibration.apply honours it
+
+What a navigation engineer checks by hand, over loaded arrays (pure
+analysis, like :mod:`nav.evaluate`). The IMU is the time base and the
+reference attitude and velocity (the truth of a simulation or a
+post-processed INS; else the heading / attitude streams and GNSS) the frame
+base. In order, each step working on the trial as corrected by the steps
+before it:
+
+1. time units: a stream whose span is a power of 1000 off the IMU's
+   (milliseconds given as seconds);
+2. angle units: a heading or yaw beyond 2 pi (degrees given as radians);
+3. the reference's clock against the IMU: its yaw increments against the
+   integrated gyro, by least squares over the lag (coarse grid, then fine),
+   in windows so that a clock that runs at another rate shows as a trend;
+4. each gyro axis's sign and scale against the body rates the reference
+   attitude implies (Euler-angle rates to omega_nb_b), over the reference
+   intervals, with an intercept (bias);
+5. gravity's axis and magnitude (mean specific force), and each horizontal
+   accelerometer axis's sign and scale against ``C_bn (a_n - g_n)`` from the
+   reference attitude and velocity;
+6. the DVL's clock against the body velocity the reference and the IMU
+   predict (``C_bn v_n + omega x r``, lever arm from the mounting);
+7. GNSS velocity's clock against the DVL rotated into n;
+8. DVL yaw misalignment and scale against GNSS (or the reference) on the
+   GNSS leg: the complex ratio of the horizontal velocities;
+9. rates, jitter and gaps of every stream; lever-arm plausibility; the IMU's
+   grade from its white noise (summary, not a finding).
+
+A finding is data: ``stream``, ``kind``, ``value``, ``unit``,
+``confidence`` (0..1), ``evidence`` (one sentence with the figures), and,
+when ``--apply`` can correct it, a ``correction`` (the calibration entry).
+A clean trial gives no finding: every threshold is both an absolute
+tolerance and a multiple of the estimate's own standard error.
+
+Time-offset sign: ``time_offset`` is how late a stream's stamps are against
+the IMU's clock (s): a DVL whose pings are stamped 0.5 s after their time of
+validity has +0.5; the correction subtracts it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from nav.dataset import Stream, Trial
+from nav.dvl_mount import euler_zyx_dcm, mount
+
+DEG = math.pi / 180.0
+G0 = 9.80665
+
+#: thresholds (absolute tolerance, multiple of the standard error)
+SIGN_MIN_CORR = 0.5               # |correlation| needed to judge an axis's sign
+SCALE_TOL = 0.05                  # a gyro/accel scale within 5 % of 1 is not a finding
+TIME_TOL_S = 0.05                 # a clock offset under 50 ms is not a finding
+TIME_SIGMAS = 4.0
+DRIFT_TOL_S = 0.15                # a clock drift that moves the offset by less over the trial is not a finding
+MISALIGN_TOL_DEG = 0.5
+DVL_SCALE_TOL = 0.01
+SIGMAS = 4.0
+GAP_FACTOR = 5.0                  # an interval over 5 x the median is a gap
+LAG_RANGE_S = 3.0
+
+
+@dataclass
+class Finding:
+    stream: str
+    kind: str
+    value: Any
+    unit: str
+    confidence: float
+    evidence: str
+    correction: dict | None = None
+
+    def as_dict(self) -> dict:
+        return {"stream": self.stream, "kind": self.kind, "value": self.value, "unit": self.unit,
+                "confidence": round(float(self.confidence), 3), "evidence": self.evidence}
+
+
+@dataclass
+class Report:
+    findings: list[Finding] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"findings": [f.as_dict() for f in self.findings], "summary": self.summary}
+
+    def calibration(self) -> dict:
+        """The corrections of the findings, as ``nav.calibration`` reads them."""
+        from nav.calibration import merge
+
+        cal: dict = {"by": "seatrial check", "findings": [f.as_dict() for f in self.findings if f.correction]}
+        for f in self.findings:
+            if f.correction:
+                merge(cal, f.correction)
+        return cal
+
+
+# --------------------------------------------------------------------------- small tools
+
+
+def _s(t_ns: np.ndarray, t0: int) -> np.ndarray:
+    return (t_ns - t0) * 1e-9
+
+
+def _cumulative(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Trapezoidal running integral of x (N,) or (N, k) over t (s)."""
+    dt = np.diff(t)
+    inc = 0.5 * (x[1:] + x[:-1]) * (dt if x.ndim == 1 else dt[:, None])
+    return np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(inc, axis=0)])
+
+
+def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
+    """y = k x + c: (k, standard error of k, correlation, c)."""
+    x = x - x.mean()
+    yc = y - y.mean()
+    sxx = float(x @ x)
+    if sxx <= 0 or len(x) < 4:
+        return math.nan, math.inf, 0.0, math.nan
+    k = float(x @ yc) / sxx
+    resid = yc - k * x
+    se = math.sqrt(float(resid @ resid) / max(len(x) - 2, 1) / sxx)
+    syy = float(yc @ yc)
+    r = float(x @ yc) / math.sqrt(sxx * syy) if syy > 0 else 0.0
+    return k, se, r, float(y.mean())
+
+
+def _lag_search(cost, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S) -> tuple[float, float]:
+    """The lag minimizing cost(lag): a 0.05 s grid, then 2 ms around the best; (lag, cost)."""
+    grid = np.arange(lo, hi + 1e-9, 0.05)
+    c = np.array([cost(g) for g in grid])
+    if not np.any(np.isfinite(c)):
+        return math.nan, math.nan
+    g0 = grid[int(np.nanargmin(c))]
+    fine = np.arange(g0 - 0.06, g0 + 0.06 + 1e-9, 0.002)
+    cf = np.array([cost(g) for g in fine])
+    i = int(np.nanargmin(cf))
+    return float(fine[i]), float(cf[i])
+
+
+def _lag_with_sigma(cost, n: int, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S) -> tuple[float, float]:
+    """Lag and its standard error from the curvature of the SSE cost (n independent residuals)."""
+    lag, c0 = _lag_search(cost, lo, hi)
+    if not math.isfinite(lag):
+        return lag, math.inf
+    h = 0.02
+    curv = (cost(lag + h) - 2 * c0 + cost(lag - h)) / h ** 2
+    if not (curv > 0 and n > 3):
+        return lag, math.inf
+    s2 = c0 / max(n - 2, 1)
+    return lag, math.sqrt(2 * s2 / curv)
+
+
+def _angle_rates_to_body(roll, pitch, droll, dpitch, dyaw) -> np.ndarray:
+    """omega_nb_b (N, 3) from Euler angles and their rates (ZYX; Groves Eq. 2.58 inverted)."""
+    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    return np.column_stack([droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp])
+
+
+@dataclass
+class _Reference:
+    """The reference attitude/velocity: its stream name, times (ns) and arrays (angles in rad)."""
+
+    stream: str
+    t_ns: np.ndarray
+    roll: np.ndarray | None
+    pitch: np.ndarray | None
+    yaw: np.ndarray
+    v_n: np.ndarray | None
+
+
+def _reference(trial: Trial) -> _Reference | None:
+    tr = trial.streams.get("truth")
+    if tr is not None and len(tr) > 10:
+        return _Reference("truth", tr.t_ns, tr["roll_rad"], tr["pitch_rad"], np.unwrap(tr["yaw_rad"]), tr["v_n"])
+    hd = trial.streams.get("heading")
+    if hd is not None and len(hd) > 10:
+        roll = pitch = None
+        ar = trial.streams.get("attitude_ref")
+        if ar is not None and len(ar) > 10:
+            roll = np.interp(hd.t_ns, ar.t_ns, ar["roll_rad"])
+            pitch = np.interp(hd.t_ns, ar.t_ns, ar["pitch_rad"])
+        return _Reference("heading", hd.t_ns, roll, pitch, np.unwrap(hd["heading_rad"]), None)
+    gv = trial.streams.get("gnss_vel")
+    if gv is not None and len(gv) > 10:
+        moving = np.hypot(gv["v_n"][:, 0], gv["v_n"][:, 1]) > 1.0
+        if moving.sum() > 10:
+            s = gv.slice(moving)
+            return _Reference("gnss_vel", s.t_ns, None, None, np.unwrap(np.arctan2(s["v_n"][:, 1], s["v_n"][:, 0])), None)
+    return None
+
+
+# --------------------------------------------------------------------------- the steps
+
+
+def _span_units(trial: Trial, report: Report) -> None:
+    imu = trial.imu
+    if len(imu) < 10:
+        return
+    span_imu = (imu.t_ns[-1] - imu.t_ns[0]) * 1e-9
+    for name, s in trial.streams.items():
+        if name == "imu" or name.startswith("truth_") or len(s) < 3:
+            continue
+        span = (s.t_ns[-1] - s.t_ns[0]) * 1e-9
+        if span <= 0:
+            continue
+        for k, unit in ((1e-3, "ms"), (1e-6, "us"), (1e-9, "ns"), (1e3, "ks")):
+            if abs(span * k / span_imu - 1) < 0.2 or (name.startswith("gnss") and 0.05 < span * k / span_imu < 1.2):
+                ratio = span / span_imu
+                if not (0.5 < ratio < 2.0):
+                    report.findings.append(Finding(
+                        name, "time_unit", k, "s per stored s", 0.95,
+                        f"{name} spans {span:.6g} s against the IMU's {span_imu:.6g} s (ratio {ratio:.4g}): "
+                        f"its times read as if in {unit} given as s",
+                        {"time": {name: {"scale": k, "origin_ns": int(s.t_ns[0]), "to_ns": int(imu.t_ns[0])}}}))
+                    break
+
+
+def _angle_units(trial: Trial, report: Report) -> None:
+    for name, col in (("heading", "heading_rad"), ("truth", "yaw_rad"), ("truth", "roll_rad"), ("truth", "pitch_rad")):
+        s = trial.streams.get(name)
+        if s is None or len(s) < 3:
+            continue
+        x = s[col]
+        lim = 2 * math.pi + 0.01 if col in ("heading_rad", "yaw_rad") else math.pi / 2 + 0.01
+        if np.nanmax(np.abs(x)) > lim and np.nanmax(np.abs(x)) <= 360.0 + 1:
+            report.findings.append(Finding(
+                f"{name}.{col.removesuffix('_rad')}", "unit", DEG, "rad per stored unit", 0.95,
+                f"{col} reaches {np.nanmax(np.abs(x)):.4g}, beyond {lim:.3g} rad: degrees given as radians",
+                {"angle_scale": {f"{name}.{col}": DEG}}))
+
+
+def _gyro_increments(imu: Stream, t0: int, gyro: np.ndarray):
+    ti = _s(imu.t_ns, t0)
+    return ti, _cumulative(ti, gyro)
+
+
+def _ref_time_offset(trial: Trial, ref: _Reference, gyro: np.ndarray, report: Report, t0: int) -> float:
+    """Reference clock against the IMU from yaw increments vs the integrated gyro yaw rate; returns the offset (s)."""
+    imu = trial.imu
+    ti, cum = _gyro_increments(imu, t0, gyro)
+    tr = _s(ref.t_ns, t0)
+    roll = ref.roll if ref.roll is not None else np.zeros(len(tr))
+    pitch = ref.pitch if ref.pitch is not None else np.zeros(len(tr))
+    # Euler yaw rate from body rates: psi' = (w_y sin(phi) + w_z cos(phi)) / cos(theta)
+    ri, pi_ = np.interp(ti, tr, roll), np.interp(ti, tr, pitch)
+    yaw_rate = (gyro[:, 1] * np.sin(ri) + gyro[:, 2] * np.cos(ri)) / np.cos(pi_)
+    cum_yaw = _cumulative(ti, yaw_rate)
+    dyaw = np.diff(ref.yaw)
+    if np.std(dyaw) < 1e-4:
+        return 0.0
+
+    def cost_on(sel):
+        def cost(lag):
+            tt = tr + lag
+            ok = sel & (tt[:-1] > ti[0]) & (tt[1:] < ti[-1])
+            if ok.sum() < 10:
+                return math.nan
+            c = np.interp(tt, ti, cum_yaw)
+            d = np.diff(c)[ok] - dyaw[ok]
+            return float(d @ d)
+        return cost
+
+    every = np.ones(len(tr) - 1, bool)
+    # the reference stamps t_ref correspond to IMU time t_ref + lag: stamps are late by -lag
+    lag, se = _lag_with_sigma(cost_on(every), int(every.sum()))
+    if not math.isfinite(lag):
+        return 0.0
+    offset = -lag
+    # windows: a clock at another rate shows as a trend of the offset with time
+    edges = np.linspace(tr[0], tr[-1], 5)
+    mids, offs, ses = [], [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (tr[:-1] >= a) & (tr[:-1] < b)
+        if sel.sum() < 10 or np.std(dyaw[sel]) < 1e-4:
+            continue
+        lw, sw = _lag_with_sigma(cost_on(sel), int(sel.sum()), lag - 1.5, lag + 1.5)
+        if math.isfinite(lw) and math.isfinite(sw):
+            mids.append(0.5 * (a + b))
+            offs.append(-lw)
+            ses.append(max(sw, 1e-3))
+    rate = 0.0
+    mid_s = 0.5 * (tr[0] + tr[-1])
+    if len(mids) >= 3:
+        w = 1 / np.asarray(ses) ** 2
+        X = np.column_stack([np.ones(len(mids)), np.asarray(mids) - mid_s])
+        cov = np.linalg.inv(X.T @ (X * w[:, None]))
+        beta = cov @ (X.T @ (w * np.asarray(offs)))
+        resid = np.asarray(offs) - X @ beta
+        chi = float(resid @ (w * resid)) / max(len(mids) - 2, 1)
+        rate_se = math.sqrt(cov[1, 1] * max(chi, 1.0))
+        span = tr[-1] - tr[0]
+        if abs(beta[1]) * span > DRIFT_TOL_S and abs(beta[1]) > SIGMAS * rate_se:
+            rate = float(beta[1])
+            offset = float(beta[0])
+    mid_ns = int(t0 + round(mid_s * 1e9))
+    windows = ", ".join(f"{o:+.3f} s at {m:.0f} s" for m, o in zip(mids, offs))
+    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
+        report.findings.append(Finding(
+            ref.stream, "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
+            f"{ref.stream} yaw increments match the integrated gyro best with its stamps {offset:+.3f} s late "
+            f"(sd {se:.3f} s, over {len(tr)} epochs; windows: {windows})",
+            {"time": {ref.stream: {"offset_s": offset, "rate": 0.0, "mid_ns": mid_ns}}}))
+    if rate:
+        report.findings.append(Finding(
+            ref.stream, "clock_rate", round(rate * 1e6, 1), "ppm", _confidence(abs(rate) / max(rate_se, 1e-9)),
+            f"the {ref.stream} offset runs from {offs[0]:+.3f} s to {offs[-1]:+.3f} s over the trial "
+            f"({rate * 1e6:+.0f} ppm, sd {rate_se * 1e6:.0f}): its clock runs at another rate than the IMU's",
+            {"time": {ref.stream: {"offset_s": 0.0, "rate": rate, "mid_ns": mid_ns}}}))
+    return offset if abs(offset) > TIME_TOL_S else 0.0
+
+
+def _confidence(z: float) -> float:
+    """A confidence from a signal-to-noise ratio: 0.5 at 2 sigma, 0.99 near 10."""
+    return float(1 - 0.5 * math.exp(-max(z - 2, 0) / 2)) if math.isfinite(z) else 0.99
+
+
+def _shift(s: Stream, offset_s: float) -> Stream:
+    out = Stream(s)
+    out["t_ns"] = s.t_ns - round(offset_s * 1e9)
+    return out
+
+
+def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gyro and accelerometer per-axis sign and scale; returns the correction matrices (diagonal)."""
+    imu = trial.imu
+    ti = _s(imu.t_ns, t0)
+    tr = _s(ref.t_ns, t0)
+    ok = (tr > ti[0]) & (tr < ti[-1])
+    tr = tr[ok]
+    G = np.eye(3)
+    A = np.eye(3)
+    if len(tr) < 20:
+        return G, A
+    roll = ref.roll[ok] if ref.roll is not None else None
+    pitch = ref.pitch[ok] if ref.pitch is not None else None
+    yaw = ref.yaw[ok]
+    dt = np.diff(tr)
+    cum = _cumulative(ti, imu["omega_ib_b"])
+    meas = np.diff(np.column_stack([np.interp(tr, ti, cum[:, i]) for i in range(3)]), axis=0) / dt[:, None]
+    if roll is not None and pitch is not None:
+        rm, pm = 0.5 * (roll[1:] + roll[:-1]), 0.5 * (pitch[1:] + pitch[:-1])
+        pred = _angle_rates_to_body(rm, pm, np.diff(roll) / dt, np.diff(pitch) / dt, np.diff(yaw) / dt)
+        axes = (0, 1, 2)
+    else:
+        pred = np.column_stack([np.zeros(len(dt)), np.zeros(len(dt)), np.diff(yaw) / dt])
+        axes = (2,)
+    for i in axes:
+        k, se, r, _ = _fit(pred[:, i], meas[:, i])
+        name = f"imu.gyro.{'xyz'[i]}"
+        G[i, i] = _judge_axis(report, name, k, se, r, "rad/s", f"against the {ref.stream} body rates", "deg/s", DEG)
+    # accelerometers: gravity and the horizontal axes against C_bn (a_n - g_n)
+    f = imu["f_ib_b"]
+    mean_f = f.mean(axis=0)
+    gmag = float(np.linalg.norm(mean_f))
+    axis = int(np.argmax(np.abs(mean_f)))
+    g_local = G0
+    report.summary["gravity"] = {"mean_specific_force_m_s2": [round(float(v), 4) for v in mean_f],
+                                 "axis": "xyz"[axis], "magnitude_m_s2": round(gmag, 4)}
+    if axis != 2:
+        report.findings.append(Finding("imu.accel", "gravity_axis", "xyz"[axis], "", 0.95,
+                                       f"mean specific force {np.round(mean_f, 3).tolist()} m/s^2 lies along {'xyz'[axis]}, "
+                                       "not z (down): the accelerometer axes are not FRD", None))
+    elif mean_f[2] > 0:
+        A[2, 2] = -1.0
+        report.findings.append(Finding("imu.accel.z", "sign", -1, "", 0.99,
+                                       f"mean specific force along z is {mean_f[2]:+.3f} m/s^2: FRD gives -g (up) on average",
+                                       {"imu": {"f_ib_b": np.diag([1.0, 1.0, -1.0]).tolist()}}))
+    if axis == 2:
+        magnitude = abs(mean_f[2])
+        if abs(magnitude - 1.0) < 0.02:
+            report.findings.append(Finding("imu.accel", "unit", G0, "m/s^2 per stored unit", 0.95,
+                                           f"gravity reads {magnitude:.4f}: the accelerometers are in g given as m/s^2",
+                                           {"imu": {"f_ib_b": (np.eye(3) * G0).tolist()}}))
+        elif abs(magnitude / G0 - 1) > 0.02:
+            report.findings.append(Finding("imu.accel", "gravity_magnitude", round(magnitude, 4), "m/s^2", 0.9,
+                                           f"mean |f_z| {magnitude:.4f} m/s^2 against gravity {G0:.4f}", None))
+    if roll is not None and pitch is not None and ref.v_n is not None:
+        v = ref.v_n[ok]
+        a_n = np.diff(v, axis=0) / dt[:, None]
+        a_n[:, 2] -= G0
+        C_nb = euler_zyx_dcm(rm, pm, 0.5 * (yaw[1:] + yaw[:-1]))
+        f_pred = np.einsum("kji,kj->ki", C_nb, a_n)
+        cf = _cumulative(ti, f)
+        f_meas = np.diff(np.column_stack([np.interp(tr, ti, cf[:, i]) for i in range(3)]), axis=0) / dt[:, None]
+        for i in (0, 1):
+            k, se, r, _ = _fit(f_pred[:, i], f_meas[:, i])
+            A[i, i] = _judge_axis(report, f"imu.accel.{'xyz'[i]}", k, se, r, "m/s^2",
+                                  f"against C_bn (a_n - g_n) of the {ref.stream}", None, None)
+    return G, A
+
+
+def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: str, against: str,
+                deg_unit: str | None, deg_factor: float | None) -> float:
+    """A sign / unit / scale finding for one axis; returns the correction factor (1 when none)."""
+    if not math.isfinite(k) or abs(r) < SIGN_MIN_CORR:
+        return 1.0
+    group, _, axis = name.rpartition(".")
+    key = "omega_ib_b" if ".gyro" in group else "f_ib_b"
+    idx = "xyz".index(axis)
+    corr = np.eye(3)
+    if deg_factor is not None and abs(abs(k) * deg_factor - 1) < 0.05:
+        fac = math.copysign(deg_factor, k)
+        corr[idx, idx] = fac
+        report.findings.append(Finding(name, "unit", deg_factor, f"rad/s per stored unit ({deg_unit} given as rad/s)",
+                                       _confidence(abs(r) * 10),
+                                       f"{name} reads {k:.4g} times the rate {against} (r {r:.3f}): {deg_unit} given as {unit}",
+                                       {"imu": {key: corr.tolist()}}))
+        return fac
+    if k < 0:
+        corr[idx, idx] = -1.0
+        report.findings.append(Finding(name, "sign", -1, "", _confidence(abs(k) / max(se, 1e-9)),
+                                       f"{name} is {k:.3f} times the rate {against} (sd {se:.3f}, r {r:.3f}): "
+                                       "its sign is opposite to the reference's body frame",
+                                       {"imu": {key: corr.tolist()}}))
+        return -1.0
+    if abs(k - 1) > SCALE_TOL and abs(k - 1) > SIGMAS * se and abs(r) > 0.95:
+        corr[idx, idx] = 1 / k
+        report.findings.append(Finding(name, "scale", round(k, 4), "", _confidence(abs(k - 1) / max(se, 1e-9)),
+                                       f"{name} is {k:.4f} times the value {against} (sd {se:.4f}, r {r:.3f})",
+                                       {"imu": {key: corr.tolist()}}))
+        return 1 / k
+    return 1.0
+
+
+def _dvl_reference_velocity(trial: Trial, ref: _Reference, t0: int):
+    """(t s, predicted DVL-frame-free velocity of the IMU in b) from the reference: C_bn v_n."""
+    tr = _s(ref.t_ns, t0)
+    C_nb = euler_zyx_dcm(ref.roll, ref.pitch, ref.yaw)
+    return tr, np.einsum("kji,kj->ki", C_nb, ref.v_n)
+
+
+def _dvl_in_b(trial: Trial, t0: int, lag: float = 0.0):
+    """DVL velocity at the IMU in b (mounting applied, lever arm with the gyro rate at the ping + lag)."""
+    dvl = trial.dvl.slice(trial.dvl["bottom_lock"]) if "bottom_lock" in trial.dvl else trial.dvl
+    r, C_bd = mount(trial.mounting, "dvl")
+    td = _s(dvl.t_ns, t0)
+    v_b = dvl["v_d"] @ C_bd.T
+    if np.any(r):
+        imu = trial.imu
+        ti = _s(imu.t_ns, t0)
+        w = np.column_stack([np.interp(td + lag, ti, imu["omega_ib_b"][:, i]) for i in range(3)])
+        v_b = v_b - np.cross(w, r)
+    return td, v_b
+
+
+def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
+    if ref.v_n is None or ref.roll is None or len(trial.dvl) < 20:
+        return 0.0
+    tr, vb_ref = _dvl_reference_velocity(trial, ref, t0)
+    td, _ = _dvl_in_b(trial, t0)
+    sel = (td > tr[0] + LAG_RANGE_S) & (td < tr[-1] - LAG_RANGE_S)
+    if sel.sum() < 20:
+        return 0.0
+
+    def cost(lag):
+        # the ping stamped td was valid at td - offset = td + lag
+        _, vb = _dvl_in_b(trial, t0, lag)
+        p = np.column_stack([np.interp(td[sel] + lag, tr, vb_ref[:, i]) for i in range(3)])
+        d = vb[sel] - p
+        d = d - d.mean(axis=0)          # a misalignment or bias is not a delay
+        return float(np.sum(d[:, :2] ** 2))
+
+    lag, se = _lag_with_sigma(cost, 2 * int(sel.sum()))
+    if not math.isfinite(lag):
+        return 0.0
+    offset = -lag
+    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
+        report.findings.append(Finding(
+            "dvl", "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
+            f"the DVL matches the body velocity the {ref.stream} and the gyro predict best with its stamps "
+            f"{offset:+.3f} s late (sd {se:.3f} s, {int(sel.sum())} pings)",
+            {"time": {"dvl": {"offset_s": offset, "rate": 0.0, "mid_ns": int(trial.dvl.t_ns[len(trial.dvl) // 2])}}}))
+        return offset
+    return 0.0
+
+
+def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
+    gv = trial.gnss_vel
+    if len(gv) < 20 or len(trial.dvl) < 20 or ref.stream == "gnss_vel":
+        return 0.0
+    td, vb = _dvl_in_b(trial, t0)
+    tr = _s(ref.t_ns, t0)
+    roll = np.interp(td, tr, ref.roll) if ref.roll is not None else np.zeros(len(td))
+    pitch = np.interp(td, tr, ref.pitch) if ref.pitch is not None else np.zeros(len(td))
+    C_nb = euler_zyx_dcm(roll, pitch, np.interp(td, tr, ref.yaw))
+    v_n_dvl = np.einsum("kij,kj->ki", C_nb, vb)
+    tg = _s(gv.t_ns, t0)
+    vg = gv["v_n"]
+    sel = (td > tg[0] + LAG_RANGE_S) & (td < tg[-1] - LAG_RANGE_S)
+    if sel.sum() < 20 or np.std(np.unwrap(np.arctan2(vg[:, 1], vg[:, 0]))) < 0.1:
+        return 0.0
+
+    def cost(lag):
+        p = np.column_stack([np.interp(td[sel] - lag, tg, vg[:, i]) for i in (0, 1)])
+        d = p - v_n_dvl[sel, :2]
+        d = d - d.mean(axis=0)
+        return float(np.sum(d ** 2))
+
+    lag, se = _lag_with_sigma(cost, 2 * int(sel.sum()))
+    if not math.isfinite(lag):
+        return 0.0
+    offset = -lag
+    if abs(offset) > max(TIME_TOL_S, 0.1) and abs(offset) > TIME_SIGMAS * se:
+        report.findings.append(Finding(
+            "gnss_vel", "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
+            f"GNSS velocity matches the DVL rotated into n best with its stamps {offset:+.3f} s late (sd {se:.3f} s)",
+            {"time": {"gnss_vel": {"offset_s": offset, "rate": 0.0, "mid_ns": int(gv.t_ns[len(gv) // 2])},
+                      "gnss_fix": {"offset_s": offset, "rate": 0.0, "mid_ns": int(gv.t_ns[len(gv) // 2])}}}))
+        return offset
+    return 0.0
+
+
+def _dvl_mounting(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
+    """DVL yaw misalignment and scale against GNSS velocity (else the reference) on the GNSS leg."""
+    if len(trial.dvl) < 20 or ref.roll is None:
+        return
+    td, vb = _dvl_in_b(trial, t0)
+    tr = _s(ref.t_ns, t0)
+    gv = trial.gnss_vel
+    if len(gv) >= 20:
+        tv, vn, source = _s(gv.t_ns, t0), gv["v_n"], "GNSS velocity"
+        r_g, _ = mount(trial.mounting, "gnss")
+    elif ref.v_n is not None:
+        tv, vn, source, r_g = tr, ref.v_n, ref.stream, np.zeros(3)
+    else:
+        return
+    sel = (td > max(tv[0], tr[0])) & (td < min(tv[-1], tr[-1]))
+    if sel.sum() < 20:
+        return
+    C_nb = euler_zyx_dcm(np.interp(td[sel], tr, ref.roll), np.interp(td[sel], tr, ref.pitch), np.interp(td[sel], tr, ref.yaw))
+    v_n = np.column_stack([np.interp(td[sel], tv, vn[:, i]) for i in range(3)])
+    vb_ref = np.einsum("kji,kj->ki", C_nb, v_n)
+    if np.any(r_g):  # the antenna's velocity to the IMU's: v_imu = v_ant - omega x r (omega from the gyro)
+        imu = trial.imu
+        ti = _s(imu.t_ns, t0)
+        w = np.column_stack([np.interp(td[sel], ti, imu["omega_ib_b"][:, i]) for i in range(3)])
+        vb_ref = vb_ref - np.cross(w, r_g)
+    z_d = vb[sel, 0] + 1j * vb[sel, 1]
+    z_r = vb_ref[:, 0] + 1j * vb_ref[:, 1]
+    moving = np.abs(z_r) > 0.5
+    if moving.sum() < 20:
+        return
+    z_d, z_r = z_d[moving], z_r[moving]
+    ratio = np.vdot(z_d, z_r) / np.vdot(z_d, z_d)    # z_r = ratio z_d
+    resid = z_r - ratio * z_d
+    sd = math.sqrt(float(np.mean(np.abs(resid) ** 2)) / 2)
+    se = sd / math.sqrt(float(np.sum(np.abs(z_d) ** 2)))
+    yaw = math.degrees(math.atan2(ratio.imag, ratio.real))
+    scale = abs(ratio)
+    se_deg = math.degrees(se)
+    n = int(moving.sum())
+    report.summary["dvl_against_reference"] = {"yaw_deg": round(yaw, 3), "scale": round(scale, 5), "pings": n,
+                                               "source": source}
+    if abs(yaw) > MISALIGN_TOL_DEG and abs(yaw) > SIGMAS * se_deg:
+        report.findings.append(Finding(
+            "dvl", "misalignment_yaw", round(yaw, 3), "deg", _confidence(abs(yaw) / se_deg),
+            f"the DVL's horizontal velocity lies {yaw:+.2f} deg (sd {se_deg:.2f}) from the {source} in b "
+            f"over {n} pings, beyond the mounting's stated misalignment",
+            {"mounting": {"dvl": {"yaw_deg": yaw}}}))
+    if abs(scale - 1) > DVL_SCALE_TOL and abs(scale - 1) > SIGMAS * se:
+        report.findings.append(Finding(
+            "dvl", "scale", round(scale, 5), "", _confidence(abs(scale - 1) / se),
+            f"the {source} speed over ground is {scale:.4f} times the DVL's (sd {se:.4f}) over {n} pings",
+            {"dvl": {"scale": scale}}))
+
+
+def _rates(trial: Trial, report: Report) -> None:
+    rates = {}
+    for name, s in trial.streams.items():
+        if len(s) < 3 or name.startswith("truth_"):
+            continue
+        dt = np.diff(s.t_ns) * 1e-9
+        med = float(np.median(dt))
+        if med <= 0:
+            continue
+        jitter = float(np.std(dt[dt < GAP_FACTOR * med]))
+        gaps = np.flatnonzero(dt > GAP_FACTOR * med)
+        rates[name] = {"rate_hz": round(1 / med, 4), "jitter_s": round(jitter, 6), "gaps": int(len(gaps))}
+        if len(gaps):
+            worst = int(gaps[np.argmax(dt[gaps])])
+            report.findings.append(Finding(
+                name, "gaps", int(len(gaps)), "", 0.99,
+                f"{len(gaps)} interval(s) over {GAP_FACTOR:g} x the median {med:.4g} s; the longest "
+                f"{dt[worst]:.3f} s at {(s.t_ns[worst] - trial.start_ns) * 1e-9:.1f} s", None))
+    report.summary["streams"] = rates
+
+
+def _lever_arms(trial: Trial, report: Report) -> None:
+    length = None
+    vessel = trial.info.get("vessel")
+    if isinstance(vessel, dict):
+        length = vessel.get("length_m")
+    limit = float(length) if length else 100.0
+    for dev, m in trial.mounting.items():
+        r = np.asarray(m.get("lever_arm_m", [0, 0, 0]), float)
+        if r.shape == (3,) and np.linalg.norm(r) > limit:
+            report.findings.append(Finding(
+                dev, "lever_arm", round(float(np.linalg.norm(r)), 3), "m", 0.9,
+                f"lever arm {r.tolist()} m is {np.linalg.norm(r):.1f} m long, more than the vessel "
+                f"({limit:g} m): a unit (mm, cm?) or a sign is wrong", None))
+
+
+def _imu_grade(trial: Trial, report: Report) -> None:
+    imu = trial.imu
+    if len(imu) < 100:
+        return
+    dt = float(np.median(np.diff(imu.t_ns))) * 1e-9
+    w = imu["omega_ib_b"]
+    # white noise from first differences of successive samples: sd(diff) / sqrt(2) = sigma
+    sigma = np.std(np.diff(w, axis=0), axis=0) / math.sqrt(2)
+    arw = sigma * math.sqrt(dt) * (180 / math.pi) * 60.0  # deg/sqrt(h)
+    worst = float(np.max(arw))
+    grade = ("navigation (FOG/RLG)" if worst < 0.01 else "tactical" if worst < 0.1 else
+             "industrial MEMS" if worst < 0.5 else "consumer MEMS")
+    report.summary["imu_grade"] = {"angle_random_walk_deg_rth": [round(float(a), 4) for a in arw], "grade": grade}
+
+
+# --------------------------------------------------------------------------- the whole check
+
+
+def check(trial: Trial) -> Report:
+    """Every check over a loaded trial (see the module docstring); the trial itself is not changed."""
+    from nav.calibration import apply
+
+    report = Report()
+    trial = apply(trial)  # a calibration stored already is honoured: check what replay would see
+    if len(trial.imu) < 100:
+        report.summary["note"] = "no IMU stream: nothing is checked against it"
+        _rates(trial, report)
+        return report
+    t0 = int(trial.imu.t_ns[0])
+    _rates(trial, report)
+    _lever_arms(trial, report)
+    _imu_grade(trial, report)
+
+    def corrected() -> Trial:
+        return apply(trial, Report(findings=list(report.findings)).calibration())  # found so far, on the stored
+
+    _span_units(trial, report)
+    _angle_units(trial, report)
+    work = corrected()
+    ref = _reference(work)
+    if ref is None:
+        report.summary["note"] = "no reference attitude (truth, heading or GNSS course): axes and clocks not checked"
+        return report
+    report.summary["reference"] = ref.stream
+    # gyro z's sign first (the yaw clock search needs it), from the best |correlation| at the best lag
+    gz_sign = _gyro_z_sign(work, ref, t0)
+    gyro = work.imu["omega_ib_b"].copy()
+    gyro[:, 2] *= gz_sign
+    _ref_time_offset(work, ref, gyro, Report(), t0)  # coarse: for the axis checks only
+    work = corrected()
+    ref = _reference(work)
+    coarse = _ref_time_offset(work, ref, gyro, Report(), t0)
+    ref_shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
+    _axis_checks(work, ref_shifted, report, t0)
+    work = corrected()
+    ref = _reference(work)
+    _ref_time_offset(work, ref, work.imu["omega_ib_b"], report, t0)
+    work = corrected()
+    ref = _reference(work)
+    _dvl_time_offset(work, ref, report, t0)
+    work = corrected()
+    ref = _reference(work)
+    _gnss_time_offset(work, ref, report, t0)
+    work = corrected()
+    ref = _reference(work)
+    _dvl_mounting(work, ref, report, t0)
+    return report
+
+
+def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> float:
+    imu = trial.imu
+    ti = _s(imu.t_ns, t0)
+    tr = _s(ref.t_ns, t0)
+    cum = _cumulative(ti, imu["omega_ib_b"][:, 2])
+    dyaw = np.diff(ref.yaw)
+    best = (0.0, 1.0)
+    for lag in np.arange(-LAG_RANGE_S, LAG_RANGE_S + 1e-9, 0.1):
+        tt = tr + lag
+        ok = (tt[:-1] > ti[0]) & (tt[1:] < ti[-1])
+        if ok.sum() < 10:
+            continue
+        d = np.diff(np.interp(tt, ti, cum))[ok]
+        c = np.corrcoef(d, dyaw[ok])[0, 1] if np.std(d) > 0 and np.std(dyaw[ok]) > 0 else 0.0
+        if abs(c) > abs(best[0]):
+            best = (c, math.copysign(1.0, c))
+    return best[1]
