@@ -60,7 +60,7 @@ G0 = 9.80665
 #: thresholds (absolute tolerance, multiple of the standard error)
 SIGN_MIN_CORR = 0.5               # |correlation| needed to judge an axis's sign
 SCALE_TOL = 0.05                  # a gyro/accel scale within 5 % of 1 is not a finding
-TIME_TOL_S = 0.05                 # a clock offset under 50 ms is not a finding
+TIME_TOL_S = 0.1                  # a clock offset under 0.1 s is not a finding
 TIME_SIGMAS = 4.0
 DRIFT_TOL_S = 0.15                # a clock drift that moves the offset by less over the trial is not a finding
 MISALIGN_TOL_DEG = 0.5
@@ -483,25 +483,41 @@ def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> 
     return 0.0
 
 
+def _gnss_at_imu(trial: Trial, ref: _Reference, t0: int, tg: np.ndarray, vg: np.ndarray) -> np.ndarray:
+    """GNSS velocity moved from the antenna to the IMU: v_imu_n = v_ant_n - C_nb (omega x r) (gyro rate, reference attitude)."""
+    r_g, _ = mount(trial.mounting, "gnss")
+    if not np.any(r_g) or ref.roll is None:
+        return vg
+    tr = _s(ref.t_ns, t0)
+    ti = _s(trial.imu.t_ns, t0)
+    w = np.column_stack([np.interp(tg, ti, trial.imu["omega_ib_b"][:, i]) for i in range(3)])
+    C_nb = euler_zyx_dcm(np.interp(tg, tr, ref.roll), np.interp(tg, tr, ref.pitch), np.interp(tg, tr, ref.yaw))
+    return vg - np.einsum("kij,kj->ki", C_nb, np.cross(w, r_g))
+
+
 def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
     gv = trial.gnss_vel
-    if len(gv) < 20 or len(trial.dvl) < 20 or ref.stream == "gnss_vel":
+    if len(gv) < 20 or ref.stream == "gnss_vel" or (ref.v_n is None and len(trial.dvl) < 20):
         return 0.0
-    td, vb = _dvl_in_b(trial, t0)
     tr = _s(ref.t_ns, t0)
-    roll = np.interp(td, tr, ref.roll) if ref.roll is not None else np.zeros(len(td))
-    pitch = np.interp(td, tr, ref.pitch) if ref.pitch is not None else np.zeros(len(td))
-    C_nb = euler_zyx_dcm(roll, pitch, np.interp(td, tr, ref.yaw))
-    v_n_dvl = np.einsum("kij,kj->ki", C_nb, vb)
+    if ref.v_n is not None:   # the reference's own velocity (truth, post-processed INS): low noise, high rate
+        td, v_n_other, against = tr, ref.v_n, f"the {ref.stream} velocity"
+    else:                     # else the DVL, rotated into n with the reference attitude
+        td, vb = _dvl_in_b(trial, t0)
+        roll = np.interp(td, tr, ref.roll) if ref.roll is not None else np.zeros(len(td))
+        pitch = np.interp(td, tr, ref.pitch) if ref.pitch is not None else np.zeros(len(td))
+        C_nb = euler_zyx_dcm(roll, pitch, np.interp(td, tr, ref.yaw))
+        v_n_other, against = np.einsum("kij,kj->ki", C_nb, vb), "the DVL rotated into n"
     tg = _s(gv.t_ns, t0)
-    vg = gv["v_n"]
+    vg = _gnss_at_imu(trial, ref, t0, tg, gv["v_n"])
     sel = (td > tg[0] + LAG_RANGE_S) & (td < tg[-1] - LAG_RANGE_S)
     if sel.sum() < 20 or np.std(np.unwrap(np.arctan2(vg[:, 1], vg[:, 0]))) < 0.1:
         return 0.0
 
     def cost(lag):
+        # the GNSS velocity valid at td is stamped td + offset = td - lag
         p = np.column_stack([np.interp(td[sel] - lag, tg, vg[:, i]) for i in (0, 1)])
-        d = p - v_n_dvl[sel, :2]
+        d = p - v_n_other[sel, :2]
         d = d - d.mean(axis=0)
         return float(np.sum(d ** 2))
 
@@ -509,12 +525,14 @@ def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) ->
     if not math.isfinite(lag):
         return 0.0
     offset = -lag
-    if abs(offset) > max(TIME_TOL_S, 0.1) and abs(offset) > TIME_SIGMAS * se:
+    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
+        mid = int(gv.t_ns[len(gv) // 2])
         report.findings.append(Finding(
             "gnss_vel", "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
-            f"GNSS velocity matches the DVL rotated into n best with its stamps {offset:+.3f} s late (sd {se:.3f} s)",
-            {"time": {"gnss_vel": {"offset_s": offset, "rate": 0.0, "mid_ns": int(gv.t_ns[len(gv) // 2])},
-                      "gnss_fix": {"offset_s": offset, "rate": 0.0, "mid_ns": int(gv.t_ns[len(gv) // 2])}}}))
+            f"GNSS velocity (moved to the IMU) matches {against} best with its stamps {offset:+.3f} s late "
+            f"(sd {se:.3f} s); the fix shares the receiver's clock",
+            {"time": {"gnss_vel": {"offset_s": offset, "rate": 0.0, "mid_ns": mid},
+                      "gnss_fix": {"offset_s": offset, "rate": 0.0, "mid_ns": mid}}}))
         return offset
     return 0.0
 
@@ -528,9 +546,8 @@ def _dvl_mounting(trial: Trial, ref: _Reference, report: Report, t0: int) -> Non
     gv = trial.gnss_vel
     if len(gv) >= 20:
         tv, vn, source = _s(gv.t_ns, t0), gv["v_n"], "GNSS velocity"
-        r_g, _ = mount(trial.mounting, "gnss")
     elif ref.v_n is not None:
-        tv, vn, source, r_g = tr, ref.v_n, ref.stream, np.zeros(3)
+        tv, vn, source = tr, ref.v_n, ref.stream
     else:
         return
     sel = (td > max(tv[0], tr[0])) & (td < min(tv[-1], tr[-1]))
@@ -538,12 +555,9 @@ def _dvl_mounting(trial: Trial, ref: _Reference, report: Report, t0: int) -> Non
         return
     C_nb = euler_zyx_dcm(np.interp(td[sel], tr, ref.roll), np.interp(td[sel], tr, ref.pitch), np.interp(td[sel], tr, ref.yaw))
     v_n = np.column_stack([np.interp(td[sel], tv, vn[:, i]) for i in range(3)])
+    if source == "GNSS velocity":
+        v_n = _gnss_at_imu(trial, ref, t0, td[sel], v_n)
     vb_ref = np.einsum("kji,kj->ki", C_nb, v_n)
-    if np.any(r_g):  # the antenna's velocity to the IMU's: v_imu = v_ant - omega x r (omega from the gyro)
-        imu = trial.imu
-        ti = _s(imu.t_ns, t0)
-        w = np.column_stack([np.interp(td[sel], ti, imu["omega_ib_b"][:, i]) for i in range(3)])
-        vb_ref = vb_ref - np.cross(w, r_g)
     z_d = vb[sel, 0] + 1j * vb[sel, 1]
     z_r = vb_ref[:, 0] + 1j * vb_ref[:, 1]
     moving = np.abs(z_r) > 0.5
@@ -653,14 +667,9 @@ def check(trial: Trial) -> Report:
         report.summary["note"] = "no reference attitude (truth, heading or GNSS course): axes and clocks not checked"
         return report
     report.summary["reference"] = ref.stream
-    # gyro z's sign first (the yaw clock search needs it), from the best |correlation| at the best lag
-    gz_sign = _gyro_z_sign(work, ref, t0)
-    gyro = work.imu["omega_ib_b"].copy()
-    gyro[:, 2] *= gz_sign
-    _ref_time_offset(work, ref, gyro, Report(), t0)  # coarse: for the axis checks only
-    work = corrected()
-    ref = _reference(work)
-    coarse = _ref_time_offset(work, ref, gyro, Report(), t0)
+    # gyro z's sign and the reference's clock, roughly, first: from the best |correlation| of yaw
+    # increments over the lag (blind to the gyro's scale and unit, which the axis checks find)
+    _, coarse = _gyro_z_sign(work, ref, t0)
     ref_shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
     _axis_checks(work, ref_shifted, report, t0)
     work = corrected()
@@ -678,14 +687,15 @@ def check(trial: Trial) -> Report:
     return report
 
 
-def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> float:
+def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> tuple[float, float]:
+    """(sign of gyro z against the reference yaw, the reference's stamp lateness in s) by correlation."""
     imu = trial.imu
     ti = _s(imu.t_ns, t0)
     tr = _s(ref.t_ns, t0)
     cum = _cumulative(ti, imu["omega_ib_b"][:, 2])
     dyaw = np.diff(ref.yaw)
-    best = (0.0, 1.0)
-    for lag in np.arange(-LAG_RANGE_S, LAG_RANGE_S + 1e-9, 0.1):
+    best = (0.0, 1.0, 0.0)
+    for lag in np.arange(-LAG_RANGE_S, LAG_RANGE_S + 1e-9, 0.02):
         tt = tr + lag
         ok = (tt[:-1] > ti[0]) & (tt[1:] < ti[-1])
         if ok.sum() < 10:
@@ -693,5 +703,5 @@ def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> float:
         d = np.diff(np.interp(tt, ti, cum))[ok]
         c = np.corrcoef(d, dyaw[ok])[0, 1] if np.std(d) > 0 and np.std(dyaw[ok]) > 0 else 0.0
         if abs(c) > abs(best[0]):
-            best = (c, math.copysign(1.0, c))
-    return best[1]
+            best = (c, math.copysign(1.0, c), float(lag))
+    return best[1], -best[2]
