@@ -148,8 +148,9 @@ def test_apply_is_stored_and_honoured(clean, sim_trial, tmp_path):
     kinds = {(f["stream"], f["kind"]) for f in fixed.info["calibration"]["findings"]}
     assert kinds == {("imu.gyro.y", "sign"), ("imu.accel.y", "sign"), ("dvl", "time_offset")}
     # raw data untouched: the stored IMU and DVL are the faulty ones
-    np.testing.assert_array_equal(fixed.imu["omega_ib_b"], load(bad).imu["omega_ib_b"])
-    np.testing.assert_array_equal(fixed.dvl.t_ns, load(bad).dvl.t_ns)
+    stored = load(bad, streams=("imu", "dvl"))
+    np.testing.assert_array_equal(fixed.imu["omega_ib_b"], stored.imu["omega_ib_b"])
+    np.testing.assert_array_equal(fixed.dvl.t_ns, stored.dvl.t_ns)
     corrected = apply(fixed)
     assert corrected.info[APPLIED]
     np.testing.assert_allclose(corrected.imu["omega_ib_b"], original.imu["omega_ib_b"], atol=1e-12)

@@ -1,0 +1,92 @@
+"""The A-KIT AUV sections (../shared/data/akit, its README): import with docs/examples/akit.toml, check, --apply, replay.
+
+The tables as published disagree with their description; the bytes win:
+
+- the IMU's y axis (gyro and accelerometer) has the opposite sign to the
+  truth's body frame: found on every section as exactly those two signs;
+- the truth (GT) clock runs about 2500 ppm off the IMU's (its 400 rows span
+  400 s where the IMU's span 400 s on 40000 rows: 1 Hz stamped as 400/399 Hz)
+  and sits up to a second off it; the DVL's stamps are early by 0.4-1.0 s;
+- with the corrections applied (``check --apply``), a replay aligned on the
+  reference for 200 s and then 200 s without it ends far closer to the
+  truth than the raw tables do (figures in bench/check_akit.py's output).
+
+Also: a corrected file checks clean.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import pytest
+
+from nav.check import check
+from nav.dataset import load
+from seatrial import cli
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "akit"
+MAPPING = ROOT / "docs" / "examples" / "akit.toml"
+SECTIONS = range(1, 9)
+
+
+@pytest.fixture(scope="module")
+def sections(tmp_path_factory):
+    """section -> (raw dataset, corrected dataset, findings as JSON)."""
+    d = tmp_path_factory.mktemp("akit")
+    out = {}
+    for n in SECTIONS:
+        raw, fixed = d / f"t{n}.mcap", d / f"t{n}-fixed.mcap"
+        assert cli.main(["import", "csv", str(DATA / f"trajectory{n}"), "--mapping", str(MAPPING), "-o", str(raw)]) == 0
+        out[n] = (raw, fixed)
+    return out
+
+
+def test_import_with_the_example_mapping(sections):
+    trial = load(sections[1][0])
+    assert len(trial.imu) == 40000 and len(trial.dvl) == 400 and len(trial.truth) == 400
+    # the reference before the outage start (200 s) is given as GNSS fix and velocity
+    assert trial.outage_start_ns - trial.start_ns == 200_000_000_000
+    assert len(trial.gnss_fix) == len(trial.gnss_vel) == 200
+    assert trial.gnss_fix.t_ns[-1] < trial.outage_start_ns
+    # specific force in FRD: about -g along z, as the authors say
+    assert trial.imu["f_ib_b"][:, 2].mean() == pytest.approx(-9.79, abs=0.05)
+
+
+@pytest.mark.parametrize("n", SECTIONS)
+def test_check_finds_the_flipped_axis_and_the_clocks(sections, n, capsys):
+    raw, fixed = sections[n]
+    assert cli.main(["check", str(raw), "--json", "--apply", "-o", str(fixed)]) == 0
+    findings = json.loads(capsys.readouterr().out)["findings"]
+    by = {(f["stream"], f["kind"]): f for f in findings}
+    signs = {k for k in by if k[1] == "sign"}
+    assert signs == {("imu.gyro.y", "sign"), ("imu.accel.y", "sign")}
+    assert all(by[k]["confidence"] > 0.9 for k in signs)
+    # the GT clock: a rate near 1/400 where the windows show it, and up to about a second off the IMU
+    rate = by.get(("truth", "clock_rate"))
+    assert rate is None or 1500 < rate["value"] < 3500
+    offset = by.get(("truth", "time_offset"))
+    assert offset is None or 0.5 < offset["value"] < 1.3
+    assert rate or offset
+    # the DVL's stamps early against the IMU
+    assert -1.5 < by[("dvl", "time_offset")]["value"] < -0.2
+    # a corrected file checks clean
+    assert check(load(fixed)).findings == []
+
+
+def _final(path) -> dict:
+    from nav.replay import replay
+
+    _, _, summary = replay(str(path), ("method1", "method2"))
+    return {m: summary["methods"][m]["final_horizontal_error_m"] for m in ("method1", "method2")}
+
+
+@pytest.mark.parametrize("n", (1, 7))
+def test_replay_after_apply_ends_closer(sections, n):
+    raw, fixed = sections[n]
+    if not fixed.exists():  # the check test of this section writes it
+        assert cli.main(["check", str(raw), "--apply", "-o", str(fixed)]) == 0
+    before, after = _final(raw), _final(fixed)
+    for m in ("method1", "method2"):
+        assert after[m] < 0.5 * before[m], (m, before, after)
