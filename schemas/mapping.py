@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import os
 import pathlib
 import tomllib
 from dataclasses import dataclass
@@ -378,11 +379,10 @@ def import_mapped(directory: str | pathlib.Path, mapping_path: str | pathlib.Pat
                   fmt: str = "csv") -> dict[str, int]:
     """Read the tables the mapping names and write a dataset; returns messages written per topic.
 
-    Nothing is written when a table or the mapping is wrong (the output is
-    only created once every table has been read and checked).
+    Nothing is written when a table or the mapping is wrong (every table is
+    read and checked first; the output is written as ``OUTPUT.partial`` and
+    renamed when complete).
     """
-    from schemas.messages import Annotation
-
     specs, settings = read_mapping(mapping_path, directory)
     data = {spec.name: _load_stream(spec, fmt) for spec in specs}
     trial = settings["trial"]
@@ -418,7 +418,20 @@ def import_mapped(directory: str | pathlib.Path, mapping_path: str | pathlib.Pat
     if gnss_end_ns is not None:
         info["gnss_from"] = "reference"
     info.update(settings["metadata"])
-    with DatasetWriter(output) as w:
+    partial = pathlib.Path(str(output) + ".partial")
+    try:
+        counts = _write(partial, info, settings, outage_ns, items)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    os.replace(partial, output)
+    return counts
+
+
+def _write(path: pathlib.Path, info: dict, settings: dict, outage_ns: int | None, items: list) -> dict[str, int]:
+    from schemas.messages import Annotation
+
+    with DatasetWriter(path) as w:
         w.set_dataset_info(info)
         w.attach("mapping.toml", settings["text"].encode("utf-8"))
         if outage_ns is not None:
