@@ -212,16 +212,19 @@ def _span_units(trial: Trial, report: Report) -> None:
         span = (s.t_ns[-1] - s.t_ns[0]) * 1e-9
         if span <= 0:
             continue
-        for k, unit in ((1e-3, "ms"), (1e-6, "us"), (1e-9, "ns"), (1e3, "ks")):
-            if abs(span * k / span_imu - 1) < 0.2 or (name.startswith("gnss") and 0.05 < span * k / span_imu < 1.2):
-                ratio = span / span_imu
-                if not (0.5 < ratio < 2.0):
-                    report.findings.append(Finding(
-                        name, "time_unit", k, "s per stored s", 0.95,
-                        f"{name} spans {span:.6g} s against the IMU's {span_imu:.6g} s (ratio {ratio:.4g}): "
-                        f"its times read as if in {unit} given as s",
-                        {"time": {name: {"scale": k, "origin_ns": int(s.t_ns[0]), "to_ns": int(imu.t_ns[0])}}}))
-                    break
+        ratio = span / span_imu
+        if 0.5 < ratio < 2.0:
+            continue
+        for k, told in ((1e-3, "milliseconds given as seconds"), (1e-6, "microseconds given as seconds"),
+                        (1e-9, "nanoseconds given as seconds"), (1e3, "seconds given as milliseconds")):
+            # within 20 % of the IMU's span once rescaled (a GNSS leg may cover part of the trial only)
+            lo = 0.05 if name.startswith("gnss") else 0.8
+            if lo < ratio * k < 1.2:
+                report.findings.append(Finding(
+                    name, "time_unit", k, "s per stored s", 0.95,
+                    f"{name} spans {span:.6g} s against the IMU's {span_imu:.6g} s (ratio {ratio:.4g}): {told}",
+                    {"time": {name: {"scale": k, "origin_ns": int(s.t_ns[0]), "to_ns": int(imu.t_ns[0])}}}))
+                break
 
 
 def _angle_units(trial: Trial, report: Report) -> None:
@@ -238,15 +241,11 @@ def _angle_units(trial: Trial, report: Report) -> None:
                 {"angle_scale": {f"{name}.{col}": DEG}}))
 
 
-def _gyro_increments(imu: Stream, t0: int, gyro: np.ndarray):
-    ti = _s(imu.t_ns, t0)
-    return ti, _cumulative(ti, gyro)
-
-
-def _ref_time_offset(trial: Trial, ref: _Reference, gyro: np.ndarray, report: Report, t0: int) -> float:
+def _ref_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
     """Reference clock against the IMU from yaw increments vs the integrated gyro yaw rate; returns the offset (s)."""
     imu = trial.imu
-    ti, cum = _gyro_increments(imu, t0, gyro)
+    gyro = imu["omega_ib_b"]
+    ti = _s(imu.t_ns, t0)
     tr = _s(ref.t_ns, t0)
     roll = ref.roll if ref.roll is not None else np.zeros(len(tr))
     pitch = ref.pitch if ref.pitch is not None else np.zeros(len(tr))
@@ -323,23 +322,15 @@ def _confidence(z: float) -> float:
     return float(1 - 0.5 * math.exp(-max(z - 2, 0) / 2)) if math.isfinite(z) else 0.99
 
 
-def _shift(s: Stream, offset_s: float) -> Stream:
-    out = Stream(s)
-    out["t_ns"] = s.t_ns - round(offset_s * 1e9)
-    return out
-
-
-def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gyro and accelerometer per-axis sign and scale; returns the correction matrices (diagonal)."""
+def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
+    """Gyro and accelerometer per-axis sign, scale and unit; gravity's axis and magnitude."""
     imu = trial.imu
     ti = _s(imu.t_ns, t0)
     tr = _s(ref.t_ns, t0)
     ok = (tr > ti[0]) & (tr < ti[-1])
     tr = tr[ok]
-    G = np.eye(3)
-    A = np.eye(3)
     if len(tr) < 20:
-        return G, A
+        return
     roll = ref.roll[ok] if ref.roll is not None else None
     pitch = ref.pitch[ok] if ref.pitch is not None else None
     yaw = ref.yaw[ok]
@@ -355,14 +346,12 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tupl
         axes = (2,)
     for i in axes:
         k, se, r, _ = _fit(pred[:, i], meas[:, i])
-        name = f"imu.gyro.{'xyz'[i]}"
-        G[i, i] = _judge_axis(report, name, k, se, r, "rad/s", f"against the {ref.stream} body rates", "deg/s", DEG)
+        _judge_axis(report, f"imu.gyro.{'xyz'[i]}", k, se, r, "rad/s", f"against the {ref.stream} body rates", "deg/s", DEG)
     # accelerometers: gravity and the horizontal axes against C_bn (a_n - g_n)
-    f = imu["f_ib_b"]
+    f = imu["f_ib_b"].copy()
     mean_f = f.mean(axis=0)
     gmag = float(np.linalg.norm(mean_f))
     axis = int(np.argmax(np.abs(mean_f)))
-    g_local = G0
     report.summary["gravity"] = {"mean_specific_force_m_s2": [round(float(v), 4) for v in mean_f],
                                  "axis": "xyz"[axis], "magnitude_m_s2": round(gmag, 4)}
     if axis != 2:
@@ -370,7 +359,7 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tupl
                                        f"mean specific force {np.round(mean_f, 3).tolist()} m/s^2 lies along {'xyz'[axis]}, "
                                        "not z (down): the accelerometer axes are not FRD", None))
     elif mean_f[2] > 0:
-        A[2, 2] = -1.0
+        f[:, 2] = -f[:, 2]
         report.findings.append(Finding("imu.accel.z", "sign", -1, "", 0.99,
                                        f"mean specific force along z is {mean_f[2]:+.3f} m/s^2: FRD gives -g (up) on average",
                                        {"imu": {"f_ib_b": np.diag([1.0, 1.0, -1.0]).tolist()}}))
@@ -380,6 +369,7 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tupl
             report.findings.append(Finding("imu.accel", "unit", G0, "m/s^2 per stored unit", 0.95,
                                            f"gravity reads {magnitude:.4f}: the accelerometers are in g given as m/s^2",
                                            {"imu": {"f_ib_b": (np.eye(3) * G0).tolist()}}))
+            f = f * G0  # the horizontal axes are judged in m/s^2
         elif abs(magnitude / G0 - 1) > 0.02:
             report.findings.append(Finding("imu.accel", "gravity_magnitude", round(magnitude, 4), "m/s^2", 0.9,
                                            f"mean |f_z| {magnitude:.4f} m/s^2 against gravity {G0:.4f}", None))
@@ -393,9 +383,8 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> tupl
         f_meas = np.diff(np.column_stack([np.interp(tr, ti, cf[:, i]) for i in range(3)]), axis=0) / dt[:, None]
         for i in (0, 1):
             k, se, r, _ = _fit(f_pred[:, i], f_meas[:, i])
-            A[i, i] = _judge_axis(report, f"imu.accel.{'xyz'[i]}", k, se, r, "m/s^2",
-                                  f"against C_bn (a_n - g_n) of the {ref.stream}", None, None)
-    return G, A
+            _judge_axis(report, f"imu.accel.{'xyz'[i]}", k, se, r, "m/s^2",
+                        f"against C_bn (a_n - g_n) of the {ref.stream}", None, None)
 
 
 def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: str, against: str,
@@ -412,7 +401,8 @@ def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: 
         corr[idx, idx] = fac
         report.findings.append(Finding(name, "unit", deg_factor, f"rad/s per stored unit ({deg_unit} given as rad/s)",
                                        _confidence(abs(r) * 10),
-                                       f"{name} reads {k:.4g} times the rate {against} (r {r:.3f}): {deg_unit} given as {unit}",
+                                       f"{name} reads {k:.4g} times the rate {against} (r {r:.3f}): {deg_unit} given as {unit}"
+                                       + (", and its sign is opposite" if k < 0 else ""),
                                        {"imu": {key: corr.tolist()}}))
         return fac
     if k < 0:
@@ -432,7 +422,7 @@ def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: 
 
 
 def _dvl_reference_velocity(trial: Trial, ref: _Reference, t0: int):
-    """(t s, predicted DVL-frame-free velocity of the IMU in b) from the reference: C_bn v_n."""
+    """(t in s, the IMU's velocity in b the reference gives: C_bn v_n)."""
     tr = _s(ref.t_ns, t0)
     C_nb = euler_zyx_dcm(ref.roll, ref.pitch, ref.yaw)
     return tr, np.einsum("kji,kj->ki", C_nb, ref.v_n)
@@ -667,34 +657,25 @@ def check(trial: Trial) -> Report:
         report.summary["note"] = "no reference attitude (truth, heading or GNSS course): axes and clocks not checked"
         return report
     report.summary["reference"] = ref.stream
-    # gyro z's sign and the reference's clock, roughly, first: from the best |correlation| of yaw
-    # increments over the lag (blind to the gyro's scale and unit, which the axis checks find)
-    _, coarse = _gyro_z_sign(work, ref, t0)
-    ref_shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
-    _axis_checks(work, ref_shifted, report, t0)
-    work = corrected()
-    ref = _reference(work)
-    _ref_time_offset(work, ref, work.imu["omega_ib_b"], report, t0)
-    work = corrected()
-    ref = _reference(work)
-    _dvl_time_offset(work, ref, report, t0)
-    work = corrected()
-    ref = _reference(work)
-    _gnss_time_offset(work, ref, report, t0)
-    work = corrected()
-    ref = _reference(work)
-    _dvl_mounting(work, ref, report, t0)
+    # the reference's clock, roughly, first: from the best |correlation| of yaw increments over
+    # the lag (blind to the gyro's sign, scale and unit, which the axis checks then find)
+    coarse = _coarse_reference_lag(work, ref, t0)
+    _axis_checks(work, _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n),
+                 report, t0)
+    for step in (_ref_time_offset, _dvl_time_offset, _gnss_time_offset, _dvl_mounting):
+        work = corrected()
+        step(work, _reference(work), report, t0)
     return report
 
 
-def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> tuple[float, float]:
-    """(sign of gyro z against the reference yaw, the reference's stamp lateness in s) by correlation."""
+def _coarse_reference_lag(trial: Trial, ref: _Reference, t0: int) -> float:
+    """How late the reference's stamps are (s), roughly: the lag of the best |correlation| of yaw increments with gyro z."""
     imu = trial.imu
     ti = _s(imu.t_ns, t0)
     tr = _s(ref.t_ns, t0)
     cum = _cumulative(ti, imu["omega_ib_b"][:, 2])
     dyaw = np.diff(ref.yaw)
-    best = (0.0, 1.0, 0.0)
+    best = (0.0, 0.0)
     for lag in np.arange(-LAG_RANGE_S, LAG_RANGE_S + 1e-9, 0.02):
         tt = tr + lag
         ok = (tt[:-1] > ti[0]) & (tt[1:] < ti[-1])
@@ -703,5 +684,5 @@ def _gyro_z_sign(trial: Trial, ref: _Reference, t0: int) -> tuple[float, float]:
         d = np.diff(np.interp(tt, ti, cum))[ok]
         c = np.corrcoef(d, dyaw[ok])[0, 1] if np.std(d) > 0 and np.std(dyaw[ok]) > 0 else 0.0
         if abs(c) > abs(best[0]):
-            best = (c, math.copysign(1.0, c), float(lag))
-    return best[1], -best[2]
+            best = (c, float(lag))
+    return -best[1]
