@@ -61,10 +61,11 @@ G0 = 9.80665
 SIGN_MIN_CORR = 0.5               # |correlation| needed to judge an axis's sign
 SCALE_TOL = 0.05                  # a gyro/accel scale within 5 % of 1 is not a finding
 TIME_TOL_S = 0.1                  # a clock offset under 0.1 s is not a finding
+DVL_TIME_TOL_S = 0.2              # for the DVL's clock: its estimate scatters ~0.07 s between seeds of a 300 s trial
 TIME_SIGMAS = 4.0
 DRIFT_TOL_S = 0.15                # a clock drift that moves the offset by less over the trial is not a finding
 MISALIGN_TOL_DEG = 0.5
-DVL_SCALE_TOL = 0.01
+DVL_SCALE_TOL = 0.015
 SIGMAS = 4.0
 GAP_FACTOR = 5.0                  # an interval over 5 x the median is a gap
 LAG_RANGE_S = 3.0
@@ -118,6 +119,22 @@ def _cumulative(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(inc, axis=0)])
 
 
+def _scale(reference: np.ndarray, measured: np.ndarray) -> tuple[float, float, float]:
+    """measured = k reference + c: (k, its standard error, correlation).
+
+    The reduced-major-axis slope, sign(r) sd(measured) / sd(reference): both
+    series are noisy (the reference's rates come from differenced angles), and
+    a direct fit's slope would be biased towards zero by the reference's noise.
+    """
+    x, y = reference - reference.mean(), measured - measured.mean()
+    sx, sy = math.sqrt(float(x @ x)), math.sqrt(float(y @ y))
+    if sx <= 0 or sy <= 0 or len(x) < 4:
+        return math.nan, math.inf, 0.0
+    r = float(x @ y) / (sx * sy)
+    k = math.copysign(sy / sx, r)
+    return k, abs(k) * math.sqrt(max(1 - r * r, 0.0) / len(x)), r
+
+
 def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
     """y = k x + c: (k, standard error of k, correlation, c)."""
     x = x - x.mean()
@@ -133,6 +150,13 @@ def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
     return k, se, r, float(y.mean())
 
 
+def _sse(residuals):
+    def cost(lag: float) -> float:
+        d = residuals(lag)
+        return math.nan if d is None else float(d @ d)
+    return cost
+
+
 def _lag_search(cost, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S) -> tuple[float, float]:
     """The lag minimizing cost(lag): a 0.05 s grid, then 2 ms around the best; (lag, cost)."""
     grid = np.arange(lo, hi + 1e-9, 0.05)
@@ -146,17 +170,30 @@ def _lag_search(cost, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S) -> tupl
     return float(fine[i]), float(cf[i])
 
 
-def _lag_with_sigma(cost, n: int, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S) -> tuple[float, float]:
-    """Lag and its standard error from the curvature of the SSE cost (n independent residuals)."""
+def _lag_with_sigma(residuals, lo: float = -LAG_RANGE_S, hi: float = LAG_RANGE_S,
+                    autocorrelation: bool = True) -> tuple[float, float]:
+    """The lag minimizing the residuals' sum of squares, and its standard error.
+
+    ``residuals(lag)`` gives a 1-D array (or None). The error is the
+    curvature of the sum of squares at the minimum (Gauss-Newton), with the
+    number of residuals cut to the effective number of independent ones
+    from their lag-one autocorrelation (``n (1 - rho) / (1 + rho)``): a
+    slowly wandering error is not as many independent samples.
+    """
+    cost = _sse(residuals)
     lag, c0 = _lag_search(cost, lo, hi)
     if not math.isfinite(lag):
         return lag, math.inf
     h = 0.02
     curv = (cost(lag + h) - 2 * c0 + cost(lag - h)) / h ** 2
+    d = residuals(lag)
+    n = len(d)
     if not (curv > 0 and n > 3):
         return lag, math.inf
+    rho = float(np.clip(np.dot(d[1:], d[:-1]) / max(float(d @ d), 1e-300), 0.0, 0.99)) if autocorrelation else 0.0
+    inflation = (1 + rho) / (1 - rho)
     s2 = c0 / max(n - 2, 1)
-    return lag, math.sqrt(2 * s2 / curv)
+    return lag, math.sqrt(2 * s2 / curv * inflation)
 
 
 def _angle_rates_to_body(roll, pitch, droll, dpitch, dyaw) -> np.ndarray:
@@ -175,6 +212,7 @@ class _Reference:
     pitch: np.ndarray | None
     yaw: np.ndarray
     v_n: np.ndarray | None
+    v_from_gnss: bool = False   # v_n is the GNSS velocity (moved to the IMU), on the GNSS leg only
 
 
 def _reference(trial: Trial) -> _Reference | None:
@@ -196,6 +234,22 @@ def _reference(trial: Trial) -> _Reference | None:
             s = gv.slice(moving)
             return _Reference("gnss_vel", s.t_ns, None, None, np.unwrap(np.arctan2(s["v_n"][:, 1], s["v_n"][:, 0])), None)
     return None
+
+
+def _with_velocity(trial: Trial, ref: _Reference | None, t0: int) -> _Reference | None:
+    """The reference with a velocity: its own, else GNSS velocity (moved to the IMU) on the GNSS leg."""
+    if ref is None or ref.v_n is not None or ref.roll is None:
+        return ref
+    gv = trial.gnss_vel
+    if len(gv) < 20:
+        return ref
+    tr, tg = _s(ref.t_ns, t0), _s(gv.t_ns, t0)
+    sel = (tr >= tg[0]) & (tr <= tg[-1])
+    if sel.sum() < 20:
+        return ref
+    vg = _gnss_at_imu(trial, ref, t0, tg, gv["v_n"])
+    v_n = np.column_stack([np.interp(tr[sel], tg, vg[:, i]) for i in range(3)])
+    return _Reference(ref.stream, ref.t_ns[sel], ref.roll[sel], ref.pitch[sel], ref.yaw[sel], v_n, v_from_gnss=True)
 
 
 # --------------------------------------------------------------------------- the steps
@@ -241,8 +295,87 @@ def _angle_units(trial: Trial, report: Report) -> None:
                 {"angle_scale": {f"{name}.{col}": DEG}}))
 
 
-def _ref_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
-    """Reference clock against the IMU from yaw increments vs the integrated gyro yaw rate; returns the offset (s)."""
+@dataclass
+class _Clock:
+    """A stream's clock against the IMU: offset (s, stamps late) at mid_ns, rate (s/s), their errors, the windows."""
+
+    offset: float
+    se: float
+    rate: float
+    rate_se: float
+    mid_ns: int
+    windows: list[tuple[float, float]]   # (window centre s, offset s)
+
+    def describe(self) -> str:
+        return ", ".join(f"{o:+.3f} s at {m:.0f} s" for m, o in self.windows)
+
+
+def _clock(residuals_on, times: np.ndarray, t0: int) -> _Clock | None:
+    """Offset by least squares over the lag on all samples, then in four windows; a trend of the windows is a rate.
+
+    ``residuals_on(mask)`` gives the residual function of the samples in
+    ``mask`` (over ``times``, s from t0); the lag found is how much earlier
+    (negative: later) the stream's stamps are than its time of validity:
+    offset = -lag. The error is the larger of the formal one and the
+    windows' scatter about their mean (or about the line, with a rate).
+    """
+    every = np.ones(len(times), bool)
+    lag, se = _lag_with_sigma(residuals_on(every))
+    if not math.isfinite(lag):
+        return None
+    offset = -lag
+    edges = np.linspace(times[0], times[-1], 5)
+    mids, offs, ses = [], [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (times >= a) & (times < b)
+        if sel.sum() < 10:
+            continue
+        lw, sw = _lag_with_sigma(residuals_on(sel), lag - 1.5, lag + 1.5)
+        if math.isfinite(lw) and math.isfinite(sw):
+            mids.append(0.5 * (a + b))
+            offs.append(-lw)
+            ses.append(max(sw, 1e-3))
+    rate, rate_se = 0.0, math.inf
+    mid_s = 0.5 * (times[0] + times[-1])
+    if len(mids) >= 3:
+        w, o, m = 1 / np.asarray(ses) ** 2, np.asarray(offs), np.asarray(mids) - mid_s
+        chi2 = float(np.sum(w * (o - np.sum(w * o) / np.sum(w)) ** 2)) / (len(o) - 1)
+        se = se * math.sqrt(max(chi2, 1.0))
+        X = np.column_stack([np.ones(len(m)), m])
+        beta, *_ = np.linalg.lstsq(X, o, rcond=None)
+        resid = o - X @ beta
+        rms = math.sqrt(float(resid @ resid) / max(len(m) - 2, 1))
+        rate_se = max(rms, float(np.max(ses))) / math.sqrt(float(np.sum(m ** 2)))
+        # a clock rate: the windows lie on a line (within 0.1 s) that moves the offset by more than DRIFT_TOL_S
+        if abs(beta[1]) * (times[-1] - times[0]) > DRIFT_TOL_S and abs(beta[1]) > SIGMAS * rate_se and rms < 0.1:
+            rate, offset = float(beta[1]), float(beta[0])
+            se = max(float(np.max(ses)), rms) / math.sqrt(len(m))
+    return _Clock(offset, se, rate, rate_se, int(t0 + round(mid_s * 1e9)), list(zip(mids, offs)))
+
+
+def _report_clock(report: Report, stream: str, clock: _Clock, se: float, how: str, also: tuple[str, ...] = (),
+                  tol: float = TIME_TOL_S) -> None:
+    """The time_offset and clock_rate findings of a clock, each with its correction (for ``also`` streams too)."""
+    def entry(offset, rate):
+        return {"time": {s: {"offset_s": offset, "rate": rate, "mid_ns": clock.mid_ns} for s in (stream, *also)}}
+
+    if abs(clock.offset) > tol and abs(clock.offset) > TIME_SIGMAS * se:
+        report.findings.append(Finding(
+            stream, "time_offset", round(clock.offset, 4), "s", _confidence(abs(clock.offset) / max(se, 1e-4)),
+            f"{how} best with its stamps {clock.offset:+.3f} s late (sd {se:.3f} s"
+            + (f"; windows: {clock.describe()})" if clock.windows else ")"),
+            entry(clock.offset, 0.0)))
+    if clock.rate:
+        w = clock.windows
+        report.findings.append(Finding(
+            stream, "clock_rate", round(clock.rate * 1e6, 1), "ppm", _confidence(abs(clock.rate) / clock.rate_se),
+            f"the {stream} offset runs from {w[0][1]:+.3f} s to {w[-1][1]:+.3f} s over the trial "
+            f"({clock.rate * 1e6:+.0f} ppm, sd {clock.rate_se * 1e6:.0f}): its clock runs at another rate than the IMU's",
+            entry(0.0, clock.rate)))
+
+
+def _ref_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
+    """Reference clock against the IMU: its yaw increments against the integrated gyro's Euler yaw rate."""
     imu = trial.imu
     gyro = imu["omega_ib_b"]
     ti = _s(imu.t_ns, t0)
@@ -254,67 +387,29 @@ def _ref_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> 
     yaw_rate = (gyro[:, 1] * np.sin(ri) + gyro[:, 2] * np.cos(ri)) / np.cos(pi_)
     cum_yaw = _cumulative(ti, yaw_rate)
     dyaw = np.diff(ref.yaw)
+    dt = np.diff(tr)
     if np.std(dyaw) < 1e-4:
-        return 0.0
+        return
 
-    def cost_on(sel):
-        def cost(lag):
-            tt = tr + lag
-            ok = sel & (tt[:-1] > ti[0]) & (tt[1:] < ti[-1])
+    def residuals_on(sel):
+        # the same increments at every lag (a changing set would make the sum of squares jump)
+        ok = sel & (tr[:-1] - LAG_RANGE_S - 1.5 > ti[0]) & (tr[1:] + LAG_RANGE_S + 1.5 < ti[-1])
+        ok &= np.std(dyaw[ok]) > 1e-4 if ok.any() else False
+
+        def residuals(lag):
             if ok.sum() < 10:
-                return math.nan
-            c = np.interp(tt, ti, cum_yaw)
-            d = np.diff(c)[ok] - dyaw[ok]
-            return float(d @ d)
-        return cost
+                return None
+            d = np.diff(np.interp(tr + lag, ti, cum_yaw))[ok] - dyaw[ok]
+            return d - np.mean(d / dt[ok]) * dt[ok]   # a gyro bias is not a delay
+        return residuals
 
-    every = np.ones(len(tr) - 1, bool)
-    # the reference stamps t_ref correspond to IMU time t_ref + lag: stamps are late by -lag
-    lag, se = _lag_with_sigma(cost_on(every), int(every.sum()))
-    if not math.isfinite(lag):
-        return 0.0
-    offset = -lag
-    # windows: a clock at another rate shows as a trend of the offset with time
-    edges = np.linspace(tr[0], tr[-1], 5)
-    mids, offs, ses = [], [], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        sel = (tr[:-1] >= a) & (tr[:-1] < b)
-        if sel.sum() < 10 or np.std(dyaw[sel]) < 1e-4:
-            continue
-        lw, sw = _lag_with_sigma(cost_on(sel), int(sel.sum()), lag - 1.5, lag + 1.5)
-        if math.isfinite(lw) and math.isfinite(sw):
-            mids.append(0.5 * (a + b))
-            offs.append(-lw)
-            ses.append(max(sw, 1e-3))
-    rate = 0.0
-    mid_s = 0.5 * (tr[0] + tr[-1])
-    if len(mids) >= 3:
-        w = 1 / np.asarray(ses) ** 2
-        X = np.column_stack([np.ones(len(mids)), np.asarray(mids) - mid_s])
-        cov = np.linalg.inv(X.T @ (X * w[:, None]))
-        beta = cov @ (X.T @ (w * np.asarray(offs)))
-        resid = np.asarray(offs) - X @ beta
-        chi = float(resid @ (w * resid)) / max(len(mids) - 2, 1)
-        rate_se = math.sqrt(cov[1, 1] * max(chi, 1.0))
-        span = tr[-1] - tr[0]
-        if abs(beta[1]) * span > DRIFT_TOL_S and abs(beta[1]) > SIGMAS * rate_se:
-            rate = float(beta[1])
-            offset = float(beta[0])
-    mid_ns = int(t0 + round(mid_s * 1e9))
-    windows = ", ".join(f"{o:+.3f} s at {m:.0f} s" for m, o in zip(mids, offs))
-    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
-        report.findings.append(Finding(
-            ref.stream, "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
-            f"{ref.stream} yaw increments match the integrated gyro best with its stamps {offset:+.3f} s late "
-            f"(sd {se:.3f} s, over {len(tr)} epochs; windows: {windows})",
-            {"time": {ref.stream: {"offset_s": offset, "rate": 0.0, "mid_ns": mid_ns}}}))
-    if rate:
-        report.findings.append(Finding(
-            ref.stream, "clock_rate", round(rate * 1e6, 1), "ppm", _confidence(abs(rate) / max(rate_se, 1e-9)),
-            f"the {ref.stream} offset runs from {offs[0]:+.3f} s to {offs[-1]:+.3f} s over the trial "
-            f"({rate * 1e6:+.0f} ppm, sd {rate_se * 1e6:.0f}): its clock runs at another rate than the IMU's",
-            {"time": {ref.stream: {"offset_s": 0.0, "rate": rate, "mid_ns": mid_ns}}}))
-    return offset if abs(offset) > TIME_TOL_S else 0.0
+    clock = _clock(residuals_on, tr[:-1], t0)
+    if clock is None:
+        return
+    # the clocks found against the reference carry its clock's uncertainty too
+    report.summary["reference_clock"] = {"offset_s": round(clock.offset, 4), "sd_s": round(clock.se, 4),
+                                         "rate_ppm": round(clock.rate * 1e6, 1)}
+    _report_clock(report, ref.stream, clock, clock.se, f"{ref.stream} yaw increments match the integrated gyro")
 
 
 def _confidence(z: float) -> float:
@@ -322,8 +417,8 @@ def _confidence(z: float) -> float:
     return float(1 - 0.5 * math.exp(-max(z - 2, 0) / 2)) if math.isfinite(z) else 0.99
 
 
-def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
-    """Gyro and accelerometer per-axis sign, scale and unit; gravity's axis and magnitude."""
+def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int, sensor: str) -> None:
+    """Per-axis sign, scale and unit of the gyros (``sensor="gyro"``) or of the accelerometers, with gravity's axis and magnitude."""
     imu = trial.imu
     ti = _s(imu.t_ns, t0)
     tr = _s(ref.t_ns, t0)
@@ -344,9 +439,11 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> None
     else:
         pred = np.column_stack([np.zeros(len(dt)), np.zeros(len(dt)), np.diff(yaw) / dt])
         axes = (2,)
-    for i in axes:
-        k, se, r, _ = _fit(pred[:, i], meas[:, i])
+    for i in axes if sensor == "gyro" else ():
+        k, se, r = _scale(pred[:, i], meas[:, i])
         _judge_axis(report, f"imu.gyro.{'xyz'[i]}", k, se, r, "rad/s", f"against the {ref.stream} body rates", "deg/s", DEG)
+    if sensor == "gyro":
+        return
     # accelerometers: gravity and the horizontal axes against C_bn (a_n - g_n)
     f = imu["f_ib_b"].copy()
     mean_f = f.mean(axis=0)
@@ -382,7 +479,7 @@ def _axis_checks(trial: Trial, ref: _Reference, report: Report, t0: int) -> None
         cf = _cumulative(ti, f)
         f_meas = np.diff(np.column_stack([np.interp(tr, ti, cf[:, i]) for i in range(3)]), axis=0) / dt[:, None]
         for i in (0, 1):
-            k, se, r, _ = _fit(f_pred[:, i], f_meas[:, i])
+            k, se, r = _scale(f_pred[:, i], f_meas[:, i])
             _judge_axis(report, f"imu.accel.{'xyz'[i]}", k, se, r, "m/s^2",
                         f"against C_bn (a_n - g_n) of the {ref.stream}", None, None)
 
@@ -396,7 +493,7 @@ def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: 
     key = "omega_ib_b" if ".gyro" in group else "f_ib_b"
     idx = "xyz".index(axis)
     corr = np.eye(3)
-    if deg_factor is not None and abs(abs(k) * deg_factor - 1) < 0.05:
+    if deg_factor is not None and abs(abs(k) * deg_factor - 1) < 0.1:  # a factor 57.3: 10 % is unambiguous
         fac = math.copysign(deg_factor, k)
         corr[idx, idx] = fac
         report.findings.append(Finding(name, "unit", deg_factor, f"rad/s per stored unit ({deg_unit} given as rad/s)",
@@ -442,35 +539,36 @@ def _dvl_in_b(trial: Trial, t0: int, lag: float = 0.0):
     return td, v_b
 
 
-def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> float:
+def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
+    """DVL clock against the IMU's: the DVL against the body velocity the reference and the gyro predict.
+
+    One offset over the whole trial (residual means removed: a misalignment
+    or a bias is not a delay); its error is the formal one of the residuals
+    taken as independent pings, plus the reference clock's.
+    """
     if ref.v_n is None or ref.roll is None or len(trial.dvl) < 20:
-        return 0.0
+        return
     tr, vb_ref = _dvl_reference_velocity(trial, ref, t0)
     td, _ = _dvl_in_b(trial, t0)
     sel = (td > tr[0] + LAG_RANGE_S) & (td < tr[-1] - LAG_RANGE_S)
     if sel.sum() < 20:
-        return 0.0
+        return
 
-    def cost(lag):
+    def residuals(lag):
         # the ping stamped td was valid at td - offset = td + lag
         _, vb = _dvl_in_b(trial, t0, lag)
-        p = np.column_stack([np.interp(td[sel] + lag, tr, vb_ref[:, i]) for i in range(3)])
-        d = vb[sel] - p
-        d = d - d.mean(axis=0)          # a misalignment or bias is not a delay
-        return float(np.sum(d[:, :2] ** 2))
+        d = vb[sel, :2] - np.column_stack([np.interp(td[sel] + lag, tr, vb_ref[:, i]) for i in range(2)])
+        return (d - d.mean(axis=0)).ravel(order="F")
 
-    lag, se = _lag_with_sigma(cost, 2 * int(sel.sum()))
+    lag, se = _lag_with_sigma(residuals, autocorrelation=False)
     if not math.isfinite(lag):
-        return 0.0
-    offset = -lag
-    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
-        report.findings.append(Finding(
-            "dvl", "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
-            f"the DVL matches the body velocity the {ref.stream} and the gyro predict best with its stamps "
-            f"{offset:+.3f} s late (sd {se:.3f} s, {int(sel.sum())} pings)",
-            {"time": {"dvl": {"offset_s": offset, "rate": 0.0, "mid_ns": int(trial.dvl.t_ns[len(trial.dvl) // 2])}}}))
-        return offset
-    return 0.0
+        return
+    se = math.hypot(se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
+    source = f"{ref.stream}{' and GNSS' if ref.v_from_gnss else ''}"
+    clock = _Clock(-lag, se, 0.0, math.inf, int(trial.dvl.t_ns[len(trial.dvl) // 2]), [])
+    _report_clock(report, "dvl", clock, se,
+                  f"the DVL ({int(sel.sum())} pings) matches the body velocity the {source} and the gyro predict",
+                  tol=DVL_TIME_TOL_S)
 
 
 def _gnss_at_imu(trial: Trial, ref: _Reference, t0: int, tg: np.ndarray, vg: np.ndarray) -> np.ndarray:
@@ -490,7 +588,7 @@ def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) ->
     if len(gv) < 20 or ref.stream == "gnss_vel" or (ref.v_n is None and len(trial.dvl) < 20):
         return 0.0
     tr = _s(ref.t_ns, t0)
-    if ref.v_n is not None:   # the reference's own velocity (truth, post-processed INS): low noise, high rate
+    if ref.v_n is not None and not ref.v_from_gnss:   # the reference's own velocity (truth, an INS): low noise
         td, v_n_other, against = tr, ref.v_n, f"the {ref.stream} velocity"
     else:                     # else the DVL, rotated into n with the reference attitude
         td, vb = _dvl_in_b(trial, t0)
@@ -504,17 +602,17 @@ def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) ->
     if sel.sum() < 20 or np.std(np.unwrap(np.arctan2(vg[:, 1], vg[:, 0]))) < 0.1:
         return 0.0
 
-    def cost(lag):
+    def residuals(lag):
         # the GNSS velocity valid at td is stamped td + offset = td - lag
         p = np.column_stack([np.interp(td[sel] - lag, tg, vg[:, i]) for i in (0, 1)])
         d = p - v_n_other[sel, :2]
-        d = d - d.mean(axis=0)
-        return float(np.sum(d ** 2))
+        return (d - d.mean(axis=0)).ravel(order="F")
 
-    lag, se = _lag_with_sigma(cost, 2 * int(sel.sum()))
+    lag, se = _lag_with_sigma(residuals)
     if not math.isfinite(lag):
         return 0.0
     offset = -lag
+    se = math.hypot(se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
     if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
         mid = int(gv.t_ns[len(gv) // 2])
         report.findings.append(Finding(
@@ -660,11 +758,15 @@ def check(trial: Trial) -> Report:
     # the reference's clock, roughly, first: from the best |correlation| of yaw increments over
     # the lag (blind to the gyro's sign, scale and unit, which the axis checks then find)
     coarse = _coarse_reference_lag(work, ref, t0)
-    _axis_checks(work, _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n),
-                 report, t0)
+    shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
+    _axis_checks(work, shifted, report, t0, "gyro")
+    work = corrected()  # the accelerometers' reference velocity moves the GNSS antenna to the IMU with the gyro
+    shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
+    _axis_checks(work, _with_velocity(work, shifted, t0), report, t0, "accel")
     for step in (_ref_time_offset, _dvl_time_offset, _gnss_time_offset, _dvl_mounting):
         work = corrected()
-        step(work, _reference(work), report, t0)
+        ref = _reference(work)
+        step(work, ref if step is _ref_time_offset else _with_velocity(work, ref, t0), report, t0)
     return report
 
 

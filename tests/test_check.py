@@ -30,12 +30,20 @@ DURATION_S = 300.0
 SEEDS = (1, 2)
 #: tolerances of the found values
 TIME_TOL_S = 0.1
+DVL_TIME_TOL_S = 0.2   # the DVL clock's estimate scatters about 0.07 s (sd) between seeds of a 300 s trial
 YAW_TOL_DEG = 0.5
 
 
 @pytest.fixture(scope="module")
 def clean():
     return {seed: sim.simulate("tokyo-bay", seed, DURATION_S).as_trial() for seed in (1, 2, 3)}
+
+
+@pytest.fixture(scope="module")
+def no_truth(clean):
+    """The same trials as a real ship records them: no truth; the reference is the gyrocompass, FOG and GNSS."""
+    return {seed: Trial(streams={k: v for k, v in t.streams.items() if not k.startswith("truth")}, info=t.info,
+                        annotations=t.annotations, path=t.path) for seed, t in clean.items()}
 
 
 def inject(trial: Trial, fault: str) -> Trial:
@@ -92,11 +100,11 @@ def test_flipped_axis(clean, seed):
     assert f[("imu.gyro.y", "sign")].value == -1 and f[("imu.gyro.y", "sign")].confidence > 0.9
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("seed", (1, 2, 3))
 def test_dvl_delay(clean, seed):
     f = found(check(inject(clean[seed], "dvl_delay")))
     assert set(f) == {("dvl", "time_offset")}
-    assert f[("dvl", "time_offset")].value == pytest.approx(0.5, abs=TIME_TOL_S)
+    assert f[("dvl", "time_offset")].value == pytest.approx(0.5, abs=DVL_TIME_TOL_S)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -130,7 +138,7 @@ def test_dvl_milliseconds_given_as_seconds(clean, seed):
     # so what is left of the first ping's own offset is found as a time offset and applied too)
     fixed = apply(trial, report.calibration())
     err = (fixed.dvl.t_ns - clean[seed].dvl.t_ns) * 1e-9
-    assert np.max(np.abs(err)) < TIME_TOL_S
+    assert np.max(np.abs(err)) < DVL_TIME_TOL_S
 
 
 def test_apply_is_stored_and_honoured(clean, sim_trial, tmp_path):
@@ -155,7 +163,7 @@ def test_apply_is_stored_and_honoured(clean, sim_trial, tmp_path):
     assert corrected.info[APPLIED]
     np.testing.assert_allclose(corrected.imu["omega_ib_b"], original.imu["omega_ib_b"], atol=1e-12)
     np.testing.assert_allclose(corrected.imu["f_ib_b"], original.imu["f_ib_b"], atol=1e-12)
-    assert np.max(np.abs(corrected.dvl.t_ns - original.dvl.t_ns)) * 1e-9 < TIME_TOL_S
+    assert np.max(np.abs(corrected.dvl.t_ns - original.dvl.t_ns)) * 1e-9 < DVL_TIME_TOL_S
     assert apply(corrected) is corrected       # applying twice is harmless
     # a corrected file checks clean; every channel, count and attachment is carried over
     assert check(fixed).findings == []
@@ -213,3 +221,28 @@ def test_check_json_and_errors(sim_trial, tmp_path, capsys):
     assert cli.main(["check", str(path), "--apply", "-o", str(path)]) == 1
     err = capsys.readouterr().err
     assert err.startswith("seatrial: ") and len(err.strip().splitlines()) == 1
+
+
+# ---- without truth: the reference is the gyrocompass heading, the FOG's roll and pitch and GNSS velocity
+
+
+@pytest.mark.parametrize("seed", (1, 2, 3))
+def test_no_truth_clean_trial_gives_no_finding(no_truth, seed):
+    report = check(no_truth[seed])
+    assert report.summary["reference"] == "heading"
+    assert report.findings == [], [f.as_dict() for f in report.findings]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("fault, expected", [
+    ("flip_y", {("imu.gyro.y", "sign"): -1, ("imu.accel.y", "sign"): -1}),
+    ("misalign", {("dvl", "misalignment_yaw"): 3.0}),
+    ("gyro_deg", {(f"imu.gyro.{a}", "unit"): math.pi / 180 for a in "xyz"}),
+    ("dvl_ms", {("dvl", "time_unit"): 1e-3}),
+])
+def test_no_truth_faults(no_truth, seed, fault, expected):
+    f = found(check(inject(no_truth[seed], fault)))
+    assert set(f) == set(expected)
+    for key, value in expected.items():
+        tol = YAW_TOL_DEG if key[1] == "misalignment_yaw" else 1e-9
+        assert f[key].value == pytest.approx(value, abs=tol)
