@@ -60,6 +60,7 @@ G0 = 9.80665
 #: thresholds (absolute tolerance, multiple of the standard error)
 SIGN_MIN_CORR = 0.5               # |correlation| needed to judge an axis's sign
 SCALE_TOL = 0.05                  # a gyro/accel scale within 5 % of 1 is not a finding
+SCALE_MIN_CORR = 0.99             # ... and a scale is only judged on a tight fit (|r| over this)
 TIME_TOL_S = 0.1                  # a clock offset under 0.1 s is not a finding
 DVL_TIME_TOL_S = 0.2              # for the DVL's clock: its estimate scatters ~0.07 s between seeds of a 300 s trial
 TIME_SIGMAS = 4.0
@@ -509,7 +510,7 @@ def _judge_axis(report: Report, name: str, k: float, se: float, r: float, unit: 
                                        "its sign is opposite to the reference's body frame",
                                        {"imu": {key: corr.tolist()}}))
         return -1.0
-    if abs(k - 1) > SCALE_TOL and abs(k - 1) > SIGMAS * se and abs(r) > 0.95:
+    if abs(k - 1) > SCALE_TOL and abs(k - 1) > SIGMAS * se and abs(r) > SCALE_MIN_CORR:
         corr[idx, idx] = 1 / k
         report.findings.append(Finding(name, "scale", round(k, 4), "", _confidence(abs(k - 1) / max(se, 1e-9)),
                                        f"{name} is {k:.4f} times the value {against} (sd {se:.4f}, r {r:.3f})",

@@ -246,3 +246,23 @@ def test_no_truth_faults(no_truth, seed, fault, expected):
     for key, value in expected.items():
         tol = YAW_TOL_DEG if key[1] == "misalignment_yaw" else 1e-9
         assert f[key].value == pytest.approx(value, abs=tol)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_gyro_scale_gap_and_lever_arm(clean, seed):
+    trial = clean[seed]
+    streams = dict(trial.streams)
+    imu = Stream(streams["imu"])
+    imu["omega_ib_b"] = imu["omega_ib_b"] * [1.0, 1.0, 1.1]
+    streams["imu"] = imu
+    f = found(check(Trial(streams=streams, info=trial.info)))
+    assert set(f) == {("imu.gyro.z", "scale")} and f[("imu.gyro.z", "scale")].value == pytest.approx(1.1, abs=0.01)
+    streams = dict(trial.streams)
+    t = streams["dvl"].t_ns - streams["dvl"].t_ns[0]
+    streams["dvl"] = streams["dvl"].slice((t < 100e9) | (t > 120e9))
+    f = found(check(Trial(streams=streams, info=trial.info)))
+    assert set(f) == {("dvl", "gaps")} and f[("dvl", "gaps")].value == 1
+    info = copy.deepcopy(trial.info)
+    info["mounting"]["dvl"]["lever_arm_m"] = [1800.0, 0.0, 500.0]   # mm given as m, say
+    f = found(check(Trial(streams=trial.streams, info=info)))
+    assert f[("dvl", "lever_arm")].value == pytest.approx(math.hypot(1800.0, 500.0), abs=1e-3)
