@@ -15,22 +15,27 @@ before it:
 1. time units: a stream whose span is a power of 1000 off the IMU's
    (milliseconds given as seconds);
 2. angle units: a heading or yaw beyond 2 pi (degrees given as radians);
-3. the reference's clock against the IMU: its yaw increments against the
-   integrated gyro, by least squares over the lag (coarse grid, then fine),
-   in windows so that a clock that runs at another rate shows as a trend;
-4. each gyro axis's sign and scale against the body rates the reference
-   attitude implies (Euler-angle rates to omega_nb_b), over the reference
-   intervals, with an intercept (bias);
+3. the reference's clock against the IMU, roughly: the lag of the best
+   |correlation| of its yaw increments with the integrated gyro z (blind to
+   the gyro's sign, scale and unit);
+4. each gyro axis's sign, scale and unit against the body rates the
+   reference attitude implies (Euler-angle rates to omega_nb_b), over the
+   reference intervals (reduced-major-axis slope);
 5. gravity's axis and magnitude (mean specific force), and each horizontal
    accelerometer axis's sign and scale against ``C_bn (a_n - g_n)`` from the
-   reference attitude and velocity;
-6. the DVL's clock against the body velocity the reference and the IMU
-   predict (``C_bn v_n + omega x r``, lever arm from the mounting);
-7. GNSS velocity's clock against the DVL rotated into n;
-8. DVL yaw misalignment and scale against GNSS (or the reference) on the
+   reference attitude and velocity (GNSS velocity when there is no truth);
+6. the reference's clock finely, with the corrected gyro: its yaw increments
+   against the integrated Euler yaw rate, by least squares over the lag
+   (coarse grid, then fine), and in four windows so that a clock that runs
+   at another rate shows as a trend;
+7. the DVL's clock against the body velocity the reference and the IMU
+   predict (``C_bn v_n - omega x r``, lever arm from the mounting);
+8. GNSS velocity's clock against the reference velocity (else the DVL
+   rotated into n), moved from the antenna to the IMU;
+9. DVL yaw misalignment and scale against GNSS (or the reference) on the
    GNSS leg: the complex ratio of the horizontal velocities;
-9. rates, jitter and gaps of every stream; lever-arm plausibility; the IMU's
-   grade from its white noise (summary, not a finding).
+10. rates, jitter and gaps of every stream; lever-arm plausibility; the IMU's
+    grade from its white noise (summary, not a finding).
 
 A finding is data: ``stream``, ``kind``, ``value``, ``unit``,
 ``confidence`` (0..1), ``evidence`` (one sentence with the figures), and,
@@ -51,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from nav.dataset import Stream, Trial
+from nav.dataset import Trial
 from nav.dvl_mount import euler_zyx_dcm, mount
 
 DEG = math.pi / 180.0
@@ -134,21 +139,6 @@ def _scale(reference: np.ndarray, measured: np.ndarray) -> tuple[float, float, f
     r = float(x @ y) / (sx * sy)
     k = math.copysign(sy / sx, r)
     return k, abs(k) * math.sqrt(max(1 - r * r, 0.0) / len(x)), r
-
-
-def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
-    """y = k x + c: (k, standard error of k, correlation, c)."""
-    x = x - x.mean()
-    yc = y - y.mean()
-    sxx = float(x @ x)
-    if sxx <= 0 or len(x) < 4:
-        return math.nan, math.inf, 0.0, math.nan
-    k = float(x @ yc) / sxx
-    resid = yc - k * x
-    se = math.sqrt(float(resid @ resid) / max(len(x) - 2, 1) / sxx)
-    syy = float(yc @ yc)
-    r = float(x @ yc) / math.sqrt(sxx * syy) if syy > 0 else 0.0
-    return k, se, r, float(y.mean())
 
 
 def _sse(residuals):
