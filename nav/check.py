@@ -397,9 +397,10 @@ def _ref_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> 
     clock = _clock(residuals_on, tr[:-1], t0)
     if clock is None:
         return
-    # the clocks found against the reference carry its clock's uncertainty too
-    report.summary["reference_clock"] = {"offset_s": round(clock.offset, 4), "sd_s": round(clock.se, 4),
-                                         "rate_ppm": round(clock.rate * 1e6, 1)}
+    if ref.stream == report.summary.get("reference"):
+        # the clocks found against the reference carry its clock's uncertainty too
+        report.summary["reference_clock"] = {"offset_s": round(clock.offset, 4), "sd_s": round(clock.se, 4),
+                                             "rate_ppm": round(clock.rate * 1e6, 1)}
     _report_clock(report, ref.stream, clock, clock.se, f"{ref.stream} yaw increments match the integrated gyro")
 
 
@@ -528,6 +529,18 @@ def _dvl_in_b(trial: Trial, t0: int, lag: float = 0.0):
         w = np.column_stack([np.interp(td + lag, ti, imu["omega_ib_b"][:, i]) for i in range(3)])
         v_b = v_b - np.cross(w, r)
     return td, v_b
+
+
+def _heading_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
+    """The heading stream's clock against the integrated gyro, when the reference is another stream (the truth)."""
+    hd = trial.streams.get("heading")
+    if ref.stream == "heading" or hd is None or len(hd) < 20:
+        return
+    tr = _s(ref.t_ns, t0)
+    th = _s(hd.t_ns, t0)
+    roll = None if ref.roll is None else np.interp(th, tr, ref.roll)
+    pitch = None if ref.pitch is None else np.interp(th, tr, ref.pitch)
+    _ref_time_offset(trial, _Reference("heading", hd.t_ns, roll, pitch, np.unwrap(hd["heading_rad"]), None), report, t0)
 
 
 def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
@@ -754,10 +767,10 @@ def check(trial: Trial) -> Report:
     work = corrected()  # the accelerometers' reference velocity moves the GNSS antenna to the IMU with the gyro
     shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
     _axis_checks(work, _with_velocity(work, shifted, t0), report, t0, "accel")
-    for step in (_ref_time_offset, _dvl_time_offset, _gnss_time_offset, _dvl_mounting):
+    for step in (_ref_time_offset, _heading_time_offset, _dvl_time_offset, _gnss_time_offset, _dvl_mounting):
         work = corrected()
         ref = _reference(work)
-        step(work, ref if step is _ref_time_offset else _with_velocity(work, ref, t0), report, t0)
+        step(work, ref if step in (_ref_time_offset, _heading_time_offset) else _with_velocity(work, ref, t0), report, t0)
     return report
 
 

@@ -70,6 +70,9 @@ def inject(trial: Trial, fault: str) -> Trial:
     elif fault == "heading_deg":
         s = edit("heading")
         s["heading_rad"] = np.degrees(s["heading_rad"])
+    elif fault == "heading_delay":
+        s = edit("heading")
+        s["t_ns"] = s.t_ns + 1_000_000_000
     elif fault == "dvl_ms":
         s = edit("dvl")
         s["t_ns"] = s.t_ns[0] + (s.t_ns - s.t_ns[0]) * 1000
@@ -105,6 +108,18 @@ def test_dvl_delay(clean, seed):
     f = found(check(inject(clean[seed], "dvl_delay")))
     assert set(f) == {("dvl", "time_offset")}
     assert f[("dvl", "time_offset")].value == pytest.approx(0.5, abs=DVL_TIME_TOL_S)
+
+
+@pytest.mark.parametrize("seed", (1, 2, 3))
+def test_heading_delay(clean, seed):
+    """A gyrocompass 1 s late, against the integrated gyro (the truth is the reference; the heading is checked too).
+
+    The heading's clock is weakly observable on 300 s with one turn (its error
+    is 0.1-0.2 s): a 0.5 s delay is found on some seeds only, 1 s on all.
+    """
+    f = found(check(inject(clean[seed], "heading_delay")))
+    assert set(f) == {("heading", "time_offset")}
+    assert f[("heading", "time_offset")].value == pytest.approx(1.0, abs=DVL_TIME_TOL_S)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
