@@ -43,6 +43,7 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
+from nav import calibration
 from nav.dataset import Stream, Trial, load
 from nav.trace import Trace
 
@@ -189,7 +190,8 @@ def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str
         if k not in METHODS:
             raise ReplayError(f"config for unknown method {k!r}")
     modules = {n: load_method(n) for n in names}
-    trial = finite_inputs(path_or_trial if isinstance(path_or_trial, Trial) else load(path_or_trial))
+    trial = path_or_trial if isinstance(path_or_trial, Trial) else load(path_or_trial)
+    trial = finite_inputs(calibration.apply(trial))  # the dataset's calibration metadata (seatrial check --apply)
     t_out = resolve_outage_start(trial, outage_start)
     seen = blind(trial, t_out)
     traces: dict[str, Trace] = {}

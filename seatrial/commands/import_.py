@@ -21,7 +21,6 @@ DESCRIPTION = (
 )
 
 
-
 def add_arguments(parser) -> None:
     parser.add_argument("format", metavar="FORMAT",
                         help="csv or parquet (tables), or the protocol of device logs: nmea, ubx, sbf, and "
@@ -39,7 +38,8 @@ def add_arguments(parser) -> None:
                              "e.g. --option rtc_offset_s=14425.9 for a PD0 instrument clock in local time")
     parser.add_argument("--latency", type=float, default=0.0, metavar="S",
                         help="receive time minus time of validity of a log's untimed data (default 0)")
-
+    parser.add_argument("--mapping", metavar="MAP.toml", default=None,
+                        help="a mapping (docs/dataset.md): which file and column is which quantity, units, time, axes")
 
 def _options(items: list[str]) -> dict:
     """--option KEY=VALUE items as a dict (numbers and true/false converted)."""
@@ -91,7 +91,12 @@ def run(args) -> int:
         raise TableError(str(out), "exists (use --force to replace it)")
     if out.is_dir():
         raise TableError(str(out), "is a directory")
-    counts = import_tables(args.directory, out, args.format)
+    if getattr(args, "mapping", None):
+        from schemas.mapping import import_mapped
+
+        counts = import_mapped(args.directory, args.mapping, out, args.format)
+    else:
+        counts = import_tables(args.directory, out, args.format)
     n = len(counts)
     print(f"wrote {sum(counts.values())} messages on {n} channel{'' if n == 1 else 's'} to {out}", file=sys.stderr)
     return 0
