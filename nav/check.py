@@ -57,7 +57,8 @@ from typing import Any
 import numpy as np
 
 from nav.dataset import Trial
-from nav.dvl_mount import euler_zyx_dcm, mount
+from nav.mounting import device_mounting
+from nav.rotations import euler_zyx_to_dcm as euler_zyx_dcm
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -520,7 +521,8 @@ def _dvl_reference_velocity(trial: Trial, ref: _Reference, t0: int):
 def _dvl_in_b(trial: Trial, t0: int, lag: float = 0.0):
     """DVL velocity at the IMU in b (mounting applied, lever arm with the gyro rate at the ping + lag)."""
     dvl = trial.dvl.slice(trial.dvl["bottom_lock"]) if "bottom_lock" in trial.dvl else trial.dvl
-    r, C_bd = mount(trial.mounting, "dvl")
+    m = device_mounting(trial, "dvl")
+    r, C_bd = m.lever_arm_b, m.C_b_device
     td = _s(dvl.t_ns, t0)
     v_b = dvl["v_d"] @ C_bd.T
     if np.any(r):
@@ -577,7 +579,7 @@ def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> 
 
 def _gnss_at_imu(trial: Trial, ref: _Reference, t0: int, tg: np.ndarray, vg: np.ndarray) -> np.ndarray:
     """GNSS velocity moved from the antenna to the IMU: v_imu_n = v_ant_n - C_nb (omega x r) (gyro rate, reference attitude)."""
-    r_g, _ = mount(trial.mounting, "gnss")
+    r_g = device_mounting(trial, "gnss").lever_arm_b
     if not np.any(r_g) or ref.roll is None:
         return vg
     tr = _s(ref.t_ns, t0)
