@@ -1,10 +1,13 @@
 """Scenarios: the TOML files that say what the virtual sea trial does.
 
-A scenario is a nested table of parameters (see ``sim/scenarios/tokyo-bay.toml``,
+A scenario is a nested table of parameters (see ``sim/scenarios/tokyo-bay-clean.toml``,
 which documents every key). :func:`load_scenario` takes a built-in name
-(``"tokyo-bay"``, ``"static"``) or a path. A file is merged over tokyo-bay's
-values, so a copy may leave keys out; a key tokyo-bay does not have is an
-error, and every value is checked for type and length.
+(``"tokyo-bay"``, the paper's conditions; ``"tokyo-bay-clean"``, the first
+session's easier trial; ``"static"``) or a path. A file is merged over
+tokyo-bay-clean's values (the base: every error source it has switched off
+stays off in a file that does not name it), so a copy may leave keys out; a
+key the base does not have is an error, and every value is checked for type
+and length.
 
 :meth:`Scenario.with_overrides` changes parameters from code with dotted keys
 (``{"dvl.noise_mps": [0.05, 0.05, 0.02]}``); :meth:`Scenario.ideal` zeroes
@@ -25,8 +28,10 @@ from typing import Any
 from sim.errors import ScenarioError
 
 SCENARIO_DIR = pathlib.Path(__file__).with_name("scenarios")
-BUILTIN = ("tokyo-bay", "static")
+BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "static")
 DEFAULT = "tokyo-bay"
+#: the scenario every file is merged over, and whose keys are the schema
+BASE = "tokyo-bay-clean"
 
 #: lists whose length a scenario may choose freely (all others keep tokyo-bay's length)
 _FREE_LENGTH = {
@@ -44,7 +49,10 @@ ERROR_KEYS = (
     "imu.gyro.rate_random_walk_deg_h_rth", "imu.gyro.scale_factor_ppm", "imu.gyro.temperature_coeff_deg_s_per_c",
     "imu.accel.static_bias_mps2", "imu.accel.random_walk_mps_rth", "imu.accel.bias_instability_mps2",
     "imu.accel.rate_random_walk_mps2_rth", "imu.accel.scale_factor_ppm", "imu.accel.temperature_coeff_mps2_per_c",
-    "imu.temperature.noise_c",
+    "imu.temperature.noise_c", "imu.temperature.wander_sd_c",
+    "imu.mounting_misalignment_deg", "imu.gyro.noise_sd_deg_s", "imu.gyro.nonorthogonality_mrad",
+    "imu.gyro.g_sensitivity_deg_s_per_g", "imu.accel.noise_sd_mps2", "imu.accel.nonorthogonality_mrad",
+    "dvl.display.enabled",
     "dvl.noise_mps", "dvl.scale_error", "dvl.water_noise_mps", "dvl.altitude_noise_m", "dvl.jumps.rate_per_h",
     "gnss.position_white_m", "gnss.position_wander_m", "gnss.velocity_noise_mps",
     "gyrocompass.settle_point_error_deg", "gyrocompass.white_deg", "gyrocompass.wander_sd_deg",
@@ -78,7 +86,7 @@ _DEFAULT_CACHE: dict[str, Any] = {}
 
 def _defaults() -> dict:
     if "data" not in _DEFAULT_CACHE:
-        _DEFAULT_CACHE["data"], _ = _read_toml(_builtin_path(DEFAULT), f"built-in scenario {DEFAULT}")
+        _DEFAULT_CACHE["data"], _ = _read_toml(_builtin_path(BASE), f"built-in scenario {BASE}")
     return _DEFAULT_CACHE["data"]
 
 
@@ -198,13 +206,25 @@ def _validate_ranges(data: dict, label: str) -> None:
     band = data["imu"]["bias_instability"]["band_s"]
     if not 0 < band[0] < band[1]:
         bad("imu.bias_instability.band_s", "needs 0 < low < high")
+    gap = data["dvl"]["display"]["read_gap_s"]
+    if not 0 < gap[0] <= gap[1]:
+        bad("dvl.display.read_gap_s", "needs 0 < shortest <= longest")
+    imu = data["imu"]
+    for sensor, key, rw_key, to_si in (("gyro", "noise_sd_deg_s", "random_walk_deg_rth", 1.0 / 60.0),
+                                       ("accel", "noise_sd_mps2", "random_walk_mps_rth", 1.0 / 60.0)):
+        for sd, rw in zip(imu[sensor][key], imu[sensor][rw_key]):
+            white = rw * to_si * imu["rate_hz"] ** 0.5
+            if sd < 0 or (sd > 0 and sd > white * (1.0 + 1e-9)):
+                bad(f"imu.{sensor}.{key}", f"a sample sd {sd:g} needs 0 <= sd <= random walk * sqrt(rate) = {white:.4g} "
+                                           "(a low-pass lowers the white noise's sd, it cannot raise it)")
     j = data["dvl"]["jumps"]
     if j["min_pings"] < 1 or j["max_pings"] < j["min_pings"]:
         bad("dvl.jumps", "needs 1 <= min_pings <= max_pings")
     if j["max_mps"] < j["min_mps"] or j["min_mps"] < 0:
         bad("dvl.jumps", "needs 0 <= min_mps <= max_mps")
     for key in ("route.drift_lag_s", "route.speed_time_constant_s", "route.turn_ramp_s", "route.turn_rate_deg_s",
-                "gnss.position_wander_tau_s", "gyrocompass.wander_tau_s", "fog.wander_tau_s", "imu.temperature.time_constant_s"):
+                "gnss.position_wander_tau_s", "gyrocompass.wander_tau_s", "fog.wander_tau_s", "imu.temperature.time_constant_s",
+                "imu.temperature.wander_tau_s", "dvl.display.resolution_kn"):
         sect, *rest = key.split(".")
         v = data[sect]
         for r in rest:
@@ -309,11 +329,16 @@ class Scenario:
         return Scenario(self.name, data, _to_toml(data, self.source, merged), self.source, merged)
 
     def ideal(self) -> Scenario:
-        """A copy with every sensor error zeroed (noise-free, bias-free sensors); mounting kept."""
+        """A copy with every sensor error zeroed (noise-free, bias-free sensors, no display DVL); mounting kept.
+
+        The devices' mounting (lever arms, misalignment in the dataset) is
+        kept; the IMU's own mounting misalignment, an error the dataset does
+        not carry, is zeroed.
+        """
         zeros = {}
         for key in ERROR_KEYS:
             v = self.get(key)
-            zeros[key] = [0.0] * len(v) if isinstance(v, list) else 0.0
+            zeros[key] = False if isinstance(v, bool) else [0.0] * len(v) if isinstance(v, list) else 0.0
         return self.with_overrides(zeros)
 
 
@@ -327,7 +352,7 @@ def _to_toml(data: dict, source: str, overrides: Mapping[str, Any]) -> str:
 
 
 def load_scenario(scenario: str | os.PathLike | Scenario = DEFAULT) -> Scenario:
-    """A built-in scenario by name (``"tokyo-bay"``, ``"static"``) or a TOML file by path.
+    """A built-in scenario by name (``"tokyo-bay"``, ``"tokyo-bay-clean"``, ``"static"``) or a TOML file by path.
 
     Raises
     ------
@@ -352,4 +377,4 @@ def load_scenario(scenario: str | os.PathLike | Scenario = DEFAULT) -> Scenario:
     return Scenario(name=data["scenario"]["name"], data=data, text=text, source=text_name)
 
 
-__all__ = ["BUILTIN", "ERROR_KEYS", "Scenario", "ScenarioError", "load_scenario", "parse_utc_ns"]
+__all__ = ["BASE", "BUILTIN", "ERROR_KEYS", "Scenario", "ScenarioError", "load_scenario", "parse_utc_ns"]

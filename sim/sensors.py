@@ -15,6 +15,9 @@ from sim import noise
 from sim.motion import Motion, rotation_from_deg
 
 DEG_H = np.deg2rad(1.0) / 3600.0  # 1 deg/h in rad/s
+STANDARD_G = 9.80665              # m/s^2 per g (g-sensitivity is given per g)
+#: (row, column) of the six off-diagonal cross-coupling terms [xy, xz, yx, yz, zx, zy]
+_OFF_DIAGONAL = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
 
 
 def _wrap_2pi(a):
@@ -59,6 +62,9 @@ def imu_model_si(imu: dict) -> dict:
             "rate_random_walk_rad_s2_rthz": list(np.asarray(g["rate_random_walk_deg_h_rth"]) * DEG_H / 60.0),
             "scale_factor": list(np.asarray(g["scale_factor_ppm"]) * 1e-6),
             "temperature_coeff_rad_s_per_c": list(d2r(g["temperature_coeff_deg_s_per_c"])),
+            "noise_sd_rad_s": list(d2r(g["noise_sd_deg_s"])),
+            "nonorthogonality_rad": list(np.asarray(g["nonorthogonality_mrad"]) * 1e-3),
+            "g_sensitivity_rad_s_per_mps2": list(d2r(g["g_sensitivity_deg_s_per_g"]) / STANDARD_G),
         },
         "accel": {
             "static_bias_mps2": list(map(float, a["static_bias_mps2"])),
@@ -67,18 +73,60 @@ def imu_model_si(imu: dict) -> dict:
             "rate_random_walk_mps3_rthz": list(np.asarray(a["rate_random_walk_mps2_rth"]) / 60.0),
             "scale_factor": list(np.asarray(a["scale_factor_ppm"]) * 1e-6),
             "temperature_coeff_mps2_per_c": list(map(float, a["temperature_coeff_mps2_per_c"])),
+            "noise_sd_mps2": list(map(float, a["noise_sd_mps2"])),
+            "nonorthogonality_rad": list(np.asarray(a["nonorthogonality_mrad"]) * 1e-3),
         },
+        "mounting_misalignment_rad": list(d2r(imu["mounting_misalignment_deg"])),
         "bias_instability_band_s": list(map(float, imu["bias_instability"]["band_s"])),
         "rate_hz": float(imu["rate_hz"]),
     }
 
 
+def cross_coupling(scale, nonorthogonality) -> np.ndarray:
+    """M = I + diag(scale) + N: the sensed vector is M times the true one (N the off-diagonal terms)."""
+    m = np.eye(3) + np.diag(np.asarray(scale, dtype=float))
+    for (i, j), v in zip(_OFF_DIAGONAL, nonorthogonality):
+        m[i, j] += v
+    return m
+
+
+def lowpass_for_sd(ratio: np.ndarray) -> np.ndarray:
+    """Pole a of y_k = a y_k-1 + (1 - a) w_k that scales white noise's sd by ``ratio`` (unit gain at 0 Hz).
+
+    var(y) / var(w) = (1 - a) / (1 + a) = ratio^2, so a = (1 - ratio^2) / (1 + ratio^2).
+    """
+    r2 = np.asarray(ratio, dtype=float) ** 2
+    return (1.0 - r2) / (1.0 + r2)
+
+
+def _filtered_white(white: np.ndarray, target_sd, white_sd) -> np.ndarray:
+    """The white noise through a first-order low-pass per axis whose output sd is target_sd (0: unfiltered)."""
+    from scipy.signal import lfilter
+
+    out = white
+    for j, (sd, w_sd) in enumerate(zip(target_sd, white_sd)):
+        if sd > 0 and w_sd > 0 and sd < w_sd:
+            a = float(lowpass_for_sd(sd / w_sd))
+            if out is white:
+                out = white.copy()
+            if len(white):  # start in the filter's steady state: y_0 = w_0 * sd / w_sd
+                zi = [white[0, j] * (sd / w_sd - (1.0 - a))]
+                out[:, j] = lfilter([1.0 - a], [1.0, -a], white[:, j], zi=zi)[0]
+    return out
+
+
 def imu(motion: Motion, imu_cfg: dict, t_s: np.ndarray, seed: int) -> dict[str, dict[str, np.ndarray]]:
     """IMU samples: mean rate and mean specific force over each interval, plus errors.
 
-    sample = (1 + s) * mean_true + bias(t) + white,  bias = static + flicker
-    (bias instability) + rate random walk + temperature coefficient * (T - T_ref).
-    White noise per sample has sd N * sqrt(rate) (N = random walk, root-PSD).
+    sample = M * (C_sb mean_true) + bias(t) + G f + white,  M = I + diag(s) + N
+    (scale factor s, non-orthogonality N), C_sb the IMU's mounting
+    misalignment from the ship's axes, G the gyro's g-sensitivity (gyro only),
+    bias = static + flicker (bias instability) + rate random walk + temperature
+    coefficient * (T - T_ref), T the temperature curve plus its wander.
+    White noise per sample has sd N * sqrt(rate) (N = random walk, root-PSD),
+    or, with noise_sd set, that noise through a first-order low-pass to the
+    given sd. An error source that is zero is skipped (no arithmetic, no
+    random draws), so turning one on leaves every other stream as it was.
     """
     fs = float(imu_cfg["rate_hz"])
     dt = 1.0 / fs
@@ -86,26 +134,44 @@ def imu(motion: Motion, imu_cfg: dict, t_s: np.ndarray, seed: int) -> dict[str, 
     m = imu_model_si(imu_cfg)
     band = m["bias_instability_band_s"]
     omega_true, f_true = motion.imu_means(t_s, dt)
+    mis = np.asarray(m["mounting_misalignment_rad"])
+    if np.any(mis):  # the IMU case frame s, rotated from b: x_s = C_bs^T x_b
+        C_bs = rotation_from_deg(np.rad2deg(mis))
+        omega_sensed, f_sensed = omega_true @ C_bs, f_true @ C_bs
+    else:
+        omega_sensed, f_sensed = omega_true, f_true
     tc = imu_cfg["temperature"]
     temp_true = tc["final_c"] + (tc["initial_c"] - tc["final_c"]) * np.exp(-t_s / tc["time_constant_s"])
+    if tc["wander_sd_c"] > 0:
+        temp_true = temp_true + noise.gauss_markov(noise.stream(seed, "imu.temperature.wander"), n, dt,
+                                                   [tc["wander_sd_c"]], tc["wander_tau_s"])[:, 0]
     temp_read = temp_true + noise.white(noise.stream(seed, "imu.temperature"), n, tc["noise_c"])
     out = {}
-    for sensor, true, unit in (("gyro", omega_true, "rad_s"), ("accel", f_true, "mps2")):
+    for sensor, true, sensed in (("gyro", omega_true, omega_sensed), ("accel", f_true, f_sensed)):
         p = m[sensor]
         if sensor == "gyro":
             arw, bi, rrw, tco = (p["random_walk_rad_s_rthz"], p["bias_instability_rad_s"],
                                  p["rate_random_walk_rad_s2_rthz"], p["temperature_coeff_rad_s_per_c"])
-            static = p["static_bias_rad_s"]
+            static, noise_sd = p["static_bias_rad_s"], p["noise_sd_rad_s"]
         else:
             arw, bi, rrw, tco = (p["random_walk_mps2_rthz"], p["bias_instability_mps2"],
                                  p["rate_random_walk_mps3_rthz"], p["temperature_coeff_mps2_per_c"])
-            static = p["static_bias_mps2"]
+            static, noise_sd = p["static_bias_mps2"], p["noise_sd_mps2"]
         bias = (np.asarray(static)[None, :]
                 + noise.flicker(seed, f"imu.{sensor}.bias_instability", n, dt, bi, band)
                 + noise.random_walk(noise.stream(seed, f"imu.{sensor}.rate_random_walk"), n, dt, rrw)
                 + np.outer(temp_true - tc["reference_c"], tco))
-        white = noise.white(noise.stream(seed, f"imu.{sensor}.white"), n, np.asarray(arw) * np.sqrt(fs))
-        meas = true * (1.0 + np.asarray(p["scale_factor"])) + bias + white
+        if sensor == "gyro" and np.any(p["g_sensitivity_rad_s_per_mps2"]):
+            bias = bias + f_sensed @ np.asarray(p["g_sensitivity_rad_s_per_mps2"]).reshape(3, 3).T
+        white_sd = np.asarray(arw) * np.sqrt(fs)
+        white = noise.white(noise.stream(seed, f"imu.{sensor}.white"), n, white_sd)
+        if np.any(noise_sd):
+            white = _filtered_white(white, noise_sd, white_sd)
+        if np.any(p["nonorthogonality_rad"]):
+            scaled = sensed @ cross_coupling(p["scale_factor"], p["nonorthogonality_rad"]).T
+        else:
+            scaled = sensed * (1.0 + np.asarray(p["scale_factor"]))
+        meas = scaled + bias + white
         out[sensor] = (meas, bias, white, true)
     stream = {
         "omega_ib_b": out["gyro"][0], "f_ib_b": out["accel"][0], "temperature_c": temp_read,
@@ -143,6 +209,38 @@ def _dvl_jumps(rng: np.random.Generator, cfg: dict, n: int, rate_hz: float) -> n
         jumps[i0 : i0 + pings, 1] += mag * np.sin(ang)
 
 
+KNOT = 1852.0 / 3600.0  # m/s
+
+
+def bridge_display(v_d: np.ndarray, t_s: np.ndarray, display: dict, rng: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The DVL as the paper had it: the bridge display read by eye at irregular moments and transcribed.
+
+    The display shows each ping's Vx, Vy rounded to ``resolution_kn`` knots
+    (no vertical speed: written as 0). A person reads it at moments whose
+    gaps are uniform in ``read_gap_s``; each record (at the DVL's rate) holds
+    the reading last taken at or before it, which shows the last ping at or
+    before that moment. Returns the transcribed velocities and, per record,
+    the time (s) of the ping its reading showed.
+    """
+    n = len(t_s)
+    out = np.zeros_like(v_d)
+    if n == 0:
+        return out, np.zeros(0)
+    lo, hi = (float(x) for x in display["read_gap_s"])
+    end = float(t_s[-1])
+    span = end - float(t_s[0])
+    gaps = lo + (hi - lo) * rng.random(int(span / lo) + 2)
+    reads = float(t_s[0]) + np.concatenate([[0.0], np.cumsum(gaps)])
+    reads = reads[reads <= end + 1e-9]
+    ping = np.searchsorted(t_s, reads + 1e-9, "right") - 1          # the ping the display shows at each reading
+    reading = np.searchsorted(reads, np.asarray(t_s) + 1e-9, "right") - 1  # the reading each record holds
+    src = ping[reading]
+    step = float(display["resolution_kn"]) * KNOT
+    out[:, :2] = np.round(v_d[src, :2] / step) * step
+    return out, np.asarray(t_s, dtype=float)[src]
+
+
 def dvl(motion: Motion, cfg: dict, draft_m: float, t_s: np.ndarray, seed: int) -> dict[str, dict[str, np.ndarray]]:
     """DVL pings: bottom track and water track velocity of the transducer in d.
 
@@ -166,6 +264,10 @@ def dvl(motion: Motion, cfg: dict, draft_m: float, t_s: np.ndarray, seed: int) -
     depth_bt = motion.sea_depth(t_s) - draft_m
     lock = depth_bt <= cfg["max_bottom_range_m"]
     v_meas = (1.0 + scale) * v_d_true + bt_noise + jumps
+    display = cfg["display"]
+    reading_t = None
+    if display["enabled"]:
+        v_meas, reading_t = bridge_display(v_meas, t_s, display, noise.stream(seed, "dvl.display.reads"))
     err = v_meas - v_d_true
     v_meas[~lock] = np.nan
     err[~lock] = np.nan
@@ -180,6 +282,7 @@ def dvl(motion: Motion, cfg: dict, draft_m: float, t_s: np.ndarray, seed: int) -
     }
     truth = {
         "velocity_error_d": err, "jump_d": jumps, "scale_error": np.full(n, scale),
+        "reading_time_s": reading_t if reading_t is not None else np.asarray(t_s, dtype=float),
         "misalignment_yaw_rad": np.full(n, np.deg2rad(cfg["misalignment_deg"][2])), "bottom_lock": lock,
         "v_d_true": v_d_true, "water_v_d_true": vw_d_true, "noise_d": bt_noise,
     }

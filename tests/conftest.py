@@ -1,6 +1,6 @@
 """Shared test fixtures: simulated trials, made once per test session.
 
-``sim_trial(scenario="tokyo-bay", seed=1, duration_s=None, ideal=False,
+``sim_trial(scenario="tokyo-bay-clean", seed=1, duration_s=None, ideal=False,
 overrides=None) -> pathlib.Path`` simulates and writes an MCAP trial the
 first time a combination is asked for and returns the cached file after
 that. ``sim_result(...)`` gives the in-memory ``sim.SimResult`` the same way
@@ -32,7 +32,7 @@ class _SimCache:
         self.results: dict[str, object] = {}
         self.files: dict[str, pathlib.Path] = {}
 
-    def result(self, scenario="tokyo-bay", seed=1, duration_s=None, ideal=False, overrides=None):
+    def result(self, scenario="tokyo-bay-clean", seed=1, duration_s=None, ideal=False, overrides=None):
         import sim
 
         key = _key(scenario, seed, duration_s, ideal, overrides)
@@ -40,7 +40,7 @@ class _SimCache:
             self.results[key] = sim.simulate(scenario, seed, duration_s, ideal=ideal, overrides=overrides)
         return self.results[key]
 
-    def path(self, scenario="tokyo-bay", seed=1, duration_s=None, ideal=False, overrides=None) -> pathlib.Path:
+    def path(self, scenario="tokyo-bay-clean", seed=1, duration_s=None, ideal=False, overrides=None) -> pathlib.Path:
         import sim
 
         key = _key(scenario, seed, duration_s, ideal, overrides)
@@ -60,7 +60,7 @@ def _sim_cache(tmp_path_factory) -> _SimCache:
 
 @pytest.fixture(scope="session")
 def sim_trial(_sim_cache):
-    """Factory: ``sim_trial(scenario="tokyo-bay", seed=1, duration_s=None, ideal=False, overrides=None)`` -> MCAP path."""
+    """Factory: ``sim_trial(scenario="tokyo-bay-clean", seed=1, duration_s=None, ideal=False, overrides=None)`` -> MCAP path."""
     return _sim_cache.path
 
 
@@ -72,5 +72,5 @@ def sim_result(_sim_cache):
 
 @pytest.fixture(scope="session")
 def short_trial(sim_trial) -> pathlib.Path:
-    """tokyo-bay, seed 1, the GNSS leg plus 15 minutes of outage (1500 s), as an MCAP path."""
-    return sim_trial("tokyo-bay", seed=1, duration_s=SHORT_TRIAL_S)
+    """tokyo-bay-clean, seed 1, the GNSS leg plus 15 minutes of outage (1500 s), as an MCAP path."""
+    return sim_trial("tokyo-bay-clean", seed=1, duration_s=SHORT_TRIAL_S)

@@ -32,7 +32,7 @@ def foreign_dir(sim_trial, tmp_path_factory):
     """The simulated trial's sensor streams, written as a stranger's logger would: CSV, required columns only."""
     from nav.dataset import load
 
-    trial = load(sim_trial("tokyo-bay", seed=1, duration_s=TRIAL_S))
+    trial = load(sim_trial("tokyo-bay-clean", seed=1, duration_s=TRIAL_S))
     d = tmp_path_factory.mktemp("foreign")
     imu, dvl, fix, vel, hdg = trial.imu, trial.dvl, trial.gnss_fix, trial.gnss_vel, trial.heading
     _write_csv(d / "imu.csv",

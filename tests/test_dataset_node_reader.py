@@ -124,7 +124,7 @@ def _ours(path):
 
 
 def test_node_mcap_reader_reads_a_simulated_trial(sim_trial, mcap_node):
-    trial = sim_trial("tokyo-bay", seed=1, duration_s=60.0)
+    trial = sim_trial("tokyo-bay-clean", seed=1, duration_s=60.0)
     theirs = _read_with_node(mcap_node, trial)[str(trial)]
     ours = _ours(trial)
     assert {k: {"schema": v["schema"], "count": v["count"], "sha256": v["sha256"]} for k, v in theirs["channels"].items()} == ours

@@ -234,7 +234,7 @@ def test_parquet_tables_are_typed(tmp_path, sample):
 
 
 def test_simulated_trial_round_trips_through_csv_and_parquet(sim_trial, tmp_path):
-    src = sim_trial("tokyo-bay", seed=1, duration_s=60.0)
+    src = sim_trial("tokyo-bay-clean", seed=1, duration_s=60.0)
     a = _content(src)
     assert {"/imu", "/dvl", "/gnss/fix", "/heading", "/attitude/reference", "/truth/pose"} <= set(a[0])
     for fmt in ("csv", "parquet"):

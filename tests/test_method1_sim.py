@@ -21,7 +21,7 @@ DEG = np.pi / 180.0
 def loaded(sim_result):
     from tests.conftest import SHORT_TRIAL_S
 
-    return sim_result("tokyo-bay", 1, SHORT_TRIAL_S).as_trial()
+    return sim_result("tokyo-bay-clean", 1, SHORT_TRIAL_S).as_trial()
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_slip_correction_moves_the_track_as_the_true_drift_moved_the_ship(runs, 
     """
     from tests.conftest import SHORT_TRIAL_S
 
-    sim = sim_result("tokyo-bay", 1, SHORT_TRIAL_S)
+    sim = sim_result("tokyo-bay-clean", 1, SHORT_TRIAL_S)
     with_slip, without = runs["default"][0], runs["no_slip"][0]
     t0 = runs["default"][1]["outage_start_ns"]
     t_ns = with_slip["position/ned_m"].t_ns

@@ -3,7 +3,7 @@
 QA findings: no warning without a DVL or after a too-short alignment; once
 diverged (GNSS antenna lever arm unknown) the chi-square gate rejected every
 DVL ping for good; "NIS 13.8 > 13.8"; every normal rejection was a warning.
-All on the shared short trial (tokyo-bay seed 1, 600 s GNSS + 900 s outage).
+All on the shared short trial (tokyo-bay-clean seed 1, 600 s GNSS + 900 s outage).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from tests.test_method2_sim import _horizontal_error
 
 @pytest.fixture(scope="module")
 def trial(sim_result):
-    return sim_result("tokyo-bay", seed=1, duration_s=SHORT_TRIAL_S).as_trial()
+    return sim_result("tokyo-bay-clean", seed=1, duration_s=SHORT_TRIAL_S).as_trial()
 
 
 @pytest.fixture(scope="module")

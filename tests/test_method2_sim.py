@@ -1,6 +1,6 @@
 """Simulated tier for Method 2: per-state thresholds on trials whose truth is known.
 
-The shared short trial (tokyo-bay seed 1, the 10-minute GNSS leg plus 15
+The shared short trial (tokyo-bay-clean seed 1, the 10-minute GNSS leg plus 15
 minutes of outage) stands in for the full hour; the 60-minute figures over
 seeds 1-5 and 20 seeds are in docs/method2.md (scripts in bench/).
 """
@@ -17,7 +17,7 @@ from tests.conftest import SHORT_TRIAL_S
 
 @pytest.fixture(scope="module")
 def trial(sim_result):
-    return sim_result("tokyo-bay", seed=1, duration_s=SHORT_TRIAL_S).as_trial()
+    return sim_result("tokyo-bay-clean", seed=1, duration_s=SHORT_TRIAL_S).as_trial()
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def _horizontal_error(trace, trial, start_ns=None):
 
 def test_ideal_trial_follows_the_truth(sim_result):
     """Noise-free sensors: the INS/DVL filter stays within a few metres through the outage."""
-    tr = sim_result("tokyo-bay", seed=1, duration_s=1200.0, ideal=True).as_trial()
+    tr = sim_result("tokyo-bay-clean", seed=1, duration_s=1200.0, ideal=True).as_trial()
     out = method2.run(blind(tr, tr.outage_start_ns), tr.outage_start_ns)
     _, err = _horizontal_error(out, tr)
     assert err.max() < 3.0

@@ -50,7 +50,7 @@ def _zda_latency_s(stream) -> float:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
-    result = sim.simulate("tokyo-bay", seed=3, duration_s=DURATION_S)
+    result = sim.simulate("tokyo-bay-clean", seed=3, duration_s=DURATION_S)
     wire = sim.trial_wire(result)
     lat = result.scenario["wire"]
     gy_port, dvl_port = free_udp_port(), free_udp_port()
@@ -275,7 +275,7 @@ def test_reparse_reproduces_the_parsed_channels(recording, tmp_path):
 
 def test_times_of_untimed_sentences_at_real_rate(tmp_path):
     """At the real rate, heading, attitude and DVL times are within a few ms of their time of validity."""
-    result = sim.simulate("tokyo-bay", seed=4, duration_s=6.0)
+    result = sim.simulate("tokyo-bay-clean", seed=4, duration_s=6.0)
     wire = sim.trial_wire(result)
     lat = result.scenario["wire"]
     devs = {

@@ -32,7 +32,7 @@ from sim.devices import Fault, PtyDevice, TcpServerDevice, UdpDevice, start_all
 
 @pytest.fixture(scope="module")
 def trial():
-    result = sim.simulate("tokyo-bay", seed=5, duration_s=40.0)
+    result = sim.simulate("tokyo-bay-clean", seed=5, duration_s=40.0)
     return result, sim.trial_wire(result)
 
 

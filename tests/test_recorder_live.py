@@ -16,7 +16,7 @@ from sim.devices import UdpDevice, start_all
 def test_record_streams_live_data_to_rerun(tmp_path):
     from rerun.chunk import RrdReader
 
-    result = sim.simulate("tokyo-bay", seed=2, duration_s=6.0)
+    result = sim.simulate("tokyo-bay-clean", seed=2, duration_s=6.0)
     wire = sim.trial_wire(result)
     devs = {name: UdpDevice(wire[name], ("127.0.0.1", free_udp_port()), name=name, speed=4.0)
             for name in ("gyrocompass", "fog")}

@@ -135,7 +135,7 @@ def test_serial_over_rfc2217_url(tmp_path):
     import sim
     from sim.devices import Rfc2217Device
 
-    result = sim.simulate("tokyo-bay", seed=6, duration_s=10.0)
+    result = sim.simulate("tokyo-bay-clean", seed=6, duration_s=10.0)
     stream = sim.trial_wire(result)["gyrocompass"]
     dev = Rfc2217Device(stream, name="gyro", speed=10.0)
     cfg = parse_config(f'[devices.gyro]\ntransport = "serial"\nport = "{dev.url}"\nbaudrate = 38400\n')

@@ -22,7 +22,7 @@ DURATION_S = 1500.0  # the short_trial fixture: the GNSS leg plus 15 minutes of 
 @pytest.fixture(scope="module")
 def short(short_trial, sim_result):
     """The shared short trial (written once per session) and its arrays."""
-    return short_trial, sim_result("tokyo-bay", seed=1, duration_s=DURATION_S)
+    return short_trial, sim_result("tokyo-bay-clean", seed=1, duration_s=DURATION_S)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_round_trip_through_nav_dataset(short, loaded):
 def test_metadata(short, loaded):
     path, result = short
     info = loaded.info
-    assert info["scenario"] == "tokyo-bay" and info["seed"] == 1
+    assert info["scenario"] == "tokyo-bay-clean" and info["seed"] == 1
     assert info["outage_start_ns"] == result.outage_start_ns
     assert set(info["sensors"]) == {"imu", "dvl", "gnss", "gyrocompass", "fog", "depth"}
     assert info["sensors"]["gnss"] == {"model": "Trimble SPS855 (simulated)", "rate_hz": 5.0, "topic": "/gnss/fix"}

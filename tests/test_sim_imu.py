@@ -41,7 +41,7 @@ def test_noise_free_imu_integrates_to_the_truth():
     mean rate and mean specific force over each interval, consistent with
     nav.earth's gravity, earth rate and transport rate.
     """
-    r = sim.simulate("tokyo-bay", 1, 35.0, ideal=True,
+    r = sim.simulate("tokyo-bay-clean", 1, 35.0, ideal=True,
                      overrides={"route.segments": [{"straight_s": 2.0}, {"turn_deg": 90.0, "rate_deg_s": 5.0}]})
     w, f = r.streams["imu"]["omega_ib_b"], r.streams["imu"]["f_ib_b"]
     dt = 0.01
@@ -155,7 +155,7 @@ def test_gauss_markov_matches_its_closed_form_allan_variance():
 
 
 def test_temperature_and_its_bias():
-    r = sim.simulate("tokyo-bay", 2, 600.0)
+    r = sim.simulate("tokyo-bay-clean", 2, 600.0)
     t = r.imu_truth["temperature_c"]
     assert t[0] == pytest.approx(26.0) and 26.0 < t[-1] < 27.0
     read = r.streams["imu"]["temperature_c"]

@@ -16,13 +16,19 @@ from sim.scenario import SCENARIO_DIR, ScenarioError, load_scenario
 
 
 def test_builtins_and_a_copy_load_the_same(tmp_path):
-    tb = load_scenario("tokyo-bay")
-    assert tb.name == "tokyo-bay" and tb.get("dvl.noise_mps") == [0.11, 0.11, 0.05]
+    tb = load_scenario("tokyo-bay-clean")
+    assert tb.name == "tokyo-bay-clean" and tb.get("dvl.noise_mps") == [0.11, 0.11, 0.05]
+    assert not tb.get("dvl.display.enabled") and tb.get("imu.mounting_misalignment_deg") == [0.0, 0.0, 0.0]
+    paper = load_scenario("tokyo-bay")
+    assert paper.name == "tokyo-bay" and paper.get("dvl.display.enabled") and not paper.get("dvl.water_track")
+    assert paper.get("route") == tb.get("route")  # the same trial, harder sensors
     st = load_scenario("static")
     assert st.get("route.speed_kn") == 0.0 and not st.get("dvl.enabled") and st.get("imu.enabled")
-    copy = tmp_path / "mine.toml"
-    copy.write_text((SCENARIO_DIR / "tokyo-bay.toml").read_text())
-    assert load_scenario(str(copy)).data == tb.data
+    assert not st.get("dvl.display.enabled")  # error sources a file does not name stay off
+    for name, ref in (("tokyo-bay-clean", tb), ("tokyo-bay", paper)):
+        copy = tmp_path / f"mine-{name}.toml"
+        copy.write_text((SCENARIO_DIR / f"{name}.toml").read_text())
+        assert load_scenario(str(copy)).data == ref.data
 
 
 def test_a_small_file_takes_the_rest_from_tokyo_bay(tmp_path):
@@ -129,7 +135,7 @@ def test_simulate_command_errors_are_one_line(tmp_path, capsys):
     p = subprocess.run([sys.executable, "-m", "seatrial", "simulate", "--scenario", "atlantis", "-o", str(tmp_path / "x.mcap")],
                        capture_output=True, text=True)
     assert p.returncode == 1
-    assert p.stderr.strip() == "seatrial: atlantis: no such scenario (built-in: tokyo-bay, static) and no such file"
+    assert p.stderr.strip() == "seatrial: atlantis: no such scenario (built-in: tokyo-bay, tokyo-bay-clean, static) and no such file"
     capsys.readouterr()
     assert main(["simulate", "--duration", "-3", "-o", str(tmp_path / "x.mcap")]) == 1
     assert capsys.readouterr().err == "seatrial: --duration must be positive, got -3.0\n"

@@ -14,7 +14,7 @@ from sim.motion import KNOT, plan_route
 @pytest.fixture(scope="module")
 def full(sim_result):
     """The whole 70-minute default trial, seed 1 (arrays only)."""
-    return sim_result("tokyo-bay", seed=1)
+    return sim_result("tokyo-bay-clean", seed=1)
 
 
 def _C_nb(q_wxyz):
@@ -83,7 +83,7 @@ def test_sideslip_reaches_7_degrees_in_a_180_degree_turn(full):
 
 
 def test_sideslip_over_ground_without_current():
-    r = sim.simulate("tokyo-bay", 4, 150.0, overrides={
+    r = sim.simulate("tokyo-bay-clean", 4, 150.0, overrides={
         "sea.current_speed_mps": 0.0, "sea.current_variation_mps": 0.0,
         "route.segments": [{"straight_s": 20.0}, {"turn_deg": 180.0}]})
     slip = np.rad2deg(np.abs(r.streams["truth"]["sideslip_rad"])).max()
@@ -127,7 +127,7 @@ def test_dvl_error_statistics(full):
 
 def test_dvl_geometry_lever_arm_and_misalignment():
     """Ideal DVL = C_db C_bn (v_n + C_nb omega x r): computed here from /truth/pose alone."""
-    r = sim.simulate("tokyo-bay", 1, 400.0, ideal=True)
+    r = sim.simulate("tokyo-bay-clean", 1, 400.0, ideal=True)
     d = r.streams["dvl"]
     tr = r.streams["truth"]
     idx = _at(r, "truth", d["t_ns"])
@@ -149,7 +149,7 @@ def test_dvl_geometry_lever_arm_and_misalignment():
 
 def test_bottom_lock_is_lost_beyond_200_m():
     profile = [[0.0, 40.0], [100.0, 40.0], [150.0, 260.0], [250.0, 260.0], [300.0, 40.0]]
-    r = sim.simulate("tokyo-bay", 1, 400.0, overrides={"sea.depth_profile": profile})
+    r = sim.simulate("tokyo-bay-clean", 1, 400.0, overrides={"sea.depth_profile": profile})
     d = r.streams["dvl"]
     t = r.t_rel("dvl")
     below = np.interp(t, *np.array(profile).T) - r.scenario.get("vessel.draft_m")
@@ -229,13 +229,13 @@ def _assert_same(a, b, n=None):
 
 
 def test_same_seed_same_trial_and_a_short_trial_is_a_prefix():
-    a = sim.simulate("tokyo-bay", 7, 200.0)
-    b = sim.simulate("tokyo-bay", 7, 200.0)
+    a = sim.simulate("tokyo-bay-clean", 7, 200.0)
+    b = sim.simulate("tokyo-bay-clean", 7, 200.0)
     _assert_same(a, b)
-    c = sim.simulate("tokyo-bay", 8, 200.0)
+    c = sim.simulate("tokyo-bay-clean", 8, 200.0)
     assert not np.array_equal(a.streams["imu"]["omega_ib_b"], c.streams["imu"]["omega_ib_b"])
     assert not np.array_equal(a.streams["dvl"]["v_d"], c.streams["dvl"]["v_d"])
-    long = sim.simulate("tokyo-bay", 7, 300.0)
+    long = sim.simulate("tokyo-bay-clean", 7, 300.0)
     for g, s in a.streams.items():
         n = len(s["t_ns"])
         for col, v in s.items():
@@ -243,7 +243,7 @@ def test_same_seed_same_trial_and_a_short_trial_is_a_prefix():
 
 
 def test_ideal_zeroes_every_error():
-    r = sim.simulate("tokyo-bay", 1, 120.0, ideal=True)
+    r = sim.simulate("tokyo-bay-clean", 1, 120.0, ideal=True)
     for group, cols in (("truth_imu_error", ("gyro_bias_b", "accel_bias_b")),
                         ("truth_dvl_error", ("velocity_error_d", "jump_d", "scale_error")),
                         ("truth_gnss_error", ("position_error_n", "velocity_error_n")),
@@ -256,7 +256,7 @@ def test_ideal_zeroes_every_error():
 
 
 def test_segment_speed_changes_and_small_turns():
-    r = sim.simulate("tokyo-bay", 1, 400.0, overrides={
+    r = sim.simulate("tokyo-bay-clean", 1, 400.0, overrides={
         "route.segments": [{"straight_s": 10.0}, {"turn_deg": -10.0}, {"straight_s": 50.0, "speed_kn": 5.0}]})
     tr = r.streams["truth"]
     t = r.t_rel("truth")

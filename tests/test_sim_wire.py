@@ -17,7 +17,7 @@ KN = wire.KNOT_MPS
 
 @pytest.fixture(scope="module")
 def result(sim_result):
-    return sim_result("tokyo-bay", seed=1, duration_s=60.0)
+    return sim_result("tokyo-bay-clean", seed=1, duration_s=60.0)
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +130,7 @@ def test_imu_frames_decode_to_the_samples(result, streams):
 
 def test_no_bottom_lock_sends_status_v():
     profile = [[0.0, 300.0]]
-    r = sim.simulate("tokyo-bay", 1, 5.0, overrides={"sea.depth_profile": profile})
+    r = sim.simulate("tokyo-bay-clean", 1, 5.0, overrides={"sea.depth_profile": profile})
     s = wire.dvl_wire(r)
     vbw = [_parse(p) for p, k in zip(s.payloads, s.kinds) if k == "VBW"]
     assert len(vbw) == 5

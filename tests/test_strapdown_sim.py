@@ -14,7 +14,7 @@ def test_free_inertial_follows_the_truth_on_an_ideal_trial(sim_result):
     With error-free IMU samples (the exact interval means of the truth) the
     NED mechanization stays within centimetres of the simulator's trajectory.
     """
-    r = sim_result("tokyo-bay", seed=1, duration_s=1200.0, ideal=True)
+    r = sim_result("tokyo-bay-clean", seed=1, duration_s=1200.0, ideal=True)
     trial = r.as_trial()
     imu, tru = trial.imu, trial.truth
     assert tru.t_ns[0] == imu.t_ns[0]

@@ -1,6 +1,6 @@
 """``seatrial replay``: run a trial through the navigation methods with GNSS cut off, and report.
 
-    seatrial replay trial.mcap --method 1|2|both [--json] [--outage-start X] [--rrd out.rrd]
+    seatrial replay trial.mcap --method 1|2|both [--preset NAME] [--json] [--outage-start X] [--rrd out.rrd]
 
 Without ``--json`` a table like the paper's section 4.2; with it, one JSON
 object (see :mod:`nav.replay` for its keys). ``--rrd`` writes a Rerun
@@ -38,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(2020-10-28T01:10:00Z); default the trial's marked start")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
+    parser.add_argument("--preset", metavar="NAME", default=None,
+                        help="start from a preset of both methods' settings (nav/presets: paper, default, aided); "
+                             "the options below change it")
     m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
     m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
     m1.add_argument("--drift", choices=["model", "dvl"], default=None,
@@ -121,11 +124,14 @@ def run(args) -> int:
     check_method_options(args, names)
     if args.rrd:
         _check_rrd_path(args.rrd)
+    from nav.presets import load_preset
+
+    preset = load_preset(args.preset) if getattr(args, "preset", None) else {}
     config = {}
     if "method1" in names:
-        config["method1"] = method1_config(args)
+        config["method1"] = {**preset.get("method1", {}), **method1_config(args)}
     if "method2" in names:
-        config["method2"] = method2_config(args)
+        config["method2"] = {**preset.get("method2", {}), **method2_config(args)}
     trial, traces, summary = replay(args.path, names, outage_start=args.outage_start, config=config)
     say_mounting(trial)
     say_warnings(traces)
