@@ -2,7 +2,7 @@
 
 Column names follow ``nav.dataset`` (the array contract) so that a SimResult
 reads like a loaded Trial. Every error state is kept as truth. Parameters come
-from the scenario sections documented in ``sim/scenarios/tokyo-bay.toml``;
+from the scenario sections documented in ``sim/scenarios/tokyo-bay-clean.toml``;
 each random process draws from its own named stream (:func:`sim.noise.stream`).
 """
 

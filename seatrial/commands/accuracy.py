@@ -157,8 +157,9 @@ def _write_figure(rows: list[dict], presets: list[str], path, scenario: str) -> 
 
     from nav.accuracy import METHOD_NAMES, PAPER
 
-    panels = (("max_horizontal_error_m", "max horizontal error (m)"), ("max_heading_error_deg", "max heading error (deg)"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(11, 4.5))
+    panels = (("max_horizontal_error_m", "max horizontal error (m)"), ("max_heading_error_deg", "max heading error (deg)"),
+              ("max_heading_course_difference_deg", "max heading - true course (deg, paper Fig. 8)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(15, 4.8))
     labels = [f"{p}\n{m.replace('method', 'Method ')}" for p in presets for m in METHOD_NAMES]
     for ax, (key, title) in zip(axes, panels):
         data = [np.array([r[key] for r in rows if r["preset"] == p and r["method"] == m and r[key] is not None])
@@ -175,7 +176,7 @@ def _write_figure(rows: list[dict], presets: list[str], path, scenario: str) -> 
                 ax.plot(xs, [v] * len(xs), "_", ms=28, mew=2.5, color="tab:red",
                         label="the paper" if i == 0 else None)
         ax.set_xticks(pos, labels, fontsize=8)
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
         ax.set_ylim(bottom=0)
     axes[0].legend(loc="upper right", fontsize=8)

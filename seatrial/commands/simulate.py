@@ -7,15 +7,17 @@ HELP = "simulate a sea trial (IMU, DVL, GNSS, gyrocompass, FOG, truth) into an M
 ORDER = 10
 DESCRIPTION = (
     "Simulate a sea trial and write it as a seatrial dataset. Scenarios: tokyo-bay (the paper's "
-    "70-minute trial off Haneda, GNSS outage marked after 10 minutes) and static (the IMU at rest "
-    "for hours, for Allan variance), or your own TOML file (copy sim/scenarios/tokyo-bay.toml). "
+    "70-minute trial off Haneda under the paper's conditions, GNSS outage marked after 10 minutes), "
+    "tokyo-bay-clean (the same trial with an easier IMU and a clean DVL) and static (the IMU at rest "
+    "for hours, for Allan variance), or your own TOML file (copy sim/scenarios/tokyo-bay-clean.toml, "
+    "which documents every key). "
     "The same seed gives the same trial."
 )
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="tokyo-bay", metavar="NAME|FILE.toml",
-                        help="tokyo-bay (default), static, or a scenario TOML file")
+                        help="tokyo-bay (default), tokyo-bay-clean, static, or a scenario TOML file")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulate only the first S seconds (default: the whole scenario)")
