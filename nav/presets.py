@@ -71,9 +71,4 @@ def load_preset(name: str) -> dict[str, dict]:
     return out
 
 
-def describe(name: str) -> str:
-    """The preset's one-line description."""
-    return str(_read(name).get("description", ""))
-
-
-__all__ = ["PRESET_DIR", "PresetError", "describe", "load_preset", "preset_names"]
+__all__ = ["PRESET_DIR", "PresetError", "load_preset", "preset_names"]
