@@ -122,10 +122,8 @@ def run_seed(scenario: str, seed: int, presets: Sequence[str], duration_s: float
     return rows
 
 
-def _worker_init() -> None:
-    # one thread per worker: the pool is the parallelism (and BLAS threads would fight over the cores)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+#: one thread per worker: the pool is the parallelism (BLAS threads would fight over the cores)
+_WORKER_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def run_seeds(scenario: str, seeds: Iterable[int], presets: Sequence[str], workers: int = 1,
@@ -148,13 +146,24 @@ def run_seeds(scenario: str, seeds: Iterable[int], presets: Sequence[str], worke
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         ctx = multiprocessing.get_context("spawn")  # no fork of a process holding numba/threads
-        with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx,
-                                 initializer=_worker_init) as pool:
-            futures = {pool.submit(run_seed, scenario, s, presets, duration_s, overrides): s for s in seeds}
-            for fut in as_completed(futures):
-                rows.extend(fut.result())
-                if progress:
-                    progress(futures[fut])
+        # the workers read the thread limits from the environment when they start (before numpy loads);
+        # the parent's own libraries are loaded already, and its environment is put back afterwards
+        saved = {v: os.environ.get(v) for v in _WORKER_ENV}
+        for v in _WORKER_ENV:
+            os.environ.setdefault(v, "1")
+        try:
+            with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx) as pool:
+                futures = {pool.submit(run_seed, scenario, s, presets, duration_s, overrides): s for s in seeds}
+                for fut in as_completed(futures):
+                    rows.extend(fut.result())
+                    if progress:
+                        progress(futures[fut])
+        finally:
+            for v, old in saved.items():
+                if old is None:
+                    os.environ.pop(v, None)
+                else:
+                    os.environ[v] = old
     order = {p: i for i, p in enumerate(presets)}
     rows.sort(key=lambda r: (r["seed"], order[r["preset"]], r["method"]))
     return rows
