@@ -25,6 +25,9 @@ def add_replay_options(parser: argparse.ArgumentParser, default_method: str | No
         parser.add_argument("--outage-start", metavar="X", default=None,
                             help="GNSS outage start: seconds from the trial start (900, 15min) or a UTC time "
                                  "(2020-10-28T01:10:00Z); default the trial's marked start")
+    parser.add_argument("--preset", metavar="NAME", default=None,
+                        help="start from a preset of both methods' settings (nav/presets: paper, default, aided); "
+                             "the options below change it")
     m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
     m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
     m1.add_argument("--drift", choices=["auto", "model", "dvl"], default=None,
@@ -107,8 +110,13 @@ def method_configs(args, names) -> dict[str, dict]:
     if args is None:
         return {n: {} for n in names}
     check_method_options(args, names)
+    preset: dict = {}
+    if getattr(args, "preset", None):
+        from nav.presets import load_preset
+
+        preset = load_preset(args.preset)
     builders = {"method1": method1_config, "method2": method2_config}
-    return {n: builders[n](args) for n in names if n in builders}
+    return {n: {**preset.get(n, {}), **builders[n](args)} for n in names if n in builders}
 
 
 __all__ = ["METHOD_CHOICES", "add_replay_options", "check_method_options", "method1_config", "method2_config",

@@ -1,6 +1,6 @@
 """``seatrial replay``: run a trial through the navigation methods with GNSS cut off, and report.
 
-    seatrial replay trial.mcap --method 1|2|both [--json] [--outage-start X] [--rrd out.rrd]
+    seatrial replay trial.mcap --method 1|2|both [--preset NAME] [--json] [--outage-start X] [--rrd out.rrd]
 
 Without ``--json`` a table like the paper's section 4.2; with it, one JSON
 object (see :mod:`nav.replay` for its keys). ``--rrd`` writes a Rerun
