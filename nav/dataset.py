@@ -11,7 +11,6 @@ the same length, sorted by ``t_ns`` (the sensor time of validity).
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,9 +18,12 @@ from typing import Any
 import numpy as np
 
 from google.protobuf.message import DecodeError
+from mcap.records import Attachment, Message, Metadata
 
-from schemas.dataset import DATASET_METADATA, CorruptDatasetError, DatasetReader, decode_metadata_values
+from schemas.dataset import DATASET_METADATA, CorruptDatasetError, DatasetReader, MessageBlock, decode_metadata_values
 from schemas.messages import OUTAGE_START_LABEL
+from schemas.streams import BY_TOPIC, STREAMS as STREAM_TABLE, columns_of
+from schemas.wire import Layout
 
 
 class Stream(dict):
@@ -50,107 +52,8 @@ class Stream(dict):
         return Stream({k: v[lo:hi] for k, v in self.items()})
 
 
-def _vec(v) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)
-
-
-def _gnss_v_n(m) -> tuple[float, float, float]:
-    """v_n of a GnssVelocity; from speed and course over ground when the message has none.
-
-    A receiver that sends only VTG/RMC (and a table imported without the
-    ``v_n_*`` columns) gives speed and course alone; the contract says down is
-    0 then, so north and east follow from them rather than reading as zeros.
-    """
-    if m.HasField("v_n"):
-        return (m.v_n.x, m.v_n.y, m.v_n.z)
-    return (m.speed_mps * math.cos(m.course_rad), m.speed_mps * math.sin(m.course_rad), 0.0)
-
-
-# topic -> (group name, {column: (dtype, extractor)})
-_EXTRACT: dict[str, tuple[str, dict[str, tuple[Any, Any]]]] = {
-    "/imu": ("imu", {
-        "omega_ib_b": ((np.float64, 3), lambda m: _vec(m.angular_velocity_b)),   # rad/s, b
-        "f_ib_b": ((np.float64, 3), lambda m: _vec(m.specific_force_b)),         # m/s^2, b
-        "temperature_c": (np.float64, lambda m: m.temperature_c),
-        "sequence": (np.int64, lambda m: m.sequence),
-        "status": (np.int64, lambda m: m.status),
-    }),
-    "/dvl": ("dvl", {
-        "v_d": ((np.float64, 3), lambda m: _vec(m.bottom_velocity_d)),          # m/s, DVL frame
-        "bottom_lock": (np.bool_, lambda m: m.bottom_lock),
-        "water_v_d": ((np.float64, 3), lambda m: _vec(m.water_velocity_d)),
-        "water_lock": (np.bool_, lambda m: m.water_lock),
-        "depth_m": (np.float64, lambda m: m.depth_m),
-    }),
-    "/gnss/fix": ("gnss_fix", {
-        "lat_rad": (np.float64, lambda m: np.deg2rad(m.latitude_deg)),
-        "lon_rad": (np.float64, lambda m: np.deg2rad(m.longitude_deg)),
-        "height_m": (np.float64, lambda m: m.height_m),
-        "quality": (np.int64, lambda m: m.quality),
-        "satellites": (np.int64, lambda m: m.satellites),
-        "hdop": (np.float64, lambda m: m.hdop),
-        "sd_n_m": (np.float64, lambda m: m.sd_north_m),
-        "sd_e_m": (np.float64, lambda m: m.sd_east_m),
-        "sd_d_m": (np.float64, lambda m: m.sd_down_m),
-    }),
-    "/gnss/velocity": ("gnss_vel", {
-        "v_n": ((np.float64, 3), _gnss_v_n),                                       # m/s, NED
-        "speed_mps": (np.float64, lambda m: m.speed_mps),
-        "course_rad": (np.float64, lambda m: m.course_rad),
-    }),
-    "/heading": ("heading", {
-        "heading_rad": (np.float64, lambda m: m.heading_rad),
-        "rot_rad_s": (np.float64, lambda m: m.rate_of_turn_rad_s if m.has_rate_of_turn else np.nan),
-        "valid": (np.bool_, lambda m: m.valid),
-    }),
-    "/attitude/reference": ("attitude_ref", {
-        "roll_rad": (np.float64, lambda m: m.roll_rad),
-        "pitch_rad": (np.float64, lambda m: m.pitch_rad),
-    }),
-    "/depth": ("depth", {
-        "depth_m": (np.float64, lambda m: m.depth_m),
-    }),
-    "/truth/pose": ("truth", {
-        "lat_rad": (np.float64, lambda m: np.deg2rad(m.latitude_deg)),
-        "lon_rad": (np.float64, lambda m: np.deg2rad(m.longitude_deg)),
-        "height_m": (np.float64, lambda m: m.height_m),
-        "q_nb_wxyz": ((np.float64, 4), lambda m: (m.q_nb.w, m.q_nb.x, m.q_nb.y, m.q_nb.z)),
-        "roll_rad": (np.float64, lambda m: m.roll_rad),
-        "pitch_rad": (np.float64, lambda m: m.pitch_rad),
-        "yaw_rad": (np.float64, lambda m: m.yaw_rad),
-        "v_n": ((np.float64, 3), lambda m: _vec(m.v_n)),
-        "v_b": ((np.float64, 3), lambda m: _vec(m.v_b)),
-        "omega_nb_b": ((np.float64, 3), lambda m: _vec(m.omega_nb_b)),
-        "sideslip_rad": (np.float64, lambda m: m.sideslip_rad),
-        "current_n": ((np.float64, 3), lambda m: _vec(m.current_n)),
-        "water_depth_m": (np.float64, lambda m: m.water_depth_m),
-    }),
-    "/truth/imu_error": ("truth_imu_error", {
-        "gyro_bias_b": ((np.float64, 3), lambda m: _vec(m.gyro_bias_b)),
-        "accel_bias_b": ((np.float64, 3), lambda m: _vec(m.accel_bias_b)),
-        "temperature_c": (np.float64, lambda m: m.temperature_c),
-    }),
-    "/truth/dvl_error": ("truth_dvl_error", {
-        "velocity_error_d": ((np.float64, 3), lambda m: _vec(m.velocity_error_d)),
-        "jump_d": ((np.float64, 3), lambda m: _vec(m.jump_d)),
-        "scale_error": (np.float64, lambda m: m.scale_error),
-        "misalignment_yaw_rad": (np.float64, lambda m: m.misalignment_yaw_rad),
-        "bottom_lock": (np.bool_, lambda m: m.bottom_lock),
-    }),
-    "/truth/heading_error": ("truth_heading_error", {
-        "heading_error_rad": (np.float64, lambda m: m.heading_error_rad),
-    }),
-    "/truth/attitude_error": ("truth_attitude_error", {
-        "roll_error_rad": (np.float64, lambda m: m.roll_error_rad),
-        "pitch_error_rad": (np.float64, lambda m: m.pitch_error_rad),
-    }),
-    "/truth/gnss_error": ("truth_gnss_error", {
-        "position_error_n": ((np.float64, 3), lambda m: _vec(m.position_error_n)),
-        "velocity_error_n": ((np.float64, 3), lambda m: _vec(m.velocity_error_n)),
-    }),
-}
-
-STREAMS = tuple(group for group, _ in _EXTRACT.values())
+#: the stream groups, in the stream table's order (schemas.streams)
+STREAMS = tuple(spec.group for spec in STREAM_TABLE)
 
 
 @dataclass
@@ -220,41 +123,53 @@ class Trial:
         return max(int(s.t_ns[-1]) for s in self.streams.values() if len(s))
 
 
-def _row_function(cols):
-    """One function giving a message's columns as a flat tuple (one call per message)."""
-    fns = [(fn, isinstance(dtype, tuple)) for dtype, fn in cols.values()]
-
-    def row(m):
-        out = []
-        for fn, wide in fns:
-            if wide:
-                out.extend(fn(m))
-            else:
-                out.append(fn(m))
-        return out
-
-    return row
+def _concat(blocks: list[MessageBlock]) -> MessageBlock:
+    """All blocks as one: their data end to end, starts shifted."""
+    if len(blocks) == 1:
+        return blocks[0]
+    bases = np.cumsum([0] + [len(b.data) for b in blocks[:-1]])
+    return MessageBlock(
+        np.concatenate([b.data for b in blocks]) if blocks else np.zeros(1, np.uint8),
+        *(np.concatenate([getattr(b, k) for b in blocks]) if blocks else np.zeros(0, np.int64)
+          for k in ("channel", "sequence", "log_time", "publish_time")),
+        np.concatenate([b.start + base for b, base in zip(blocks, bases)]) if blocks else np.zeros(0, np.int64),
+        np.concatenate([b.length for b in blocks]) if blocks else np.zeros(0, np.int64),
+    )
 
 
-def _columns(items: list, cols) -> Stream:
-    """A Stream from (t_ns, flat row) pairs: one array conversion per stream."""
-    n = len(items)
-    s = Stream()
-    s["t_ns"] = np.fromiter((t for t, _ in items), dtype=np.int64, count=n)
-    width = sum(d[1] if isinstance(d, tuple) else 1 for d, _ in cols.values())
-    table = np.array([r for _, r in items], dtype=np.float64).reshape(n, width)
-    k = 0
-    for name, (dtype, _) in cols.items():
-        if isinstance(dtype, tuple):
-            base, w = dtype
-            s[name] = np.ascontiguousarray(table[:, k : k + w], dtype=base)
-            k += w
-        else:
-            s[name] = table[:, k].astype(dtype)
-            k += 1
-    if n and np.any(np.diff(s["t_ns"]) < 0):
-        s = s.slice(np.argsort(s["t_ns"], kind="stable"))
+def _decode(reader: DatasetReader, cls, block: MessageBlock, rows: np.ndarray, topic: str, decoder: str):
+    """Decode the messages ``rows`` of a block into their layout's tables (compiled, protobuf for the unusual)."""
+    lay = Layout.of(cls) if cls.DESCRIPTOR is not _contract_descriptor(topic) else BY_TOPIC[topic].layout
+    starts, lengths = block.start[rows], block.length[rows]
+    if decoder == "wire":
+        F, I, P, unusual = lay.decode(block.data, starts, lengths)
+    else:
+        n = len(rows)
+        F, I, P = np.zeros((n, lay.n_float)), np.zeros((n, lay.n_int), np.int64), np.zeros(n, np.uint64)
+        unusual = np.ones(n, np.bool_)
+    data = block.data
+    for i in np.flatnonzero(unusual).tolist():
+        lay.fill_from(i, _parse(cls, data[starts[i]:starts[i] + lengths[i]].tobytes(), reader.path, topic), F, I, P)
+    return lay, F, I, P
+
+
+def _contract_descriptor(topic: str):
+    spec = BY_TOPIC.get(topic)
+    return None if spec is None else spec.message.DESCRIPTOR
+
+
+def _sorted(s: Stream) -> Stream:
+    if len(s) and np.any(np.diff(s["t_ns"]) < 0):
+        return s.slice(np.argsort(s["t_ns"], kind="stable"))
     return s
+
+
+def _empty(spec) -> Stream:
+    """A stream with no rows, its columns of the loaded dtypes and widths."""
+    lay = spec.layout
+    cols = columns_of(spec, lay, np.zeros((0, lay.n_float)), np.zeros((0, lay.n_int), np.int64), np.zeros(0, np.uint64),
+                      np.zeros(0, np.int64), np.zeros(0, np.int64))
+    return Stream({"t_ns": cols.pop("t_ns"), **cols})
 
 
 def _parse(cls, data: bytes, path: str, topic: str):
@@ -266,60 +181,86 @@ def _parse(cls, data: bytes, path: str, topic: str):
     return msg
 
 
-def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None) -> Trial:
+def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, decoder: str = "wire") -> Trial:
     """Read a dataset into a :class:`Trial`.
 
     Parameters
     ----------
     path : the MCAP file
     streams : group names to load (default all of ``STREAMS``)
+    decoder : ``"wire"`` (default): each chunk's messages decoded together by
+        a compiled wire-format loop (schemas.wire), protobuf for any message
+        of an unusual shape; ``"protobuf"``: protobuf for every message (the
+        reference the fast path is tested against; same result).
 
     Raises
     ------
     schemas.dataset.DatasetError
         On a file that is not MCAP, corrupt, truncated or hostile.
     """
+    if decoder not in ("wire", "protobuf"):
+        raise ValueError(f"decoder must be 'wire' or 'protobuf', not {decoder!r}")
     wanted = set(STREAMS if streams is None else streams)
-    topics = {t: spec for t, spec in _EXTRACT.items() if spec[0] in wanted}
-    rows: dict[str, list] = {t: [] for t in topics}
     reader = DatasetReader(path)
     annotations: list[Annotation] = []
     info: dict[str, Any] = {}
     config = None
-    from mcap.records import Attachment, Metadata
-
-    from schemas.messages import Annotation as AnnotationMsg
-
-    rowfn = {t: _row_function(cols) for t, (_, cols) in topics.items()}
-    decoders: dict[int, Any] = {}
-    for record in reader.records():
-        if isinstance(record, Metadata):
+    blocks: list[MessageBlock] = []
+    loose: list[Message] = []  # messages outside chunks, kept in file order among the blocks
+    for record in reader.records(blocks=True):
+        if isinstance(record, MessageBlock):
+            if loose:
+                blocks.append(MessageBlock.of(loose))
+                loose = []
+            blocks.append(record)
+        elif isinstance(record, Message):
+            loose.append(record)
+        elif isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
                 info = decode_metadata_values(dict(record.metadata))
-            continue
-        if isinstance(record, Attachment):
+        elif isinstance(record, Attachment):
             if record.name in ("config.toml", "trial.toml") and config is None:
                 config = record.data.decode("utf-8", errors="replace")
-            continue
-        channel_id = getattr(record, "channel_id", None)
-        if channel_id is None or not hasattr(record, "data"):
-            continue
-        channel = reader.channels[channel_id]
+    if loose:
+        blocks.append(MessageBlock.of(loose))
+    block = _concat(blocks)
+    unknown = np.setdiff1d(np.unique(block.channel), np.array(sorted(reader.channels), np.int64))
+    if len(unknown):
+        raise CorruptDatasetError(reader.path, f"message on unknown channel {int(unknown[0])}")
+
+    parts: dict[str, list[Stream]] = {}
+    for channel_id, channel in sorted(reader.channels.items()):
         topic = channel.topic
+        spec = BY_TOPIC.get(topic)
+        if topic != "/annotations" and (spec is None or spec.group not in wanted):
+            continue
+        rows = np.flatnonzero(block.channel == channel_id)
+        if not len(rows):
+            continue
+        cls = reader.message_class(channel)
         if topic == "/annotations":
-            msg = _parse(AnnotationMsg, record.data, reader.path, topic)
-            annotations.append(Annotation(msg.start_ns, msg.end_ns, msg.label, msg.text))
+            for i in rows.tolist():
+                msg = _parse(cls, block.data[block.start[i]:block.start[i] + block.length[i]].tobytes(), reader.path, topic)
+                annotations.append(Annotation(msg.start_ns, msg.end_ns, msg.label, msg.text))
             continue
-        if topic not in topics:
-            continue
-        cls = decoders.get(channel_id)
-        if cls is None:
-            cls = decoders[channel_id] = reader.message_class(channel)
-        msg = _parse(cls, record.data, reader.path, topic)
-        rows[topic].append((record.publish_time or msg.time_ns or record.log_time, rowfn[topic](msg)))
+        lay, F, I, P = _decode(reader, cls, block, rows, topic, decoder)
+        try:
+            cols = columns_of(spec, lay, F, I, P, block.publish_time[rows], block.log_time[rows])
+        except KeyError as exc:
+            raise CorruptDatasetError(reader.path, f"{topic}: its schema {cls.DESCRIPTOR.full_name} has no field {exc.args[0]!r}") from None
+        parts.setdefault(spec.group, []).append((rows, cols))
 
     out: dict[str, Stream] = {}
-    for topic, (group, cols) in _EXTRACT.items():
-        out[group] = _columns(rows.get(topic, []), cols)
+    for spec in STREAM_TABLE:
+        got = parts.get(spec.group)
+        if not got:
+            out[spec.group] = _empty(spec)
+            continue
+        if len(got) == 1:  # one channel: rows already in file order
+            s = Stream({"t_ns": got[0][1]["t_ns"], **{k: v for k, v in got[0][1].items() if k != "t_ns"}})
+        else:  # a topic split over channels: back into file order
+            order = np.argsort(np.concatenate([r for r, _ in got]), kind="stable")
+            s = Stream({k: np.concatenate([c[k] for _, c in got])[order] for k in ("t_ns", *spec.loaded)})
+        out[spec.group] = _sorted(s)
     annotations.sort(key=lambda a: a.start_ns)
     return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path))

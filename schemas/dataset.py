@@ -32,6 +32,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
@@ -171,6 +172,11 @@ class DatasetWriter:
         self._sequence: dict[int, int] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
+
+    @property
+    def mirror_location(self) -> bool:
+        """Whether ``write`` mirrors /gnss/fix to /gnss/location (bulk writers do the same)."""
+        return self._mirror
 
     # ---- registration
 
@@ -347,6 +353,8 @@ def _parse(opcode: int, body: bytes | memoryview):
     cls = _RECORD_CLASSES.get(opcode)
     if cls is None:
         return None
+    if opcode == Opcode.CHUNK:
+        return _parse_chunk(body)
     stream = ReadDataStream(_Exact(body))
     try:
         if opcode == Opcode.MESSAGE:
@@ -356,6 +364,28 @@ def _parse(opcode: int, body: bytes | memoryview):
         return cls.read(stream)
     except (EndOfFile, struct.error):
         raise _RecordOverrun() from None
+
+
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start time, end time, uncompressed size and CRC, compression length
+
+
+def _parse_chunk(body: bytes | memoryview) -> Chunk:
+    """A chunk record from exactly its body (what mcap's Chunk.read does, without a read call per field)."""
+    n = len(body)
+    if n < _CHUNK_HEAD.size + 8:
+        raise _RecordOverrun()
+    start, end, size, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size
+    if clen > n - pos - 8:
+        raise _RecordOverrun()
+    compression = str(bytes(body[pos:pos + clen]), "utf-8")
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if dlen > n - pos:
+        raise _RecordOverrun()
+    return Chunk(compression=compression, data=bytes(body[pos:pos + dlen]), message_end_time=end,
+                 message_start_time=start, uncompressed_crc=crc, uncompressed_size=size)
 
 
 @dataclass
@@ -397,6 +427,34 @@ class DatasetSummary:
     @property
     def dataset_info(self) -> dict[str, str]:
         return self.metadata.get(DATASET_METADATA, {})
+
+
+@dataclass
+class MessageBlock:
+    """The messages of one chunk as arrays: ``data[start[i]:start[i] + length[i]]`` is message i's data.
+
+    Times are int64 ns (MCAP's uint64 bits); ``channel`` indexes the reader's ``channels``.
+    """
+
+    data: np.ndarray
+    channel: np.ndarray
+    sequence: np.ndarray
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    start: np.ndarray
+    length: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.channel.shape[0])
+
+    @classmethod
+    def of(cls, messages: list[Message]) -> MessageBlock:
+        """A block of loose messages (those outside chunks)."""
+        lengths = np.array([len(m.data) for m in messages], np.int64)
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        col = lambda name: np.array([getattr(m, name) for m in messages], np.uint64).view(np.int64)  # noqa: E731
+        return cls(np.frombuffer(b"".join(bytes(m.data) for m in messages) or b"\0", np.uint8),
+                   col("channel_id"), col("sequence"), col("log_time"), col("publish_time"), starts, lengths)
 
 
 class DatasetReader:
@@ -450,8 +508,12 @@ class DatasetReader:
         except OSError as exc:
             raise DatasetError(self.path, exc.strerror or str(exc)) from None
 
-    def records(self, *, allow_truncated: bool = False) -> Iterator[Any]:
+    def records(self, *, allow_truncated: bool = False, blocks: bool = False) -> Iterator[Any]:
         """Every record in file order, chunks expanded into their records.
+
+        With blocks, a chunk gives its schema and channel records and then
+        one :class:`MessageBlock` of all its messages (the bulk path of
+        ``nav.dataset.load``), with the same checks.
 
         Schema and Channel records are also collected in ``self.schemas`` and
         ``self.channels``. A file cut short raises TruncatedDatasetError after
@@ -514,11 +576,12 @@ class DatasetReader:
                         in_data = False
                     else:
                         data_crc = zlib.crc32(body, zlib.crc32(prefix, data_crc))
-                if opcode == Opcode.MESSAGE_INDEX:
+                if opcode == Opcode.MESSAGE_INDEX or (blocks and opcode == Opcode.CHUNK_INDEX):
                     # Message indexes only help seeking; a sequential reader
                     # has the messages themselves. Their bytes are in the
                     # data-section CRC above; parsing them would cost more
-                    # than reading the messages.
+                    # than reading the messages. The bulk path skips chunk
+                    # indexes likewise (their bytes are in the summary CRC).
                     offset += 9 + length
                     continue
                 try:
@@ -551,7 +614,7 @@ class DatasetReader:
                     yield record
                     return
                 elif isinstance(record, Chunk):
-                    yield from self._chunk_records(record, record_offset)
+                    yield from (self._chunk_block if blocks else self._chunk_records)(record, record_offset)
                     continue
                 self._note(record)
                 yield record
@@ -593,8 +656,8 @@ class DatasetReader:
             self.library = record.library
             self.profile = record.profile
 
-    def _chunk_records(self, chunk: Chunk, offset: int) -> Iterator[Any]:
-        where = f"chunk at byte {offset}"
+    def _chunk_data(self, chunk: Chunk, where: str) -> bytes:
+        """A chunk's records, decompressed within its declared size (and the size bound), CRC checked."""
         size = chunk.uncompressed_size
         if size > self.max_chunk_bytes:
             raise LimitExceededError(
@@ -604,6 +667,35 @@ class DatasetReader:
         data = _decompress(chunk, size, self.path, where)
         if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
             raise CorruptDatasetError(self.path, f"{where}: CRC mismatch (the chunk is damaged)")
+        return data
+
+    def _chunk_block(self, chunk: Chunk, offset: int) -> Iterator[Any]:
+        """A chunk's schema and channel records, then its messages as one MessageBlock (compiled walk)."""
+        from schemas.wire import chunk_records
+
+        where = f"chunk at byte {offset}"
+        data = self._chunk_data(chunk, where)
+        u8 = np.frombuffer(data, np.uint8)
+        opcode, start, length, channel, sequence, log_time, publish_time, error = chunk_records(u8)
+        if error >= 0:  # the record-by-record walk names the damage exactly
+            for _ in self._chunk_records(chunk, offset):
+                pass
+            raise CorruptDatasetError(self.path, f"{where}: damaged")  # pragma: no cover - the walk above raises
+        is_message = opcode == Opcode.MESSAGE
+        for k in np.flatnonzero((opcode == Opcode.SCHEMA) | (opcode == Opcode.CHANNEL)).tolist():
+            try:
+                record = _parse(int(opcode[k]), memoryview(data)[start[k]:start[k] + length[k]])
+            except (_RecordOverrun, UnicodeDecodeError):
+                raise CorruptDatasetError(self.path, f"{where}: damaged {_record_name(int(opcode[k]))} record") from None
+            self._note(record)
+            yield record
+        if is_message.any():
+            yield MessageBlock(u8, channel[is_message], sequence[is_message], log_time[is_message].view(np.int64),
+                               publish_time[is_message].view(np.int64), start[is_message], length[is_message])
+
+    def _chunk_records(self, chunk: Chunk, offset: int) -> Iterator[Any]:
+        where = f"chunk at byte {offset}"
+        data = self._chunk_data(chunk, where)
         view = memoryview(data)
         n = len(data)
         pos = 0
@@ -788,5 +880,5 @@ def _read_bounded(reader, limit: int) -> bytes:
 
 __all__ = [
     "ChannelSummary", "CorruptDatasetError", "DATASET_METADATA", "DatasetError", "DatasetReader", "DatasetSummary",
-    "DatasetWriter", "LimitExceededError", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
+    "DatasetWriter", "LimitExceededError", "MessageBlock", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
 ]

@@ -9,37 +9,17 @@ from typing import Any
 
 import numpy as np
 
+from schemas.streams import STREAMS
 from sim import noise, sensors
 from sim.errors import SimError
 from sim.motion import Motion
 from sim.scenario import Scenario, load_scenario, parse_utc_ns
 
-#: the topic of each stream group, as in DESIGN.md's channel table
-TOPIC_OF = {
-    "imu": "/imu", "dvl": "/dvl", "gnss_fix": "/gnss/fix", "gnss_vel": "/gnss/velocity", "heading": "/heading",
-    "attitude_ref": "/attitude/reference", "depth": "/depth", "truth": "/truth/pose",
-    "truth_imu_error": "/truth/imu_error", "truth_dvl_error": "/truth/dvl_error",
-    "truth_heading_error": "/truth/heading_error", "truth_attitude_error": "/truth/attitude_error",
-    "truth_gnss_error": "/truth/gnss_error",
-}
+#: the topic of each stream group, as in DESIGN.md's channel table (from the stream table)
+TOPIC_OF = {spec.group: spec.topic for spec in STREAMS}
 
-#: columns of each group as nav.dataset.load() gives them (the array contract)
-CONTRACT_COLUMNS = {
-    "imu": ("omega_ib_b", "f_ib_b", "temperature_c", "sequence", "status"),
-    "dvl": ("v_d", "bottom_lock", "water_v_d", "water_lock", "depth_m"),
-    "gnss_fix": ("lat_rad", "lon_rad", "height_m", "quality", "satellites", "hdop", "sd_n_m", "sd_e_m", "sd_d_m"),
-    "gnss_vel": ("v_n", "speed_mps", "course_rad"),
-    "heading": ("heading_rad", "rot_rad_s", "valid"),
-    "attitude_ref": ("roll_rad", "pitch_rad"),
-    "depth": ("depth_m",),
-    "truth": ("lat_rad", "lon_rad", "height_m", "q_nb_wxyz", "roll_rad", "pitch_rad", "yaw_rad", "v_n", "v_b",
-              "omega_nb_b", "sideslip_rad", "current_n", "water_depth_m"),
-    "truth_imu_error": ("gyro_bias_b", "accel_bias_b", "temperature_c"),
-    "truth_dvl_error": ("velocity_error_d", "jump_d", "scale_error", "misalignment_yaw_rad", "bottom_lock"),
-    "truth_heading_error": ("heading_error_rad",),
-    "truth_attitude_error": ("roll_error_rad", "pitch_error_rad"),
-    "truth_gnss_error": ("position_error_n", "velocity_error_n"),
-}
+#: columns of each group as nav.dataset.load() gives them (the array contract; the stream table's loaded columns)
+CONTRACT_COLUMNS = {spec.group: spec.loaded for spec in STREAMS}
 
 #: longest trial simulated in one go (55 hours at 100 Hz, about 5 GB of arrays)
 MAX_IMU_SAMPLES = 20_000_000

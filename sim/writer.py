@@ -1,6 +1,7 @@
 """``write_trial``: a SimResult into an MCAP dataset through ``schemas.dataset.DatasetWriter``.
 
-Every stream becomes its contract channel (DESIGN.md), messages in time
+Every stream becomes its contract channel (DESIGN.md), its messages
+serialized in bulk from the stream table (``schemas.streams.serialize``), in time
 order, ``log_time = publish_time = time of validity`` (a simulated device has
 no receive latency). ``/gnss/fix`` is mirrored to ``/gnss/location`` by the
 writer. The ``seatrial.dataset`` metadata is ``SimResult.info``; the scenario
@@ -15,215 +16,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from schemas.dataset import DatasetWriter
-from schemas.imu_frame import utc_ns_to_gps
-from schemas.messages import (
-    Annotation, Attitude, AttitudeErrorState, Depth, Dvl, DvlErrorState, GnssErrorState, GnssFix, GnssVelocity,
-    Heading, HeadingErrorState, Imu, ImuErrorState, TruthPose,
-)
-from sim.simulate import TOPIC_OF, SimResult
-
-
-def _vec(target, row) -> None:
-    target.x, target.y, target.z = row
-
-
-def _serialize_imu(s: dict) -> list[bytes]:
-    m = Imu(frame_id="imu")
-    week, tow = utc_ns_to_gps(s["t_ns"])
-    out = []
-    av, sf = m.angular_velocity_b, m.specific_force_b
-    for t, w, f, temp, seq, st, wk, tw in zip(s["t_ns"].tolist(), s["omega_ib_b"].tolist(), s["f_ib_b"].tolist(),
-                                               s["temperature_c"].tolist(), s["sequence"].tolist(),
-                                               s["status"].tolist(), week.tolist(), tow.tolist()):
-        m.time_ns = t
-        av.x, av.y, av.z = w
-        sf.x, sf.y, sf.z = f
-        m.temperature_c = temp
-        m.sequence = seq
-        m.status = st
-        m.gps_week = wk
-        m.gps_tow_ns = tw
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_dvl(s: dict) -> list[bytes]:
-    m = Dvl(frame_id="dvl")
-    out = []
-    for t, v, bl, vw, wl, d, st in zip(s["t_ns"].tolist(), s["v_d"].tolist(), s["bottom_lock"].tolist(),
-                                       s["water_v_d"].tolist(), s["water_lock"].tolist(), s["depth_m"].tolist(),
-                                       s["status"].tolist()):
-        m.time_ns = t
-        _vec(m.bottom_velocity_d, v)
-        m.bottom_lock = bl
-        _vec(m.water_velocity_d, vw)
-        m.water_lock = wl
-        m.depth_m = d
-        m.status = st
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_gnss_vel(s: dict) -> list[bytes]:
-    m = GnssVelocity(frame_id="gnss")
-    out = []
-    for t, v, sp, c, sd in zip(s["t_ns"].tolist(), s["v_n"].tolist(), s["speed_mps"].tolist(),
-                               s["course_rad"].tolist(), s["speed_sd_mps"].tolist()):
-        m.time_ns = t
-        _vec(m.v_n, v)
-        m.speed_mps = sp
-        m.course_rad = c
-        m.speed_sd_mps = sd
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_heading(s: dict) -> list[bytes]:
-    m = Heading(frame_id="gyrocompass", has_rate_of_turn=True)
-    out = []
-    for t, h, r, v in zip(s["t_ns"].tolist(), s["heading_rad"].tolist(), s["rot_rad_s"].tolist(), s["valid"].tolist()):
-        m.time_ns = t
-        m.heading_rad = h
-        m.rate_of_turn_rad_s = r
-        m.valid = v
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_attitude(s: dict) -> list[bytes]:
-    m = Attitude(frame_id="fog")
-    out = []
-    for t, r, p in zip(s["t_ns"].tolist(), s["roll_rad"].tolist(), s["pitch_rad"].tolist()):
-        m.time_ns = t
-        m.roll_rad = r
-        m.pitch_rad = p
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_depth(s: dict) -> list[bytes]:
-    m = Depth(frame_id="dvl")
-    out = []
-    for t, d, o in zip(s["t_ns"].tolist(), s["depth_m"].tolist(), s["offset_m"].tolist()):
-        m.time_ns = t
-        m.depth_m = d
-        m.offset_m = o
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_truth(s: dict) -> list[bytes]:
-    m = TruthPose()
-    out = []
-    deg = np.rad2deg
-    for row in zip(s["t_ns"].tolist(), deg(s["lat_rad"]).tolist(), deg(s["lon_rad"]).tolist(), s["height_m"].tolist(),
-                   s["q_nb_wxyz"].tolist(), s["roll_rad"].tolist(), s["pitch_rad"].tolist(), s["yaw_rad"].tolist(),
-                   s["v_n"].tolist(), s["v_b"].tolist(), s["omega_nb_b"].tolist(), s["sideslip_rad"].tolist(),
-                   s["current_n"].tolist(), s["water_depth_m"].tolist()):
-        t, la, lo, h, q, r, p, y, vn, vb, w, slip, c, wd = row
-        m.time_ns = t
-        m.latitude_deg, m.longitude_deg, m.height_m = la, lo, h
-        m.q_nb.w, m.q_nb.x, m.q_nb.y, m.q_nb.z = q
-        m.roll_rad, m.pitch_rad, m.yaw_rad = r, p, y
-        _vec(m.v_n, vn)
-        _vec(m.v_b, vb)
-        _vec(m.omega_nb_b, w)
-        m.sideslip_rad = slip
-        _vec(m.current_n, c)
-        m.water_depth_m = wd
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_imu_error(s: dict) -> list[bytes]:
-    m = ImuErrorState()
-    out = []
-    for t, g, a, temp in zip(s["t_ns"].tolist(), s["gyro_bias_b"].tolist(), s["accel_bias_b"].tolist(),
-                             s["temperature_c"].tolist()):
-        m.time_ns = t
-        _vec(m.gyro_bias_b, g)
-        _vec(m.accel_bias_b, a)
-        m.temperature_c = temp
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_dvl_error(s: dict) -> list[bytes]:
-    m = DvlErrorState()
-    out = []
-    for t, e, j, sc, mis, bl in zip(s["t_ns"].tolist(), s["velocity_error_d"].tolist(), s["jump_d"].tolist(),
-                                    s["scale_error"].tolist(), s["misalignment_yaw_rad"].tolist(),
-                                    s["bottom_lock"].tolist()):
-        m.time_ns = t
-        _vec(m.velocity_error_d, e)
-        _vec(m.jump_d, j)
-        m.scale_error = sc
-        m.misalignment_yaw_rad = mis
-        m.bottom_lock = bl
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_heading_error(s: dict) -> list[bytes]:
-    m = HeadingErrorState()
-    out = []
-    for t, e in zip(s["t_ns"].tolist(), s["heading_error_rad"].tolist()):
-        m.time_ns = t
-        m.heading_error_rad = e
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_attitude_error(s: dict) -> list[bytes]:
-    m = AttitudeErrorState()
-    out = []
-    for t, r, p in zip(s["t_ns"].tolist(), s["roll_error_rad"].tolist(), s["pitch_error_rad"].tolist()):
-        m.time_ns = t
-        m.roll_error_rad = r
-        m.pitch_error_rad = p
-        out.append(m.SerializeToString())
-    return out
-
-
-def _serialize_gnss_error(s: dict) -> list[bytes]:
-    m = GnssErrorState()
-    out = []
-    for t, p, v in zip(s["t_ns"].tolist(), s["position_error_n"].tolist(), s["velocity_error_n"].tolist()):
-        m.time_ns = t
-        _vec(m.position_error_n, p)
-        _vec(m.velocity_error_n, v)
-        out.append(m.SerializeToString())
-    return out
-
-
-_SERIALIZERS = {
-    "imu": (Imu, _serialize_imu),
-    "dvl": (Dvl, _serialize_dvl),
-    "gnss_vel": (GnssVelocity, _serialize_gnss_vel),
-    "heading": (Heading, _serialize_heading),
-    "attitude_ref": (Attitude, _serialize_attitude),
-    "depth": (Depth, _serialize_depth),
-    "truth": (TruthPose, _serialize_truth),
-    "truth_imu_error": (ImuErrorState, _serialize_imu_error),
-    "truth_dvl_error": (DvlErrorState, _serialize_dvl_error),
-    "truth_heading_error": (HeadingErrorState, _serialize_heading_error),
-    "truth_attitude_error": (AttitudeErrorState, _serialize_attitude_error),
-    "truth_gnss_error": (GnssErrorState, _serialize_gnss_error),
-}
-
-
-def _fix_messages(s: dict):
-    """GnssFix messages one by one (the writer mirrors each to /gnss/location)."""
-    deg = np.rad2deg
-    for row in zip(s["t_ns"].tolist(), deg(s["lat_rad"]).tolist(), deg(s["lon_rad"]).tolist(), s["height_m"].tolist(),
-                   s["quality"].tolist(), s["satellites"].tolist(), s["hdop"].tolist(), s["sd_n_m"].tolist(),
-                   s["sd_e_m"].tolist(), s["sd_d_m"].tolist(), s["geoid_separation_m"].tolist(),
-                   s["correction_age_s"].tolist()):
-        t, la, lo, h, q, sats, hdop, sn, se, sd, geoid, age = row
-        yield GnssFix(time_ns=t, frame_id="gnss", latitude_deg=la, longitude_deg=lo, height_m=h, quality=q,
-                      satellites=sats, hdop=hdop, sd_north_m=sn, sd_east_m=se, sd_down_m=sd,
-                      geoid_separation_m=geoid, correction_age_s=age)
+from schemas.dataset import DatasetWriter, location_fix_from
+from schemas.messages import Annotation, GnssFix, LocationFix
+from schemas.streams import STREAMS, serialize
+from sim.simulate import SimResult
 
 
 #: messages are encoded and merged a window of data time at a time (bounded memory)
@@ -240,15 +36,12 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
     be written.
     """
     report = progress or (lambda stage, frac: None)
-    # (topic, message class, serializer of a row slice, stream columns); serializer None: GnssFix objects
-    streams: list[tuple[str, type, Callable | None, dict]] = []
-    for group, (cls, fn) in _SERIALIZERS.items():
-        s = result.streams.get(group)
+    # (topic, message class, serializer of a row slice, stream columns)
+    streams: list[tuple[str, type, Callable, dict]] = []
+    for spec in STREAMS:
+        s = result.streams.get(spec.group)
         if s and len(s["t_ns"]):
-            streams.append((TOPIC_OF[group], cls, fn, s))
-    fix = result.streams.get("gnss_fix")
-    if fix and len(fix["t_ns"]):
-        streams.append(("/gnss/fix", GnssFix, None, fix))
+            streams.append((spec.topic, spec.message, lambda part, spec=spec: _payloads(*serialize(spec, part)), s))
     if result.annotations:
         ann = [Annotation(start_ns=a.start_ns, end_ns=a.end_ns, label=a.label, text=a.text,
                           author="seatrial.sim").SerializeToString() for a in result.annotations]
@@ -275,9 +68,14 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
         return dict(w.counts)
 
 
+def _payloads(data: bytes, ends: np.ndarray) -> list[bytes]:
+    starts = [0, *ends[:-1].tolist()]
+    return [data[a:b] for a, b in zip(starts, ends.tolist())]
+
+
 def _write_window(w: DatasetWriter, streams, lo_ns: int, hi_ns: int) -> None:
     """Encode and write, in time order, every message with lo_ns <= t < hi_ns."""
-    topics, classes, payloads, times, fixes = [], [], [], [], []
+    topics, classes, payloads, times = [], [], [], []
     for topic, cls, fn, s in streams:
         t = s["t_ns"]
         lo, hi = np.searchsorted(t, [lo_ns, hi_ns])
@@ -287,11 +85,7 @@ def _write_window(w: DatasetWriter, streams, lo_ns: int, hi_ns: int) -> None:
         topics.append(topic)
         classes.append(cls)
         times.append(part["t_ns"])
-        if fn is None:
-            payloads.append(list(_fix_messages(part)))
-            fixes.append(len(topics) - 1)
-        else:
-            payloads.append(fn(part))
+        payloads.append(fn(part))
     if not times:
         return
     all_t = np.concatenate(times)
@@ -299,9 +93,9 @@ def _write_window(w: DatasetWriter, streams, lo_ns: int, hi_ns: int) -> None:
     rows = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
     order = np.lexsort((which, all_t))
     write = w.write_serialized
-    fix_index = fixes[0] if fixes else -1
+    fix_index = topics.index("/gnss/fix") if "/gnss/fix" in topics and w.mirror_location else -1
     for t, k, r in zip(all_t[order].tolist(), which[order].tolist(), rows[order].tolist()):
-        if k == fix_index:
-            w.write("/gnss/fix", payloads[k][r], t, t)
-        else:
-            write(topics[k], classes[k], payloads[k][r], t, t)
+        write(topics[k], classes[k], payloads[k][r], t, t)
+        if k == fix_index:  # the writer's /gnss/location mirror, as DatasetWriter.write gives it
+            loc = location_fix_from(GnssFix.FromString(payloads[k][r]))
+            write("/gnss/location", LocationFix, loc.SerializeToString(), t, t)
