@@ -208,11 +208,11 @@ def correct_linear(x, P, z, H, R, gate=np.inf):
 
 def chi2_gate(dof: int, probability: float) -> float:
     """Chi-square threshold for a gate that passes ``probability`` of consistent innovations."""
-    from scipy.stats import chi2
+    from scipy.special import gammaincinv  # scipy.stats.chi2.ppf's own formula, without importing scipy.stats (1 s)
 
     if not 0.0 < probability < 1.0:
         raise ValueError(f"gate probability must be in (0, 1), got {probability}")
-    return float(chi2.ppf(probability, dof))
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
 
 
 def nees(error, P):

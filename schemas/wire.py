@@ -10,8 +10,7 @@ sub-messages such as ``Vector3``) a *slot*: doubles and floats a column of a
 float64 table ``F``, integer-like fields (int32/64, uint32/64, bool, enum) a
 column of an int64 table ``I`` holding the raw varint bits (see
 :meth:`Layout.ints` for the conversion protobuf applies). ``P`` holds, per
-message, a bit per top-level field number seen (``HasField`` of a
-sub-message).
+message, a bit per top-level sub-message field it has (``HasField``).
 
 The decoder handles exactly the canonical shapes the contract uses. Anything
 else in a message - a field number the descriptor does not have, a wire type
@@ -243,7 +242,7 @@ def _fixed64(buf, p):
 
 @njit(cache=True, nogil=True)
 def _fields(buf, p, end, kind, slot, sub, F, I, i):
-    """Decode the message in buf[p:end] into row i; returns its top-level presence mask, all ones if unusual.
+    """Decode the message in buf[p:end] into row i; returns its sub-message presence mask, all ones if unusual.
 
     One level of sub-messages is walked in the same loop (a compiled
     recursive function does not survive numba's cache).
@@ -309,8 +308,6 @@ def _fields(buf, p, end, kind, slot, sub, F, I, i):
                 end = q
                 continue  # p stays at the sub-message's first field
             p = q
-        if row == 0:
-            mask |= np.uint64(1) << np.uint64(number)
 
 
 @njit(cache=True, nogil=True)

@@ -140,3 +140,11 @@ def test_filter_is_consistent_on_a_random_walk():
     # mean of n chi2(1) samples: sd sqrt(2/n) = 0.022
     assert abs(np.mean(nees[100:]) - 1.0) < 0.1
     assert abs(np.mean(nis[100:]) - 1.0) < 0.1
+
+
+def test_chi2_gate_is_scipy_chi2_ppf_exactly():
+    from scipy.stats import chi2
+
+    for dof in (1, 2, 3, 6, 15):
+        for p in (0.5, 0.95, 0.99, 0.999, 0.9999):
+            assert kalman.chi2_gate(dof, p) == float(chi2.ppf(p, dof)), (dof, p)
