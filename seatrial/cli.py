@@ -39,8 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.set_defaults(_subparsers={})
     for module in sorted(_command_modules(), key=lambda m: getattr(m, "ORDER", 50)):
         p = sub.add_parser(module.NAME, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP))
+        parser.get_default("_subparsers")[module.NAME] = p
         module.add_arguments(p)
         # `seatrial info x.mcap --debug` as well as `seatrial --debug info x.mcap`
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -70,7 +72,9 @@ def _is_expected(exc: BaseException) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # a mistyped option: the subcommand's usage, not the top level's
+        (args._subparsers.get(args.command) or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if getattr(args, "_run", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
@@ -92,8 +96,16 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # one line for a person, never a traceback
         if debug:
             raise
-        print(f"seatrial: {describe_error(exc)}", file=sys.stderr)
+        print(f"seatrial: {_naming_input(args, exc, describe_error(exc))}", file=sys.stderr)
         return EXIT_ERROR
+
+
+def _naming_input(args, exc: BaseException, line: str) -> str:
+    """Every error line names its file: a navigation error about the command's input trial gets its path."""
+    source = getattr(args, "path", None)
+    if source and type(exc).__module__.split(".")[0] == "nav" and str(source) not in line:
+        return f"{source}: {line}"
+    return line
 
 
 if __name__ == "__main__":

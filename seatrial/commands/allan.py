@@ -15,6 +15,8 @@ import argparse
 import json
 import math
 
+from seatrial.commands._files import add_overwrite, refuse_folder
+
 NAME = "allan"
 ORDER = 40
 HELP = "Allan variance of a static IMU record: the paper's Table 1, a plot and Method 2's noise config"
@@ -28,14 +30,19 @@ DESCRIPTION = (
 MIN_DURATION_S = 600.0
 
 
+#: what -o DIR receives
+OUTPUTS = ("allan.png", "imu.toml", "table1.json")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="a static IMU record (MCAP)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("-o", "--output", metavar="DIR", default=None,
                         help="write allan.png, imu.toml (Method 2's config) and table1.json here")
+    add_overwrite(parser, what="the allan.png, imu.toml and table1.json of an earlier run in DIR")
 
 
-def _check_static(f_b, w_b, rate_hz: float) -> None:
+def _check_static(f_b, w_b, rate_hz: float, path: str) -> None:
     import numpy as np
 
     from nav.allan import AllanError
@@ -46,7 +53,7 @@ def _check_static(f_b, w_b, rate_hz: float) -> None:
     g = np.linalg.norm(f1, axis=1)
     w1 = w_b[:m].reshape(-1, n, 3).mean(axis=1)
     if np.std(g) > 0.05 or np.max(np.abs(w1 - w1.mean(axis=0))) > np.deg2rad(2.0):
-        raise AllanError("the IMU is not at rest in this record (specific force or rate changes): "
+        raise AllanError(f"{path}: the IMU is not at rest in this record (specific force or rate changes): "
                          "Allan variance needs a static record")
 
 
@@ -58,6 +65,10 @@ def run(args) -> int:
     from nav import allan
     from nav.dataset import load
 
+    if args.output:
+        if os.path.exists(args.output) and not os.path.isdir(args.output):
+            raise allan.AllanError(f"{args.output}: exists and is not a folder (-o names the folder to write into)")
+        refuse_folder(args.output, args.overwrite, OUTPUTS)  # before the work, not after it
     trial = load(args.path, streams=("imu",))
     imu = trial.streams["imu"]
     if len(imu) < 1000:
@@ -65,14 +76,15 @@ def run(args) -> int:
     t = imu.t_ns
     dt = np.diff(t).astype(float) * 1e-9
     rate = 1.0 / float(np.median(dt))
-    duration = (int(t[-1]) - int(t[0])) * 1e-9
-    if duration < MIN_DURATION_S:
+    # the span the samples cover: n samples at the rate are n / rate seconds (600 s at 100 Hz is 60,000 samples)
+    duration = (int(t[-1]) - int(t[0])) * 1e-9 + 1.0 / rate
+    if duration < MIN_DURATION_S * (1.0 - 1e-9):
         raise allan.AllanError(f"{args.path}: {duration:.0f} s of IMU data; Allan variance needs at least "
                                f"{MIN_DURATION_S:.0f} s (hours for the bias instability)")
     gaps = int(np.count_nonzero(dt > 1.5 / rate))
     w = np.asarray(imu["omega_ib_b"], float)
     f = np.asarray(imu["f_ib_b"], float)
-    _check_static(f, w, rate)
+    _check_static(f, w, rate, str(args.path))
     origin = trial.info.get("origin") or {}
     lat = math.radians(origin["lat_deg"]) if "lat_deg" in origin else None
     table = allan.table1(w, f, rate, lat_rad=lat, height_m=float(origin.get("height_m", 0.0)))

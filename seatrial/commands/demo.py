@@ -10,6 +10,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from seatrial.commands._files import add_overwrite, refuse_folder
+
 NAME = "demo"
 ORDER = 1
 HELP = "simulate the default trial, replay both methods, write the recording and the report"
@@ -20,6 +22,10 @@ DESCRIPTION = (
 )
 
 
+#: what the demo writes into its folder
+OUTPUTS = ("trial.mcap", "trial.rrd", "report")
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", default="seatrial-demo", metavar="DIR",
                         help="output folder (default ./seatrial-demo)")
@@ -27,6 +33,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="random seed (default the scenario's)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulate only the first S seconds (default the whole scenario)")
+    add_overwrite(parser, what="the trial.mcap, trial.rrd and report/ of an earlier demo in the folder")
 
 
 def _progress():
@@ -61,6 +68,7 @@ def run(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a folder (-o names the folder the demo writes into)")
+    refuse_folder(out, args.overwrite, OUTPUTS)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from seatrial.commands._files import add_overwrite, refuse_folder
+
 NAME = "export"
 HELP = "write a dataset as one CSV or Parquet table per stream (plus dataset.json and attachments)"
 ORDER = 31
@@ -17,7 +19,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("dataset", help="the MCAP file")
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the tables (created)")
     parser.add_argument("--format", choices=("csv", "parquet"), default="csv", help="table format (default csv; parquet needs pyarrow)")
-    parser.add_argument("--force", action="store_true", help="write into a folder that is not empty")
+    add_overwrite(parser, "--force", what="files in a folder that is not empty (--force: the old name)")
 
 
 def run(args) -> int:
@@ -30,8 +32,7 @@ def run(args) -> int:
     if out.exists():
         if not out.is_dir():
             raise TableError(str(out), "exists and is not a directory")
-        if any(out.iterdir()) and not args.force:
-            raise TableError(str(out), "folder is not empty (use --force to write into it)")
+        refuse_folder(out, args.overwrite)
     info = export_dataset(args.dataset, out, args.format)
     tables = [c for c in info["channels"] if c.get("file")]
     rows = sum(c["count"] for c in tables)

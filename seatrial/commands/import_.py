@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from seatrial.commands._files import add_overwrite, refuse_file
+
 NAME = "import"
 HELP = "build a dataset from a folder of CSV or Parquet tables (one per stream)"
 ORDER = 32
@@ -20,7 +22,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("format", choices=("csv", "parquet"), help="table format")
     parser.add_argument("directory", help="folder holding the tables")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
-    parser.add_argument("--force", action="store_true", help="replace the output file if it exists")
+    add_overwrite(parser, "--force", what="an existing output file (--force: the old name)")
 
 
 def run(args) -> int:
@@ -30,10 +32,9 @@ def run(args) -> int:
     from schemas.tabular import TableError, import_tables
 
     out = pathlib.Path(args.output)
-    if out.exists() and not args.force:
-        raise TableError(str(out), "exists (use --force to replace it)")
     if out.is_dir():
         raise TableError(str(out), "is a directory")
+    refuse_file(out, args.overwrite)
     counts = import_tables(args.directory, out, args.format)
     n = len(counts)
     print(f"wrote {sum(counts.values())} messages on {n} channel{'' if n == 1 else 's'} to {out}", file=sys.stderr)

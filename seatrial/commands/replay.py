@@ -13,6 +13,8 @@ import argparse
 import json
 import math
 
+from seatrial.commands._files import add_overwrite, refuse_file
+
 NAME = "replay"
 ORDER = 30
 HELP = "replay a trial through Method 1 / Method 2 with GNSS cut at the outage start"
@@ -38,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(2020-10-28T01:10:00Z); default the trial's marked start")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
+    add_overwrite(parser, what="an existing --rrd recording")
     m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
     m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
     m1.add_argument("--drift", choices=["model", "dvl"], default=None,
@@ -121,6 +124,7 @@ def run(args) -> int:
     check_method_options(args, names)
     if args.rrd:
         _check_rrd_path(args.rrd)
+        refuse_file(args.rrd, args.overwrite)
     config = {}
     if "method1" in names:
         config["method1"] = method1_config(args)

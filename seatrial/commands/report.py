@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from seatrial.commands._files import add_overwrite, refuse_file, refuse_folder
+
 NAME = "report"
 ORDER = 34
 HELP = "replay a trial and write a report: figures like the paper's and a results table (Markdown)"
@@ -19,6 +21,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the report (created)")
     add_replay_arguments(parser)
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write the Rerun recording")
+    add_overwrite(parser, what="the files of a report folder that is not empty, and an existing --rrd")
 
 
 def run(args) -> int:
@@ -26,10 +29,12 @@ def run(args) -> int:
     from viz.report import check_report_dir, write_report
 
     check_report_dir(args.output)  # before the replay, not after it
+    refuse_folder(args.output, args.overwrite)
     if args.rrd:
         from viz.recording import check_rrd_path
 
         check_rrd_path(args.rrd)
+        refuse_file(args.rrd, args.overwrite)
     trial, traces, summary, missing = replay_available(args.path, args.method, args.outage_start, args)
     say_missing(missing)
     files = write_report(trial, traces, summary, args.output, missing=missing)

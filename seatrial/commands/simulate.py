@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from seatrial.commands._files import add_overwrite, refuse_file
+
 NAME = "simulate"
 HELP = "simulate a sea trial (IMU, DVL, GNSS, gyrocompass, FOG, truth) into an MCAP dataset"
 ORDER = 10
@@ -24,6 +26,7 @@ def add_arguments(parser) -> None:
                         help="change one scenario parameter, VALUE in TOML syntax "
                              "(e.g. --set dvl.noise_mps=[0.05,0.05,0.02] --set route.speed_kn=8); repeatable")
     parser.add_argument("-o", "--output", metavar="trial.mcap", help="the dataset to write")
+    add_overwrite(parser, what="an existing dataset")
     parser.add_argument("--print-scenario", action="store_true",
                         help="print the scenario's TOML (overrides applied) instead of simulating, to copy and change")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -55,6 +58,7 @@ def run(args) -> int:
         raise ValueError(f"{out}: {parent} is a file, not a folder")
     if not parent.is_dir():
         raise ValueError(f"{out}: folder {parent} does not exist")
+    refuse_file(out, args.overwrite)
     tmp = out.with_name(out.name + ".part")
     overrides = parse_sets(args.set)
 

@@ -16,6 +16,8 @@ import os
 import sys
 from pathlib import Path
 
+from seatrial.commands._files import add_overwrite, refuse_file
+
 NAME = "view"
 ORDER = 32
 HELP = "replay a trial and open the Rerun viewer on it (map, attitude, every intermediate)"
@@ -41,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="the trial (MCAP), or a recording (.rrd) to open as it is")
     add_replay_arguments(parser)
     parser.add_argument("--rrd", metavar="PATH", default=None,
-                        help="where to write the recording (default: <trial>.rrd in the system's temp folder)")
+                        help="where to write the recording (default: <trial>.rrd in the system's temp folder, "
+                             "replaced each time)")
+    add_overwrite(parser, what="an existing --rrd recording")
     parser.add_argument("--no-spawn", action="store_true", help="write the recording, do not start the viewer")
     parser.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
                         help="address the viewer may listen on (default 127.0.0.1: this machine only)")
@@ -133,6 +137,7 @@ def run(args) -> int:
 
         if args.rrd:
             check_rrd_path(args.rrd)  # before the replay, not after it
+            refuse_file(args.rrd, args.overwrite)
         trial, traces, summary, missing = replay_available(args.path, args.method, args.outage_start, args)
         say_missing(missing)
         rrd = Path(args.rrd) if args.rrd else default_rrd_path(args.path)
