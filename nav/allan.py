@@ -28,6 +28,10 @@ BI_FACTOR = float(np.sqrt(2.0 * np.log(2.0) / np.pi))  # 0.664: flicker floor / 
 _DEG = np.pi / 180.0
 
 
+#: allantools is an extra (it requires a documentation toolchain at run time)
+INSTALL_HINT = "the Allan deviation needs allantools, which is not installed: pip install 'seatrial[allan]'"
+
+
 class AllanError(Exception):
     """A record Allan variance cannot be computed on (too short, not at rest, no IMU)."""
 
@@ -64,7 +68,10 @@ def allan_deviation(samples, rate_hz: float, taus="octave") -> AllanCurve:
 
     ``taus``: "octave" (cluster times doubling from one sample) or an array of seconds.
     """
-    import allantools
+    try:
+        import allantools
+    except ImportError:
+        raise AllanError(INSTALL_HINT) from None
 
     x = np.asarray(samples, dtype=float)
     if x.ndim != 1 or x.size < 100:

@@ -158,3 +158,24 @@ def test_the_demo_leaves_a_clone_clean(tmp_path, monkeypatch, capsys):
     status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=all"], capture_output=True, text=True,
                             check=True).stdout
     assert status == "", status
+
+
+def test_allan_without_its_extra_says_how_to_install_it_in_one_line(monkeypatch, capsys, trial):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "allantools", None)  # as after `pip install seatrial` without [allan]
+    assert cli.main(["allan", str(trial)]) == 1
+    assert _one_line(capsys) == ("seatrial: the Allan deviation needs allantools, which is not installed: "
+                                 "pip install 'seatrial[allan]'")
+    from nav import allan
+
+    with pytest.raises(allan.AllanError, match=r"pip install 'seatrial\[allan\]'"):
+        allan.allan_deviation(__import__("numpy").zeros(1000), 100.0)
+
+
+def test_the_runtime_dependencies_hold_no_test_or_documentation_toolchain():
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    names = {d.split(">")[0].split("=")[0].split("<")[0].strip().lower() for d in deps}
+    assert not names & {"pytest", "sphinx", "numpydoc", "allantools", "filterpy", "grpcio-tools"}, names

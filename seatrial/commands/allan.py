@@ -26,6 +26,10 @@ DESCRIPTION = (
     "random walk and bias instability per axis, as the paper's Table 1."
 )
 
+class MissingExtraError(Exception):
+    """An optional dependency this command needs is not installed (the message says how to install it)."""
+
+
 #: a record shorter than this cannot show the bias-instability floor
 MIN_DURATION_S = 600.0
 
@@ -65,6 +69,10 @@ def run(args) -> int:
     from nav import allan
     from nav.dataset import load
 
+    try:
+        import allantools  # noqa: F401 - an extra: say how to install it before any work
+    except ImportError:
+        raise MissingExtraError(allan.INSTALL_HINT) from None
     if args.output:
         if os.path.exists(args.output) and not os.path.isdir(args.output):
             raise allan.AllanError(f"{args.output}: exists and is not a folder (-o names the folder to write into)")
