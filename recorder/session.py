@@ -42,6 +42,8 @@ DATA, CONNECTED, DISCONNECTED, ERROR, FINISHED, PPS = range(6)
 HOST_STEP_NS = 500_000_000  # a host clock that moved this much against monotonic has been stepped
 LOW_DISK_S = 600.0           # warn when the disk holds less than this much more recording
 BEHIND_READS = 10_000        # warn when this many reads wait in the queue
+COALESCE_S = 0.02            # after the first read of a quiet spell, let reads gather this long (s)
+COALESCE_BELOW = 64          # ... unless this many already wait
 
 
 @dataclass
@@ -277,6 +279,11 @@ class Recorder:
             item = q.get(timeout=first_timeout) if first_timeout > 0 else q.get_nowait()
         except queue.Empty:
             return
+        if first_timeout > 0 and q.qsize() < COALESCE_BELOW:
+            # Reads are stamped by the reader threads; the writer takes them
+            # in batches, not one wake-up per read (at 20x the rates that is
+            # 3,000 wake-ups a second, most of the writer's CPU).
+            time.sleep(COALESCE_S)
         proc, names = self.processor, self._names
         n = 0
         while True:
@@ -323,7 +330,7 @@ class Recorder:
             self.processor.note(text, now)
 
     def _watch_host_clock(self, now: int) -> None:
-        off = self._wall() - now
+        off = self._wall() - self._mono()  # read together: `now` is from before the loop's work
         step = off - self._last_host_offset
         if abs(step) > HOST_STEP_NS:
             self._last_host_offset = off

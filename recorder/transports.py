@@ -60,6 +60,7 @@ class SerialTransport(Transport):
         super().__init__(device)
         self._ser = None
         self._sock = None
+        self._fd: int | None = None
 
     def open(self) -> None:
         import serial
@@ -83,6 +84,8 @@ class SerialTransport(Transport):
         self._ser = ser
         if str(o["port"]).startswith("socket://"):
             self._sock = getattr(ser, "_socket", None)
+        elif ser.__class__.__module__ == "serial.serialposix" and isinstance(getattr(ser, "fd", None), int):
+            self._fd = ser.fd  # a local port: read its descriptor directly (one select and one read a read)
 
     @property
     def serial(self):
@@ -94,6 +97,8 @@ class SerialTransport(Transport):
         ser = self._ser
         if self._sock is not None:
             return self._read_socket(), ""
+        if self._fd is not None:
+            return self._read_fd(), ""
         try:
             waiting = ser.in_waiting
             data = ser.read(waiting if waiting > 0 else 1)
@@ -104,6 +109,26 @@ class SerialTransport(Transport):
         except (serial.SerialException, OSError, termios.error) as exc:
             raise DeviceDisconnected(f"read failed: {_short(exc)}") from None
         return data, ""
+
+    def _read_fd(self) -> bytes:
+        """What has arrived on a local port, as pyserial's read would give it, without its per-call overhead.
+
+        pyserial's ``in_waiting`` + ``read`` cost an ioctl, a select and a
+        dozen Python calls per read; at 20 times the real rates that was
+        the IMU reader's whole CPU. The errors are pyserial's.
+        """
+        try:
+            ready, _, _ = select.select([self._fd], [], [], READ_TIMEOUT_S)
+            if not ready:
+                return b""
+            data = os.read(self._fd, 65536)
+        except BlockingIOError:
+            return b""
+        except (OSError, ValueError) as exc:
+            raise DeviceDisconnected(f"read failed: {_short(exc)}") from None
+        if not data:  # readable but nothing: pyserial's "device disconnected or multiple access on port?"
+            raise DeviceDisconnected("read failed: the port is readable but returned no data (unplugged?)")
+        return data
 
     def _read_socket(self) -> bytes:
         try:
@@ -119,6 +144,7 @@ class SerialTransport(Transport):
 
     def close(self) -> None:
         self._sock = None
+        self._fd = None
         if self._ser is not None:
             try:
                 self._ser.close()

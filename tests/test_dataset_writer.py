@@ -115,3 +115,40 @@ def test_chunks_stay_under_a_second_when_log_time_steps_back(tmp_path):
     for c in _chunks(p):
         assert c.message_end_time - c.message_start_time < 1_000_000_000
     assert [msg.log_time for _, msg in DatasetReader(p).messages()] == times
+
+
+def test_the_one_call_message_path_writes_the_bytes_of_mcaps_add_message(tmp_path):
+    """DatasetWriter's fused add (schemas.dataset._MessageAdder) against mcap's Writer.add_message, byte for byte."""
+    import io
+
+    import numpy as np
+
+    from schemas.dataset import DatasetWriter, _MessageAdder
+    from schemas.messages import Heading, Imu
+
+    rng = np.random.default_rng(9)
+    t0 = 1_600_000_000_000_000_000
+    items = []
+    for k in range(3000):  # two channels, times jittered back and forth, payloads of every size
+        topic, cls = ("/imu", Imu) if rng.random() < 0.7 else ("/heading", Heading)
+        t = t0 + k * 3_000_000 + int(rng.integers(-20_000_000, 20_000_000))
+        items.append((topic, cls, rng.bytes(int(rng.integers(0, 400))), t, t + int(rng.integers(0, 1000))))
+
+    def write(fused: bool) -> bytes:
+        out = io.BytesIO()
+        w = DatasetWriter(out, chunk_seconds=0.5, chunk_bytes=20_000)
+        assert isinstance(w._add, _MessageAdder)  # the fused path is the one in use with this mcap
+        if not fused:
+            w._add = lambda cid, log, data, pub, seq: w._writer.add_message(
+                channel_id=cid, log_time=log, data=data, publish_time=pub, sequence=seq)
+        w.set_dataset_info({"k": 1})
+        for i, (topic, cls, data, log, pub) in enumerate(items):
+            w.write_serialized(topic, cls, data, log, pub)
+            if i % 700 == 0:
+                w.flush()
+        out.close = lambda: None  # keep the bytes readable after the writer closes its stream
+        w.close()
+        return out.getvalue()
+
+    fused, plain = write(True), write(False)
+    assert len(fused) > 100_000 and fused == plain
