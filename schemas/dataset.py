@@ -91,13 +91,21 @@ def _meta_value(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
-def decode_metadata_values(raw: dict[str, str]) -> dict[str, Any]:
-    """The inverse of the writer's value encoding: JSON values decoded, other text kept as is."""
+def decode_metadata_values(raw: dict[str, str], *, round_trip: bool = False) -> dict[str, Any]:
+    """The inverse of the writer's value encoding: JSON values decoded, other text kept as is.
+
+    With round_trip, a value is decoded only where the writer's encoding
+    gives its stored text back exactly (``"1.50"`` stays text, ``"1.5"``
+    becomes 1.5): export then import rewrites the metadata byte for byte.
+    """
     out: dict[str, Any] = {}
     for k, v in raw.items():
         try:
             out[k] = json.loads(v)
         except (json.JSONDecodeError, TypeError):
+            out[k] = v
+            continue
+        if round_trip and (isinstance(out[k], str) or _meta_value(out[k]) != v):
             out[k] = v
     return out
 

@@ -23,7 +23,7 @@ stream's ``t_ns``; loading takes the record's publish time, else
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np

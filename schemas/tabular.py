@@ -51,7 +51,7 @@ from typing import Any
 from google.protobuf import json_format
 from google.protobuf.descriptor import FieldDescriptor
 
-from schemas.dataset import DATASET_METADATA, DatasetError, DatasetReader, DatasetWriter
+from schemas.dataset import DATASET_METADATA, DatasetError, DatasetReader, DatasetWriter, decode_metadata_values
 from schemas.messages import MESSAGE_TYPES, TOPICS, message_type_for_topic
 
 FORMATS = ("csv", "parquet")
@@ -492,7 +492,7 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
             if progress is not None and n % 10000 == 0:
                 progress(n)
         elif isinstance(record, Metadata):
-            metadata[record.name] = _decode_metadata(dict(record.metadata)) if record.name == DATASET_METADATA else dict(record.metadata)
+            metadata[record.name] = decode_metadata_values(dict(record.metadata), round_trip=True) if record.name == DATASET_METADATA else dict(record.metadata)
         elif isinstance(record, Attachment):
             attachments.append(record)
 
@@ -532,23 +532,6 @@ def _schema_b64(reader: DatasetReader, name: str) -> str:
         if s.name == name:
             return base64.b64encode(s.data).decode("ascii")
     return ""
-
-
-def _decode_metadata(raw: dict[str, str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in raw.items():
-        try:
-            out[k] = json.loads(v)
-        except (json.JSONDecodeError, TypeError):
-            out[k] = v
-        else:
-            if isinstance(out[k], str) or json.dumps(out[k], sort_keys=True) != v:
-                out[k] = v  # keep exactly what was stored when re-encoding would change it
-    return out
-
-
-def _encode_metadata(values: dict[str, Any]) -> dict[str, str]:
-    return {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True) for k, v in values.items()}
 
 
 def _safe_attachment_name(name: str, used: set[str]) -> str:
@@ -795,7 +778,7 @@ def import_tables(in_dir: str | os.PathLike, output: str | os.PathLike, fmt: str
                 w.set_dataset_info(meta[DATASET_METADATA])
             for name, values in meta.items():
                 if name != DATASET_METADATA:
-                    w.add_metadata(name, _encode_metadata(values))
+                    w.add_metadata(name, values)  # the writer encodes the values
             for a in _attachments(src_dir, info):
                 w.attach(a["name"], a["data"], a.get("media_type") or "application/octet-stream", int(a.get("log_time_ns") or 0))
             for src in sources:
