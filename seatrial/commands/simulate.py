@@ -58,6 +58,9 @@ def run(args) -> int:
         raise ValueError(f"{out}: {parent} is a file, not a folder")
     if not parent.is_dir():
         raise ValueError(f"{out}: folder {parent} does not exist")
+    from sim import load_scenario
+
+    load_scenario(args.scenario).with_overrides(parse_sets(args.set))  # a bad scenario or --set first, then the output
     refuse_file(out, args.overwrite)
     tmp = out.with_name(out.name + ".part")
     overrides = parse_sets(args.set)
