@@ -4,7 +4,9 @@ Every room writes and reads through this module so that a dataset means the
 same thing everywhere:
 
 - :class:`DatasetWriter` - protobuf channels, zstd chunks closed at least once
-  per second of data (so a power cut loses at most the last second), the
+  per second of data and on every ``flush()``, which fsyncs (the recorder
+  flushes every ``flush_interval_s`` of wall time: a power cut loses at most
+  that), the
   ``seatrial.dataset`` metadata record, the trial config as an attachment,
   and ``/gnss/fix`` mirrored to ``/gnss/location`` as ``foxglove.LocationFix``
   so Foxglove's map opens the file. It is a context manager that finishes the
