@@ -390,6 +390,7 @@ _RECORD_CLASSES = {
 #: records that may appear inside a chunk (others there are skipped, as the spec says)
 _CHUNK_RECORDS = (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE)
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+_OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _FOOTER_LENGTH = 8 + 8 + 4
 
@@ -759,8 +760,8 @@ class DatasetReader:
             for _ in self._chunk_records(chunk, offset):
                 pass
             raise CorruptDatasetError(self.path, f"{where}: damaged")  # pragma: no cover - the walk above raises
-        is_message = opcode == Opcode.MESSAGE
-        for k in np.flatnonzero((opcode == Opcode.SCHEMA) | (opcode == Opcode.CHANNEL)).tolist():
+        is_message = opcode == _OP_MESSAGE
+        for k in np.flatnonzero((opcode == _OP_SCHEMA) | (opcode == _OP_CHANNEL)).tolist():
             try:
                 record = _parse(int(opcode[k]), memoryview(data)[start[k]:start[k] + length[k]])
             except (_RecordOverrun, UnicodeDecodeError):

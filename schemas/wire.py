@@ -241,16 +241,14 @@ def _fixed64(buf, p):
 
 
 @njit(cache=True, nogil=True)
-def _fields(buf, p, end, kind, slot, sub, F, I, i):
+def _fields(buf, p, end, kind, slot, sub, F, I, i, tmp, tmp32):
     """Decode the message in buf[p:end] into row i; returns its sub-message presence mask, all ones if unusual.
 
     One level of sub-messages is walked in the same loop (a compiled
     recursive function does not survive numba's cache).
     """
     UNUSUAL = np.uint64(0xFFFFFFFFFFFFFFFF)
-    tmp = np.zeros(1, np.uint64)
     as_double = tmp.view(np.float64)
-    tmp32 = np.zeros(1, np.uint32)
     as_float = tmp32.view(np.float32)
     mask = np.uint64(0)
     row = 0
@@ -312,10 +310,12 @@ def _fields(buf, p, end, kind, slot, sub, F, I, i):
 
 @njit(cache=True, nogil=True)
 def _decode(buf, starts, lengths, kind, slot, sub, F, I, P, unusual):
+    tmp = np.zeros(1, np.uint64)  # bit casts to float64 / float32, allocated once
+    tmp32 = np.zeros(1, np.uint32)
     for i in range(starts.shape[0]):
         p = starts[i]
         end = p + lengths[i]
-        m = _fields(buf, p, end, kind, slot, sub, F, I, i)
+        m = _fields(buf, p, end, kind, slot, sub, F, I, i, tmp, tmp32)
         if m == np.uint64(0xFFFFFFFFFFFFFFFF):
             unusual[i] = True
             F[i, :] = 0.0
