@@ -123,6 +123,63 @@ class Trial:
         return max(int(s.t_ns[-1]) for s in self.streams.values() if len(s))
 
 
+class _Batch:
+    """Chunks' message blocks gathered up to BATCH_BYTES, then decoded stream by stream.
+
+    Memory stays at about one batch of message bytes beside the arrays,
+    however long the file; ``parts`` collects, per stream group, (file-order
+    index, columns) of each channel's share of each batch.
+    """
+
+    BATCH_BYTES = 64 * 2**20
+
+    def __init__(self, reader: DatasetReader, wanted: set[str], decoder: str, annotations: list):
+        self.reader, self.wanted, self.decoder, self.annotations = reader, wanted, decoder, annotations
+        self.blocks: list[MessageBlock] = []
+        self.size = 0
+        self.base = 0  # messages decoded so far: the file-order index of the next batch's first message
+        self.parts: dict[str, list[tuple[np.ndarray, dict]]] = {}
+        self.classes: dict[int, Any] = {}
+
+    def add(self, block: MessageBlock) -> None:
+        self.blocks.append(block)
+        self.size += len(block.data)
+        if self.size >= self.BATCH_BYTES:
+            self.decode()
+
+    def decode(self) -> None:
+        if not self.blocks:
+            return
+        reader, block = self.reader, _concat(self.blocks)
+        self.blocks, self.size = [], 0
+        unknown = np.setdiff1d(np.unique(block.channel), np.array(sorted(reader.channels), np.int64))
+        if len(unknown):
+            raise CorruptDatasetError(reader.path, f"message on unknown channel {int(unknown[0])}")
+        for channel_id, channel in sorted(reader.channels.items()):
+            topic = channel.topic
+            spec = BY_TOPIC.get(topic)
+            if topic != "/annotations" and (spec is None or spec.group not in self.wanted):
+                continue
+            rows = np.flatnonzero(block.channel == channel_id)
+            if not len(rows):
+                continue
+            cls = self.classes.get(channel_id)
+            if cls is None:
+                cls = self.classes[channel_id] = reader.message_class(channel)
+            if topic == "/annotations":
+                for i in rows.tolist():
+                    msg = _parse(cls, block.data[block.start[i]:block.start[i] + block.length[i]].tobytes(), reader.path, topic)
+                    self.annotations.append(Annotation(msg.start_ns, msg.end_ns, msg.label, msg.text))
+                continue
+            lay, F, I, P = _decode(reader, cls, block, rows, topic, self.decoder)
+            try:
+                cols = columns_of(spec, lay, F, I, P, block.publish_time[rows], block.log_time[rows])
+            except KeyError as exc:
+                raise CorruptDatasetError(reader.path, f"{topic}: its schema {cls.DESCRIPTOR.full_name} has no field {exc.args[0]!r}") from None
+            self.parts.setdefault(spec.group, []).append((rows + self.base, cols))
+        self.base += len(block)
+
+
 def _concat(blocks: list[MessageBlock]) -> MessageBlock:
     """All blocks as one: their data end to end, starts shifted."""
     if len(blocks) == 1:
@@ -205,14 +262,14 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
     annotations: list[Annotation] = []
     info: dict[str, Any] = {}
     config = None
-    blocks: list[MessageBlock] = []
+    batch = _Batch(reader, wanted, decoder, annotations)
     loose: list[Message] = []  # messages outside chunks, kept in file order among the blocks
     for record in reader.records(blocks=True):
         if isinstance(record, MessageBlock):
             if loose:
-                blocks.append(MessageBlock.of(loose))
+                batch.add(MessageBlock.of(loose))
                 loose = []
-            blocks.append(record)
+            batch.add(record)
         elif isinstance(record, Message):
             loose.append(record)
         elif isinstance(record, Metadata):
@@ -222,33 +279,9 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
             if record.name in ("config.toml", "trial.toml") and config is None:
                 config = record.data.decode("utf-8", errors="replace")
     if loose:
-        blocks.append(MessageBlock.of(loose))
-    block = _concat(blocks)
-    unknown = np.setdiff1d(np.unique(block.channel), np.array(sorted(reader.channels), np.int64))
-    if len(unknown):
-        raise CorruptDatasetError(reader.path, f"message on unknown channel {int(unknown[0])}")
-
-    parts: dict[str, list[Stream]] = {}
-    for channel_id, channel in sorted(reader.channels.items()):
-        topic = channel.topic
-        spec = BY_TOPIC.get(topic)
-        if topic != "/annotations" and (spec is None or spec.group not in wanted):
-            continue
-        rows = np.flatnonzero(block.channel == channel_id)
-        if not len(rows):
-            continue
-        cls = reader.message_class(channel)
-        if topic == "/annotations":
-            for i in rows.tolist():
-                msg = _parse(cls, block.data[block.start[i]:block.start[i] + block.length[i]].tobytes(), reader.path, topic)
-                annotations.append(Annotation(msg.start_ns, msg.end_ns, msg.label, msg.text))
-            continue
-        lay, F, I, P = _decode(reader, cls, block, rows, topic, decoder)
-        try:
-            cols = columns_of(spec, lay, F, I, P, block.publish_time[rows], block.log_time[rows])
-        except KeyError as exc:
-            raise CorruptDatasetError(reader.path, f"{topic}: its schema {cls.DESCRIPTOR.full_name} has no field {exc.args[0]!r}") from None
-        parts.setdefault(spec.group, []).append((rows, cols))
+        batch.add(MessageBlock.of(loose))
+    batch.decode()
+    parts = batch.parts
 
     out: dict[str, Stream] = {}
     for spec in STREAM_TABLE:
@@ -256,11 +289,15 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
         if not got:
             out[spec.group] = _empty(spec)
             continue
-        if len(got) == 1:  # one channel: rows already in file order
+        if len(got) == 1:
             s = Stream({"t_ns": got[0][1]["t_ns"], **{k: v for k, v in got[0][1].items() if k != "t_ns"}})
-        else:  # a topic split over channels: back into file order
-            order = np.argsort(np.concatenate([r for r, _ in got]), kind="stable")
-            s = Stream({k: np.concatenate([c[k] for _, c in got])[order] for k in ("t_ns", *spec.loaded)})
+        else:  # several batches, or a topic split over channels: back into file order
+            index = np.concatenate([r for r, _ in got])
+            cols = {k: np.concatenate([c[k] for _, c in got]) for k in ("t_ns", *spec.loaded)}
+            if np.any(np.diff(index) < 0):
+                order = np.argsort(index, kind="stable")
+                cols = {k: v[order] for k, v in cols.items()}
+            s = Stream(cols)
         out[spec.group] = _sorted(s)
     annotations.sort(key=lambda a: a.start_ns)
     return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path))

@@ -290,3 +290,11 @@ def test_serialize_refuses_integers_out_of_range_as_protobuf_does():
         Imu(sequence=2**32)
     with pytest.raises(ValueError, match="sequence"):
         serialize(spec, s)
+
+
+def test_loading_in_small_batches_gives_the_same_arrays(sim_trial, monkeypatch):
+    """load() decodes a batch of chunks at a time (bounded memory): many small batches, the same trial."""
+    path = sim_trial(scenario="tokyo-bay", seed=1, duration_s=300.0)
+    whole = dataset.load(path)
+    monkeypatch.setattr(dataset._Batch, "BATCH_BYTES", 50_000)
+    _assert_same_trial(dataset.load(path), whole)
