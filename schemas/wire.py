@@ -84,8 +84,9 @@ class Layout:
         for f in desc.fields:
             kind = _kind(f)
             if kind == K_MESSAGE:
-                lay.kind[0, f.number] = K_MESSAGE
-                lay.sub[0, f.number] = next_row
+                if f.number <= MAX_FIELD:
+                    lay.kind[0, f.number] = K_MESSAGE
+                    lay.sub[0, f.number] = next_row
                 for g in f.message_type.fields:
                     sub_kind = _kind(g)
                     if sub_kind != K_MESSAGE:  # deeper nesting stays unusual
@@ -96,18 +97,23 @@ class Layout:
         return lay
 
     def _add(self, row: int, f, kind: int, path: tuple[str, ...]) -> None:
-        if f.number > MAX_FIELD:
-            return
-        self.kind[row, f.number] = kind
+        compiled = f.number <= MAX_FIELD  # a higher number keeps its slot but stays unusual (protobuf fills it)
+        if compiled:
+            self.kind[row, f.number] = kind
         self.types[path] = f.type
         if kind in (K_DOUBLE, K_FLOAT):
-            self.slot[row, f.number] = self.n_float
-            self.paths[path] = ("F", self.n_float)
+            table = "F"
+            col = self.n_float
             self.n_float += 1
         elif kind == K_VARINT:
-            self.slot[row, f.number] = self.n_int
-            self.paths[path] = ("I", self.n_int)
+            table = "I"
+            col = self.n_int
             self.n_int += 1
+        else:
+            return
+        if compiled:
+            self.slot[row, f.number] = col
+        self.paths[path] = (table, col)
 
     # ---- decoding
 
@@ -163,6 +169,8 @@ class Layout:
     def has(self, name: str, P: np.ndarray) -> np.ndarray:
         """Per message: the sub-message field ``name`` was present (``HasField``)."""
         number = self.descriptor.fields_by_name[name].number
+        if number > MAX_FIELD:
+            raise ValueError(f"{self.descriptor.full_name}.{name}: presence is kept for field numbers up to {MAX_FIELD}")
         return (P >> np.uint64(number)) & np.uint64(1) == 1
 
     # ---- encoding

@@ -298,3 +298,21 @@ def test_loading_in_small_batches_gives_the_same_arrays(sim_trial, monkeypatch):
     whole = dataset.load(path)
     monkeypatch.setattr(dataset._Batch, "BATCH_BYTES", 50_000)
     _assert_same_trial(dataset.load(path), whole)
+
+
+def test_a_foreign_schema_with_high_field_numbers_is_decoded_by_protobuf_exactly():
+    """A layout from a descriptor built at run time (as from a file's own schema), fields numbered past 63."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fdp = descriptor_pb2.FileDescriptorProto(name="odd.proto", package="odd", syntax="proto3")
+    m = fdp.message_type.add(name="Odd")
+    for name, number, t in (("time_ns", 1, 3), ("x", 2, 1), ("far", 100, 1), ("n", 70, 13)):
+        m.field.add(name=name, number=number, type=t, label=1)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName("odd.Odd"))
+    lay = Layout.of(cls)
+    payloads = [cls(time_ns=5, x=1.5).SerializeToString(), cls(time_ns=6, x=2.5, far=-3.0, n=9).SerializeToString()]
+    assert ("far",) in lay.paths and ("n",) in lay.paths
+    unusual = _check_equal(lay, cls, payloads)  # equal to protobuf leaf by leaf, "far" and "n" included
+    assert unusual.tolist() == [False, True]  # the high-numbered fields go to protobuf
