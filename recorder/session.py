@@ -50,6 +50,8 @@ LOW_DISK_S = 600.0           # warn when the disk holds less than this much more
 BEHIND_READS = 10_000        # warn when this many reads wait in the queue
 DRAIN_NS = 100_000_000       # the writer loop looks up from the queue at least this often (wall time)
 QUEUE_BYTES = 64 * 2**20     # most data waiting for the writer; past it a file waits, a live device drops
+COALESCE_S = 0.02            # after the first read of a quiet spell, let reads gather this long (s)
+COALESCE_BELOW = 64          # ... unless this many already wait
 
 
 @dataclass
@@ -312,6 +314,11 @@ class Recorder:
             item = q.get(timeout=first_timeout) if first_timeout > 0 else q.get_nowait()
         except queue.Empty:
             return
+        if first_timeout > 0 and q.qsize() < COALESCE_BELOW:
+            # Reads are stamped by the reader threads; the writer takes them
+            # in batches, not one wake-up per read (at 20x the rates that is
+            # 3,000 wake-ups a second, most of the writer's CPU).
+            time.sleep(COALESCE_S)
         proc, names = self.processor, self._names
         started = self._mono()
         n = 0
@@ -370,7 +377,7 @@ class Recorder:
             self.processor.note(text, now)
 
     def _watch_host_clock(self, now: int) -> None:
-        off = self._wall() - now
+        off = self._wall() - self._mono()  # read together: `now` is from before the loop's work
         step = off - self._last_host_offset
         if abs(step) > HOST_STEP_NS:
             self._last_host_offset = off

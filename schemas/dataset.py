@@ -4,7 +4,9 @@ Every room writes and reads through this module so that a dataset means the
 same thing everywhere:
 
 - :class:`DatasetWriter` - protobuf channels, zstd chunks closed at least once
-  per second of data (so a power cut loses at most the last second), the
+  per second of data and on every ``flush()``, which fsyncs (the recorder
+  flushes every ``flush_interval_s`` of wall time: a power cut loses at most
+  that), the
   ``seatrial.dataset`` metadata record, the trial config as an attachment,
   and ``/gnss/fix`` mirrored to ``/gnss/location`` as ``foxglove.LocationFix``
   so Foxglove's map opens the file. It is a context manager that finishes the
@@ -35,6 +37,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
@@ -114,12 +117,15 @@ def _meta_value(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
-def decode_metadata_values(raw: dict[str, str], path: str | os.PathLike | None = None) -> dict[str, Any]:
+def decode_metadata_values(raw: dict[str, str], path: str | os.PathLike | None = None, *,
+                           round_trip: bool = False) -> dict[str, Any]:
     """The inverse of the writer's value encoding: JSON values decoded, other text kept as is.
 
     Raises CorruptDatasetError when a value nests deeper than ``MAX_JSON_DEPTH``
     (no writer of ours makes one; it would exhaust the recursion of every
-    consumer).
+    consumer). With round_trip, a value is decoded only where the writer's
+    encoding gives its stored text back exactly (``"1.50"`` stays text,
+    ``"1.5"`` becomes 1.5): export then import rewrites the metadata byte for byte.
     """
     out: dict[str, Any] = {}
     for k, v in raw.items():
@@ -128,6 +134,9 @@ def decode_metadata_values(raw: dict[str, str], path: str | os.PathLike | None =
         try:
             out[k] = json.loads(v)
         except (json.JSONDecodeError, TypeError):
+            out[k] = v
+            continue
+        if round_trip and (isinstance(out[k], str) or _meta_value(out[k]) != v):
             out[k] = v
     return out
 
@@ -204,8 +213,8 @@ class DatasetWriter:
     chunk_bytes : int
         A chunk is also closed past this many uncompressed bytes.
     fsync : bool
-        Also ``os.fsync`` the file when a chunk is closed (the recorder's
-        crash safety); off for simulations.
+        Also ``os.fsync`` the file on every :meth:`flush` and at close (the
+        recorder's crash safety); off for simulations.
     mirror_location : bool
         Mirror every message on ``/gnss/fix`` to ``/gnss/location``.
 
@@ -236,6 +245,7 @@ class DatasetWriter:
             enable_data_crcs=True,
         )
         self._writer.start(profile=PROFILE, library=f"seatrial {_version()}")
+        self._add = _MessageAdder.of(self._writer, chunk_bytes)
         self._chunk_ns = int(chunk_seconds * 1e9)
         self._chunk_start_ns: int | None = None  # earliest and latest log time in the open chunk
         self._chunk_end_ns: int | None = None
@@ -246,6 +256,11 @@ class DatasetWriter:
         self._sequence: dict[int, int] = {}
         self.counts: dict[str, int] = {}
         self._closed = False
+
+    @property
+    def mirror_location(self) -> bool:
+        """Whether ``write`` mirrors /gnss/fix to /gnss/location (bulk writers do the same)."""
+        return self._mirror
 
     # ---- registration
 
@@ -295,7 +310,7 @@ class DatasetWriter:
         if lo is None:
             self._chunk_start_ns = self._chunk_end_ns = log_time_ns
         elif max(hi, log_time_ns) - min(lo, log_time_ns) >= self._chunk_ns:
-            self.flush()
+            self._close_chunk()
             self._chunk_start_ns = self._chunk_end_ns = log_time_ns
         elif log_time_ns < lo:
             self._chunk_start_ns = log_time_ns
@@ -303,9 +318,7 @@ class DatasetWriter:
             self._chunk_end_ns = log_time_ns
         seq = self._sequence[cid]
         self._sequence[cid] = seq + 1
-        self._writer.add_message(
-            channel_id=cid, log_time=log_time_ns, data=data, publish_time=int(publish_time_ns), sequence=seq & 0xFFFFFFFF
-        )
+        self._add(cid, log_time_ns, data, int(publish_time_ns), seq & 0xFFFFFFFF)
         self.counts[topic] += 1
 
     def set_dataset_info(self, info: dict[str, Any]) -> None:
@@ -321,10 +334,20 @@ class DatasetWriter:
         """Attach a file (the trial config travels as ``config.toml``)."""
         self._writer.add_attachment(create_time=time_ns, log_time=time_ns, name=name, media_type=media_type, data=data)
 
-    def flush(self) -> None:
-        """Close the chunk in progress and push it to the OS (and disk, with fsync)."""
+    def _close_chunk(self) -> None:
+        """Close the chunk in progress and push it to the OS (a chunk full of data time: no fsync, see flush)."""
         self._chunk_start_ns = self._chunk_end_ns = None
         self._writer.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push it to the OS (and disk, with fsync).
+
+        The recorder calls this every ``flush_interval_s`` of wall time, so a
+        power cut loses at most that; chunks closed because they span
+        ``chunk_seconds`` of data time are not fsynced one by one (at 20 times
+        the real rates that would be 20 fsyncs a second).
+        """
+        self._close_chunk()
         if self._fsync and hasattr(self._stream, "fileno"):
             os.fsync(self._stream.fileno())
 
@@ -347,6 +370,65 @@ class DatasetWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _MessageAdder:
+    """``mcap.Writer.add_message`` in one call: the same bytes, a third of the time.
+
+    mcap's writer builds a Message record object per message and writes its
+    fields with a call each (about 15 calls a message, most of the
+    recorder's writing cost at 20 times the real rates). This does exactly
+    what it does - statistics, the chunk's time span and message index, the
+    record, closing a full chunk - on the writer's own state. Used only
+    when that state is as this code expects (mcap 1.x); otherwise
+    ``add_message`` itself. tests/test_dataset_writer.py checks the files
+    are byte for byte those of ``add_message``.
+    """
+
+    _HEAD = struct.Struct("<BQHIQQ")
+
+    def __init__(self, writer: Writer, chunk_bytes: int):
+        self._stats = writer._Writer__statistics
+        self._chunk = writer._Writer__chunk_builder
+        self._maybe_finalize = writer._Writer__maybe_finalize_chunk
+        self._chunk_bytes = chunk_bytes
+
+    @classmethod
+    def of(cls, writer: Writer, chunk_bytes: int):
+        try:
+            adder = cls(writer, chunk_bytes)
+            ok = (adder._chunk is not None and hasattr(adder._chunk, "message_indices")
+                  and hasattr(adder._chunk.record_writer, "_buffer") and hasattr(adder._stats, "channel_message_counts"))
+        except AttributeError:
+            ok = False
+        if not ok:
+            return lambda cid, log, data, pub, seq: writer.add_message(
+                channel_id=cid, log_time=log, data=data, publish_time=pub, sequence=seq)
+        return adder
+
+    def __call__(self, cid: int, log: int, data: bytes, pub: int, seq: int) -> None:
+        st = self._stats
+        if st.message_count == 0 or log < st.message_start_time:
+            st.message_start_time = log
+        if log > st.message_end_time:
+            st.message_end_time = log
+        st.channel_message_counts[cid] += 1
+        st.message_count += 1
+        cb = self._chunk
+        if cb.num_messages == 0 or log < cb.message_start_time:
+            cb.message_start_time = log
+        if log > cb.message_end_time:
+            cb.message_end_time = log
+        buf = cb.record_writer._buffer
+        index = cb.message_indices.get(cid)
+        if index is None:
+            index = cb.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+        index.records.append((log, buf.tell()))
+        cb.num_messages += 1
+        buf.write(self._HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log, pub))
+        buf.write(data)
+        if buf.tell() > self._chunk_bytes:
+            self._maybe_finalize()
 
 
 def _version() -> str:
@@ -387,6 +469,7 @@ _DATA_ONLY = (Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.ATTACHM
 #: where a record may start after damage: a data-section opcode and a length under 2^40 (then checked in full)
 _CANDIDATE = re.compile(rb"(?=[\x03\x04\x06\x09\x0c\x0f][\x00-\xff]{5}\x00\x00\x00)", re.DOTALL)
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
+_OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _FOOTER_LENGTH = 8 + 8 + 4
 
@@ -433,6 +516,8 @@ def _parse(opcode: int, body: bytes | memoryview, budget: "DatasetReader | None"
     cls = _RECORD_CLASSES.get(opcode)
     if cls is None:
         return None
+    if opcode == Opcode.CHUNK:
+        return _parse_chunk(body)
     stream = ReadDataStream(_Exact(body))
     try:
         if opcode == Opcode.MESSAGE:
@@ -565,6 +650,26 @@ class _ChannelTrack:
             self.backwards += 1
         self.last_time, self.last_seq = t, seq
         return False
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start time, end time, uncompressed size and CRC, compression length
+
+
+def _parse_chunk(body: bytes | memoryview) -> Chunk:
+    """A chunk record from exactly its body (what mcap's Chunk.read does, without a read call per field)."""
+    n = len(body)
+    if n < _CHUNK_HEAD.size + 8:
+        raise _RecordOverrun()
+    start, end, size, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size
+    if clen > n - pos - 8:
+        raise _RecordOverrun()
+    compression = str(bytes(body[pos:pos + clen]), "utf-8")
+    pos += clen
+    (dlen,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if dlen > n - pos:
+        raise _RecordOverrun()
+    return Chunk(compression=compression, data=bytes(body[pos:pos + dlen]), message_end_time=end,
+                 message_start_time=start, uncompressed_crc=crc, uncompressed_size=size)
 
 
 @dataclass
@@ -608,6 +713,34 @@ class DatasetSummary:
     @property
     def dataset_info(self) -> dict[str, str]:
         return self.metadata.get(DATASET_METADATA, {})
+
+
+@dataclass
+class MessageBlock:
+    """The messages of one chunk as arrays: ``data[start[i]:start[i] + length[i]]`` is message i's data.
+
+    Times are int64 ns (MCAP's uint64 bits); ``channel`` indexes the reader's ``channels``.
+    """
+
+    data: np.ndarray
+    channel: np.ndarray
+    sequence: np.ndarray
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    start: np.ndarray
+    length: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.channel.shape[0])
+
+    @classmethod
+    def of(cls, messages: list[Message]) -> MessageBlock:
+        """A block of loose messages (those outside chunks)."""
+        lengths = np.array([len(m.data) for m in messages], np.int64)
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        col = lambda name: np.array([getattr(m, name) for m in messages], np.uint64).view(np.int64)  # noqa: E731
+        return cls(np.frombuffer(b"".join(bytes(m.data) for m in messages) or b"\0", np.uint8),
+                   col("channel_id"), col("sequence"), col("log_time"), col("publish_time"), starts, lengths)
 
 
 class DatasetReader:
@@ -663,8 +796,12 @@ class DatasetReader:
         except OSError as exc:
             raise DatasetError(self.path, exc.strerror or str(exc)) from None
 
-    def records(self, *, allow_truncated: bool = False) -> Iterator[Any]:
+    def records(self, *, allow_truncated: bool = False, blocks: bool = False) -> Iterator[Any]:
         """Every record in file order, chunks expanded into their records.
+
+        With blocks, a chunk gives its schema and channel records and then
+        one :class:`MessageBlock` of all its messages (the bulk path of
+        ``nav.dataset.load``), with the same checks.
 
         Schema and Channel records are also collected in ``self.schemas`` and
         ``self.channels``. A file cut short raises TruncatedDatasetError after
@@ -683,7 +820,7 @@ class DatasetReader:
         numbers that skip (records lost), sequence numbers or receive times
         that go back on a channel (chunks or records out of order).
         """
-        yield from self._scan(allow_truncated=allow_truncated, salvage=False)
+        yield from self._scan(allow_truncated=allow_truncated, salvage=False, blocks=blocks)
 
     def salvage(self) -> Iterator[Any]:
         """Every record that can still be trusted, for ``seatrial recover``: never raises on damage.
@@ -715,7 +852,7 @@ class DatasetReader:
         self._messages_read = 0
         self._statistics: Statistics | None = None
 
-    def _scan(self, *, allow_truncated: bool, salvage: bool) -> Iterator[Any]:
+    def _scan(self, *, allow_truncated: bool, salvage: bool, blocks: bool = False) -> Iterator[Any]:
         self._reset()
         with self._open() as f:
             head = f.read(len(MCAP_MAGIC))
@@ -730,7 +867,7 @@ class DatasetReader:
             while True:
                 f.seek(state.offset)
                 try:
-                    for item in self._next_record(f, state, allow_truncated, salvage):
+                    for item in self._next_record(f, state, allow_truncated, salvage, blocks):
                         yield item
                 except CorruptDatasetError as exc:
                     if not salvage:
@@ -753,7 +890,8 @@ class DatasetReader:
                 raise state.deferred
             self._finish(state)
 
-    def _next_record(self, f: IO[bytes], st: "_ScanState", allow_truncated: bool, salvage: bool) -> Iterator[Any]:
+    def _next_record(self, f: IO[bytes], st: "_ScanState", allow_truncated: bool, salvage: bool,
+                     blocks: bool = False) -> Iterator[Any]:
         """Read, check and yield the record at ``st.offset`` (a chunk: its records); advance ``st``."""
         offset = st.offset
         prefix = f.read(9)
@@ -811,10 +949,11 @@ class DatasetReader:
             st.done = True
             yield from self._cut(allow_truncated, offset)
             return
-        if opcode == Opcode.MESSAGE_INDEX:
+        if opcode == Opcode.MESSAGE_INDEX or (blocks and opcode == Opcode.CHUNK_INDEX):
             # Message indexes only help seeking; a sequential reader has the
             # messages themselves. Their bytes are in the data-section CRC;
-            # parsing them would cost more than reading the messages.
+            # parsing them would cost more than reading the messages. The bulk
+            # path skips chunk indexes likewise (their bytes are in the summary CRC).
             st.advance(prefix, body)
             return
         try:
@@ -889,6 +1028,12 @@ class DatasetReader:
             return
         elif isinstance(record, Message):
             self._check_message(record, f"message at byte {offset}", salvage)
+        if isinstance(record, Chunk) and blocks:
+            items = self._chunk_block(record, offset)
+            st.first = False
+            st.advance(prefix, body)
+            yield from items
+            return
         if isinstance(record, Chunk):
             # checked whole before anything of it is yielded: a damaged chunk is skipped entire
             records = self._chunk_records(record, offset, salvage)
@@ -1102,9 +1247,9 @@ class DatasetReader:
             self.library = record.library
             self.profile = record.profile
 
-    def _chunk_records(self, chunk: Chunk, offset: int, salvage: bool = False) -> Iterator[Any]:
-        """The records of a chunk, checked whole (CRC, structure, channels, times) before any is returned."""
-        where = f"chunk at byte {offset}"
+    def _chunk_data(self, chunk: Chunk, where: str) -> bytes | None:
+        """A chunk's records, decompressed within its declared size (and the size bound), CRC checked;
+        None for a chunk that repeats one read before (said at the end, read once)."""
         size = chunk.uncompressed_size
         if size > self.max_chunk_bytes:
             raise LimitExceededError(
@@ -1120,8 +1265,105 @@ class DatasetReader:
         key = (chunk.message_start_time, chunk.message_end_time, size, chunk.uncompressed_crc or zlib.crc32(data))
         if key in self._chunk_keys:
             self._dup_chunks += 1
-            return iter(())
+            return None
         self._chunk_keys.add(key)
+        return data
+
+    def _chunk_block(self, chunk: Chunk, offset: int) -> list[Any]:
+        """A chunk's schema and channel records, then its messages as one MessageBlock (compiled walk).
+
+        The same checks as :meth:`_chunk_records`, on arrays: the chunk whole
+        (size, decompression, CRC, structure) before anything is returned, no
+        time beyond int64, no message on an unknown channel, a repeated chunk
+        read once, and every channel's order and repeats tracked as
+        :meth:`_is_duplicate` does (in bulk where a channel's sequence numbers
+        simply go on counting up, message by message otherwise), repeated
+        messages left out of the block.
+        """
+        from schemas.wire import chunk_records
+
+        where = f"chunk at byte {offset}"
+        data = self._chunk_data(chunk, where)
+        if data is None:
+            return []
+        u8 = np.frombuffer(data, np.uint8)
+        opcode, start, length, channel, sequence, log_time, publish_time, error = chunk_records(u8)
+        if error >= 0:  # the record-by-record walk names the damage exactly
+            self._chunk_keys.discard((chunk.message_start_time, chunk.message_end_time, chunk.uncompressed_size,
+                                      chunk.uncompressed_crc or zlib.crc32(data)))
+            self.chunks_read -= 1
+            self._chunk_records(chunk, offset)
+            raise CorruptDatasetError(self.path, f"{where}: damaged")  # pragma: no cover - the walk above raises
+        out: list[Any] = []
+        known = set(self.channels)
+        for k in np.flatnonzero((opcode == _OP_SCHEMA) | (opcode == _OP_CHANNEL)).tolist():
+            try:
+                record = _parse(int(opcode[k]), memoryview(data)[start[k]:start[k] + length[k]], self)
+            except (_RecordOverrun, UnicodeDecodeError):
+                raise CorruptDatasetError(self.path, f"{where}: damaged {_record_name(int(opcode[k]))} record") from None
+            if isinstance(record, Channel):
+                known.add(record.id)
+            out.append(record)
+        is_message = opcode == _OP_MESSAGE
+        if not is_message.any():
+            for r in out:
+                self._note(r)
+            return out
+        channel, sequence = channel[is_message], sequence[is_message]
+        log_time, publish_time = log_time[is_message], publish_time[is_message]
+        late = (log_time > MAX_TIME_NS) | (publish_time > MAX_TIME_NS)
+        if late.any():
+            i = int(np.flatnonzero(late)[0])
+            raise CorruptDatasetError(self.path, f"{where}: a message's time {max(int(log_time[i]), int(publish_time[i]))} "
+                                                 f"ns is beyond int64 (damaged)")
+        ids = np.unique(channel)
+        unknown = [int(c) for c in ids.tolist() if int(c) not in known]
+        if unknown:
+            raise CorruptDatasetError(self.path, f"{where}: message on unknown channel {unknown[0]} "
+                                                 f"(its channel record is missing or damaged)")
+        keep = self._track_block(channel, sequence, log_time, ids)
+        for r in out:
+            self._note(r)
+        if keep is not None:
+            channel, sequence, log_time, publish_time = channel[keep], sequence[keep], log_time[keep], publish_time[keep]
+            starts, lengths = start[is_message][keep], length[is_message][keep]
+        else:
+            starts, lengths = start[is_message], length[is_message]
+        self._messages_read += int(channel.shape[0])
+        if channel.shape[0]:
+            out.append(MessageBlock(u8, channel, sequence, log_time.view(np.int64), publish_time.view(np.int64),
+                                    starts, lengths))
+        return out
+
+    def _track_block(self, channel: np.ndarray, sequence: np.ndarray, log_time: np.ndarray,
+                     ids: np.ndarray) -> np.ndarray | None:
+        """:meth:`_is_duplicate` over a block; a mask of the messages to keep, or None for all of them."""
+        keep = None
+        for cid in ids.tolist():
+            sel = np.flatnonzero(channel == cid)
+            seq, t = sequence[sel], log_time[sel]
+            tr = self._track.get(cid)
+            if tr is None:
+                tr = self._track[cid] = _ChannelTrack()
+            if (tr.checked and not tr.overflowed and tr.runs_hi and tr.runs_hi[-1] == tr.last_seq
+                    and int(seq[0]) == tr.last_seq + 1 and (seq.shape[0] == 1 or bool(np.all(np.diff(seq) == 1)))):
+                tr.runs_hi[-1] = tr.last_seq = int(seq[-1])  # one run goes on: nothing repeats, nothing goes back
+                tr.last_time = int(t[-1])
+                tr.count += int(seq.shape[0])
+                continue
+            for j, q, tt in zip(sel.tolist(), seq.tolist(), t.tolist()):
+                if tr.seen(q, tt):
+                    if keep is None:
+                        keep = np.ones(channel.shape[0], bool)
+                    keep[j] = False
+        return keep
+
+    def _chunk_records(self, chunk: Chunk, offset: int, salvage: bool = False) -> Iterator[Any]:
+        """The records of a chunk, checked whole (CRC, structure, channels, times) before any is returned."""
+        where = f"chunk at byte {offset}"
+        data = self._chunk_data(chunk, where)
+        if data is None:
+            return iter(())
         view = memoryview(data)
         n = len(data)
         pos = 0
@@ -1332,7 +1574,7 @@ def _read_bounded(reader, limit: int) -> bytes:
 __all__ = [
     "ChannelSummary", "CorruptDatasetError", "DATASET_METADATA", "DatasetError", "DatasetReader", "DatasetSummary",
     "DatasetWarning", "RECOVER_METADATA", "Skipped",
-    "DatasetWriter", "LimitExceededError", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
+    "DatasetWriter", "LimitExceededError", "MessageBlock", "decode_metadata_values", "NotMcapError", "TruncatedDatasetError", "location_fix_from",
 ]
 
 

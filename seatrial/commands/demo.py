@@ -10,6 +10,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from seatrial.commands._files import add_overwrite, refuse_folder
+
 NAME = "demo"
 ORDER = 1
 HELP = "simulate the default trial, replay both methods, write the recording and the report"
@@ -18,6 +20,10 @@ DESCRIPTION = (
     "through Method 1 and Method 2, and write trial.mcap, trial.rrd (open it with `rerun trial.rrd` or "
     "`seatrial view trial.rrd`) and report/ (figures and report.md) into the output folder."
 )
+
+
+#: what the demo writes into its folder
+OUTPUTS = ("trial.mcap", "trial.rrd", "report")
 
 
 def add_arguments(parser) -> None:
@@ -30,6 +36,7 @@ def add_arguments(parser) -> None:
     from seatrial.replay_options import add_replay_options
 
     add_replay_options(parser, default_method=None, outage_start=False)  # both methods, the marked outage
+    add_overwrite(parser, what="the trial.mcap, trial.rrd and report/ of an earlier demo in the folder")
 
 
 def _progress():
@@ -64,6 +71,7 @@ def run(args) -> int:
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{out}: exists and is not a folder (-o names the folder the demo writes into)")
+    refuse_folder(out, args.overwrite, OUTPUTS)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from seatrial.commands._files import add_overwrite, refuse_file
+
 NAME = "import"
 HELP = "build a dataset from a folder of CSV or Parquet tables, or from device logs (nmea, ...)"
 ORDER = 32
@@ -28,7 +30,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("inputs", nargs="+", metavar="INPUT",
                         help="folder holding the tables (csv, parquet), or the log files (a protocol)")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
-    parser.add_argument("--force", action="store_true", help="replace the output file if it exists")
+    add_overwrite(parser, "--force", what="an existing output file (--force: the old name)")
     parser.add_argument("--device", default="", metavar="NAME",
                         help="device name of a log (frame_id, /raw/NAME; default the protocol's name)")
     parser.add_argument("--date", metavar="YYYY-MM-DD",
@@ -40,6 +42,7 @@ def add_arguments(parser) -> None:
                         help="receive time minus time of validity of a log's untimed data (default 0)")
     parser.add_argument("--mapping", metavar="MAP.toml", default=None,
                         help="a mapping (docs/dataset.md): which file and column is which quantity, units, time, axes")
+
 
 def _options(items: list[str]) -> dict:
     """--option KEY=VALUE items as a dict (numbers and true/false converted)."""
@@ -74,7 +77,7 @@ def run(args) -> int:
         from recorder.log_import import import_logs
 
         r = import_logs(args.format, args.inputs, args.output, device=args.device, date=args.date,
-                        latency_s=args.latency, overwrite=args.force, options=_options(args.option))
+                        latency_s=args.latency, overwrite=args.overwrite, options=_options(args.option))
         total = sum(r.messages.values())
         errors = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in r.counts.items() if v and k != "messages")
         print(f"wrote {total} messages ({', '.join(f'{t} {n}' for t, n in sorted(r.messages.items()))}) and "
@@ -87,10 +90,9 @@ def run(args) -> int:
         raise TableError(args.inputs[1], f"import {args.format} takes one folder")
     args.directory = args.inputs[0]
     out = pathlib.Path(args.output)
-    if out.exists() and not args.force:
-        raise TableError(str(out), "exists (use --force to replace it)")
     if out.is_dir():
         raise TableError(str(out), "is a directory")
+    refuse_file(out, args.overwrite)
     if getattr(args, "mapping", None):
         from schemas.mapping import import_mapped
 

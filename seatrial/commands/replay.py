@@ -14,6 +14,7 @@ import json
 import math
 
 from seatrial.replay_options import add_replay_options, method_configs
+from seatrial.commands._files import add_overwrite, refuse_file
 
 NAME = "replay"
 ORDER = 30
@@ -36,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
     add_replay_options(parser, default_method="1")
+    add_overwrite(parser, what="an existing --rrd recording")
 
 
 def run(args) -> int:
@@ -45,6 +47,7 @@ def run(args) -> int:
     config = method_configs(args, names)
     if args.rrd:
         _check_rrd_path(args.rrd)
+        refuse_file(args.rrd, args.overwrite)
     trial, traces, summary = replay(args.path, names, outage_start=args.outage_start, config=config)
     say_mounting(trial)
     say_warnings(traces)
