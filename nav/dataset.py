@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from google.protobuf.message import DecodeError
-from mcap.records import Attachment, Message, Metadata
+from mcap.records import Attachment, Channel, Message, Metadata
 
 from schemas.dataset import DATASET_METADATA, CorruptDatasetError, DatasetReader, MessageBlock, decode_metadata_values
 from schemas.messages import OUTAGE_START_LABEL
@@ -140,6 +140,14 @@ class _Batch:
         self.base = 0  # messages decoded so far: the file-order index of the next batch's first message
         self.parts: dict[str, list[tuple[np.ndarray, dict]]] = {}
         self.classes: dict[int, Any] = {}
+
+    def channel(self, channel: Channel) -> None:
+        """A channel as it is read: the class of a wanted one now, so that a channel on the wrong
+        schema is refused where it stands in the file (not after the file's end)."""
+        spec = BY_TOPIC.get(channel.topic)
+        if channel.topic == "/annotations" or (spec is not None and spec.group in self.wanted):
+            if channel.id not in self.classes:
+                self.classes[channel.id] = self.reader.message_class(channel)
 
     def add(self, block: MessageBlock) -> None:
         self.blocks.append(block)
@@ -272,9 +280,11 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
             batch.add(record)
         elif isinstance(record, Message):
             loose.append(record)
+        elif isinstance(record, Channel):
+            batch.channel(record)
         elif isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
-                info = decode_metadata_values(dict(record.metadata))
+                info = decode_metadata_values(dict(record.metadata), reader.path)
         elif isinstance(record, Attachment):
             if record.name in ("config.toml", "trial.toml") and config is None:
                 config = record.data.decode("utf-8", errors="replace")

@@ -1,6 +1,6 @@
 """seatrial check on simulated trials: a clean trial gives no finding, and each injected fault is found with its value.
 
-Short tokyo-bay trials (300 s: the first straight, a 90 deg turn and the
+Short tokyo-bay-clean trials (300 s: the first straight, a 90 deg turn and the
 second straight of the GNSS leg), two or three seeds each. The faults are
 injected into the loaded arrays (the check is pure analysis over them):
 the y axis flipped (gyro and accelerometer, as in the A-KIT tables), a
@@ -36,7 +36,7 @@ YAW_TOL_DEG = 0.5
 
 @pytest.fixture(scope="module")
 def clean():
-    return {seed: sim.simulate("tokyo-bay", seed, DURATION_S).as_trial() for seed in (1, 2, 3)}
+    return {seed: sim.simulate("tokyo-bay-clean", seed, DURATION_S).as_trial() for seed in (1, 2, 3)}
 
 
 @pytest.fixture(scope="module")
@@ -161,7 +161,7 @@ def test_apply_is_stored_and_honoured(clean, sim_trial, tmp_path):
     from nav.calibration import APPLIED
     from schemas.dataset import DatasetReader
 
-    path = sim_trial("tokyo-bay", seed=2, duration_s=DURATION_S)
+    path = sim_trial("tokyo-bay-clean", seed=2, duration_s=DURATION_S)
     original = load(path)
     bad = tmp_path / "bad.mcap"
     _write_imu_dvl_faults(path, bad)           # the flip and the delay in the bytes
@@ -227,7 +227,7 @@ def _write_imu_dvl_faults(src, dst):
 
 
 def test_check_json_and_errors(sim_trial, tmp_path, capsys):
-    path = sim_trial("tokyo-bay", seed=2, duration_s=DURATION_S)
+    path = sim_trial("tokyo-bay-clean", seed=2, duration_s=DURATION_S)
     assert cli.main(["check", str(path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["findings"] == []

@@ -71,7 +71,7 @@ def _csv(path, header, cols):
 
 @pytest.fixture(scope="module")
 def original(sim_trial):
-    return load(sim_trial("tokyo-bay", seed=3, duration_s=DURATION_S))
+    return load(sim_trial("tokyo-bay-clean", seed=3, duration_s=DURATION_S))
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from nav import method1, replay
 
 @pytest.fixture(scope="module")
 def auv_like(sim_result):
-    return sim_result("tokyo-bay", 1, None, overrides={"route.drift_gain_s": 0.1}).as_trial()
+    return sim_result("tokyo-bay-clean", 1, None, overrides={"route.drift_gain_s": 0.1}).as_trial()
 
 
 @pytest.fixture(scope="module")

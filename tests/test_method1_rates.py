@@ -29,7 +29,7 @@ def _with_gnss_every(trial: Trial, step: int) -> Trial:
 def loaded(sim_result):
     from tests.conftest import SHORT_TRIAL_S
 
-    return sim_result("tokyo-bay", 1, SHORT_TRIAL_S).as_trial()
+    return sim_result("tokyo-bay-clean", 1, SHORT_TRIAL_S).as_trial()
 
 
 @pytest.mark.parametrize("step", [1, 5])   # the simulator's 5 Hz, and 1 Hz
