@@ -1,0 +1,196 @@
+"""Method 2's configuration: :class:`Method2Config`, :class:`Method2Error`, and where a device's mounting is read.
+
+SI units and radians inside; ``*_deg`` fields are degrees for a person.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+#: DVL misalignment (roll, pitch, yaw of d from b, deg) when the trial's metadata has no DVL mount:
+#: the paper's 2.6 deg yaw, "found after several experiments"
+DEFAULT_DVL_MISALIGNMENT_DEG = (0.0, 0.0, 2.6)
+
+
+class Method2Error(Exception):
+    """A trial Method 2 cannot run on (no IMU, cannot align, bad configuration)."""
+
+
+# ------------------------------------------------------------------------ configuration
+
+
+@dataclass
+class Method2Config:
+    """Parameters of Method 2. SI units and radians (``*_deg`` fields are degrees for a person).
+
+    The IMU block is the paper's Table 1 as ``seatrial allan`` writes it (its
+    TOML snippet loads with :meth:`from_toml`); the bias correlation times are
+    Table 2's role (first-order Gauss-Markov).
+    """
+
+    # IMU noise (Table 1): root-PSD, per axis x, y, z
+    gyro_arw_deg_rth: tuple = (0.30, 0.32, 0.28)           # deg/sqrt(h)
+    accel_vrw_mps_rth: tuple = (0.050, 0.050, 0.060)      # m/s/sqrt(h)
+    gyro_bias_instability_deg_h: tuple = (3.5, 4.0, 3.0)  # deg/h (GM steady-state sd)
+    accel_bias_instability_mps2: tuple = (0.0004, 0.0004, 0.0006)
+    gyro_static_bias_deg_s: tuple = (0.2, 0.2, 0.2)       # initial bias uncertainty, deg/s
+    accel_static_bias_mps2: tuple = (0.05, 0.05, 0.05)    # initial bias uncertainty, m/s^2
+    # Gauss-Markov correlation times (Table 2's role), s
+    gyro_bias_tau_s: tuple = (600.0, 600.0, 600.0)
+    accel_bias_tau_s: tuple = (600.0, 600.0, 600.0)
+    #: GM steady-state sd = factor x bias instability. A single Gauss-Markov
+    #: process stands in for flicker noise; 3x on the accelerometers brings the
+    #: 15-state NEES of the simulated trial from ~6x to ~2.5x its dof without
+    #: costing accuracy (docs/method2.md)
+    gyro_bias_gm_sd_factor: float = 1.0
+    accel_bias_gm_sd_factor: float = 3.0
+    # DVL
+    dvl_sd_mps: tuple = (0.11, 0.11, 0.05)
+    dvl_axes: int = 2
+    dvl_gate_probability: float = 0.999
+    #: after this long of DVL pings in a row rejected by the gate (s; 0 disables) the filter, not the DVL,
+    #: is taken to have diverged: the next ping is taken with the velocity covariance re-initialized
+    dvl_gate_reopen_s: float = 10.0
+    estimate_dvl_scale: bool = True
+    dvl_scale_sd: float = 0.01
+    dvl_scale_rw: float = 1e-6                              # 1/sqrt(s)
+    estimate_dvl_misalignment: bool = True
+    dvl_misalignment_sd_deg: float = 1.0
+    dvl_misalignment_rw_deg_rth: float = 0.001             # deg/sqrt(h)
+    #: overrides the trial's mounting when set (m; deg roll, pitch, yaw of d from b)
+    dvl_lever_arm_m: tuple | None = None
+    dvl_misalignment_deg: tuple | None = None
+    # GNSS (alignment leg)
+    gnss_lever_arm_m: tuple | None = None
+    gnss_position_sd_min_m: float = 0.05
+    gnss_velocity_sd_mps: float = 0.02
+    gnss_gate_probability: float = 0.999999
+    # gyrocompass heading aid (beyond the paper)
+    heading_aid: str = "none"                               # "none" or "gyrocompass"
+    gyrocompass_sd_deg: float = 0.1
+    gyrocompass_bias_sd_deg: float = 0.3
+    gyrocompass_bias_tau_s: float = 3600.0
+    gyrocompass_rate_hz: float = 1.0
+    gyrocompass_gate_probability: float = 0.9999
+    # roll and pitch
+    roll_pitch: str = "ekf"                                 # "ekf" or "complementary"
+    complementary_gain: float = 0.01
+    complementary_sd_deg: float = 0.5
+    complementary_rate_hz: float = 1.0
+    # sea-surface constraint
+    surface_constraint: bool = True
+    surface_height_sd_m: float = 1.0
+    surface_vertical_velocity_sd_mps: float = 0.3
+    # alignment check: warn at the outage start when the GNSS leg was shorter than this or the
+    # filter's own heading sd is above this
+    min_alignment_s: float = 120.0
+    alignment_heading_sd_warn_deg: float = 1.0
+    # initial uncertainty
+    init_tilt_sd_deg: float = 2.0
+    init_heading_sd_deg: float = 5.0
+    init_velocity_sd_mps: float = 0.2
+    # filter
+    propagation_hz: float = 2.0
+    output_hz: float = 10.0
+    smooth: bool = False
+    gnss_until_ns: int | None = None                        # extra cut, besides the outage start
+
+    def validate(self) -> None:
+        if self.heading_aid not in ("none", "gyrocompass"):
+            raise ValueError(f"heading_aid must be 'none' or 'gyrocompass', got {self.heading_aid!r}")
+        if self.roll_pitch not in ("ekf", "complementary"):
+            raise ValueError(f"roll_pitch must be 'ekf' or 'complementary', got {self.roll_pitch!r}")
+        if self.dvl_axes not in (2, 3):
+            raise ValueError(f"dvl_axes must be 2 or 3, got {self.dvl_axes}")
+        if not self.dvl_gate_reopen_s >= 0:
+            raise ValueError(f"dvl_gate_reopen_s must be >= 0 (0 disables), got {self.dvl_gate_reopen_s}")
+        if not (self.propagation_hz > 0 and self.output_hz > 0):
+            raise ValueError("propagation_hz and output_hz must be positive")
+        for name in ("gyro_arw_deg_rth", "accel_vrw_mps_rth", "gyro_bias_instability_deg_h",
+                     "accel_bias_instability_mps2", "gyro_bias_tau_s", "accel_bias_tau_s", "dvl_sd_mps"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(v > 0):
+                raise ValueError(f"{name} must be three positive numbers, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Method2Config:
+        """From a mapping; an ``[imu]`` table as ``seatrial allan`` writes it is accepted too."""
+        data = dict(data)
+        imu = data.pop("imu", None)
+        if imu:
+            data.update(_imu_table_to_fields(imu))
+        data.pop("method2", None)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown Method 2 setting(s): {', '.join(unknown)}")
+        for k, v in data.items():
+            if isinstance(v, list):
+                data[k] = tuple(v)
+        cfg = cls(**data)
+        cfg.validate()
+        return cfg
+
+    @classmethod
+    def from_toml(cls, text_or_path) -> Method2Config:
+        """From TOML text or a file: top-level keys, a ``[method2]`` table, and/or an ``[imu]`` table."""
+        import os
+
+        if isinstance(text_or_path, os.PathLike) or (isinstance(text_or_path, str) and "\n" not in text_or_path
+                                                     and text_or_path.endswith(".toml")):
+            with open(text_or_path, "rb") as fh:
+                data = tomllib.load(fh)
+        else:
+            data = tomllib.loads(text_or_path)
+        merged = dict(data.get("method2", {}))
+        for k, v in data.items():
+            if k != "method2":
+                merged[k] = v
+        return cls.from_dict(merged)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _imu_table_to_fields(imu: dict) -> dict:
+    """The ``[imu]`` table of ``seatrial allan``'s snippet, mapped onto config fields."""
+    out = {}
+    mapping = {
+        ("gyro", "random_walk_deg_rth"): "gyro_arw_deg_rth",
+        ("gyro", "bias_instability_deg_h"): "gyro_bias_instability_deg_h",
+        ("gyro", "static_bias_deg_s"): "gyro_static_bias_deg_s",
+        ("gyro", "bias_tau_s"): "gyro_bias_tau_s",
+        ("accel", "random_walk_mps_rth"): "accel_vrw_mps_rth",
+        ("accel", "bias_instability_mps2"): "accel_bias_instability_mps2",
+        ("accel", "static_bias_mps2"): "accel_static_bias_mps2",
+        ("accel", "bias_tau_s"): "accel_bias_tau_s",
+    }
+    for (group, key), name in mapping.items():
+        g = imu.get(group, {})
+        if key in g:
+            v = np.abs(np.asarray(g[key], dtype=float))
+            if name.endswith(("static_bias_deg_s", "static_bias_mps2")):
+                # a measured static bias is known only on this bench: its size is the uncertainty at sea
+                v = np.maximum(v, 1e-3)
+            out[name] = tuple(float(x) for x in v)
+    return out
+
+
+def _device_mounting(trial, device: str) -> tuple[np.ndarray, np.ndarray]:
+    """(lever_arm_m (3,), misalignment_rad (3,) roll/pitch/yaw of the device from b) from the trial metadata.
+
+    The one place Method 2 reads a mounting. Without a ``dvl`` entry the DVL
+    misalignment is the paper's 2.6 deg yaw (``DEFAULT_DVL_MISALIGNMENT_DEG``);
+    any other missing value is zero.
+    """
+    m = trial.mounting.get(device) or {}
+    lever = np.asarray(m.get("lever_arm_m", (0.0, 0.0, 0.0)), dtype=float)
+    mis = np.deg2rad(np.asarray(m.get("misalignment_deg", (0.0, 0.0, 0.0)), dtype=float))
+    if lever.shape != (3,) or mis.shape != (3,):
+        raise Method2Error(f"mounting of {device!r} must give three lever-arm and three misalignment values")
+    if device == "dvl" and "dvl" not in trial.mounting:
+        mis = np.deg2rad(np.asarray(DEFAULT_DVL_MISALIGNMENT_DEG, float))  # the paper's 2.6 deg yaw
+    return lever, mis

@@ -1,0 +1,107 @@
+"""Consistency of Method 2 against truth: NEES of the navigation and INS states (Bar-Shalom et al. 5.4.2).
+
+The method never sees truth; the replay runner calls :func:`evaluate_consistency`
+with the full trial after ``nav.evaluate``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nav import earth
+from nav.error_model import STATE_NAMES
+from nav.trace import Trace
+
+
+def _nearest(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    k = np.clip(np.searchsorted(t_src, t_query), 1, len(t_src) - 1)
+    return np.where(np.abs(t_src[k - 1] - t_query) <= np.abs(t_src[k] - t_query), k - 1, k)
+
+
+def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
+    """True-minus-estimate error state (N, 9) or (N, 15) in the filter's convention (nav.error_model).
+
+    ``nav`` (N, >=9): lat, lon, h, v_n (3), gyro bias (3), accel bias (3)...; ``q_nb`` (N, 4).
+    Attitude error from ``C_true C_est^T = I + [phi x]``; position in NED metres.
+    """
+    from nav.strapdown import quat_to_dcm as q2c
+
+    k = _nearest(truth.t_ns, t_ns)
+    lat_t, lon_t, h_t = truth["lat_rad"][k], truth["lon_rad"][k], truth["height_m"][k]
+    R_N, R_E = earth.radii(nav[:, 0])
+    e = np.zeros((len(t_ns), 15 if imu_truth else 9))
+    for i in range(len(t_ns)):
+        E = q2c(np.asarray(truth["q_nb_wxyz"][k[i]], float)) @ q2c(np.asarray(q_nb[i], float)).T
+        e[i, 0:3] = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    e[:, 3:6] = truth["v_n"][k] - nav[:, 3:6]
+    e[:, 6] = (lat_t - nav[:, 0]) * (R_N + nav[:, 2])
+    e[:, 7] = earth.wrap_pi(lon_t - nav[:, 1]) * (R_E + nav[:, 2]) * np.cos(nav[:, 0])
+    e[:, 8] = -(h_t - nav[:, 2])
+    if imu_truth:
+        kb = _nearest(imu_truth.t_ns, t_ns)
+        e[:, 9:12] = imu_truth["gyro_bias_b"][kb] - nav[:, 6:9]
+        e[:, 12:15] = imu_truth["accel_bias_b"][kb] - nav[:, 9:12]
+    return e
+
+
+def nees_against_truth(t_ns, nav, q_nb, P, truth, imu_truth=None):
+    """NEES of the 9 navigation states and, with IMU-error truth, of the 15 INS states.
+
+    Bar-Shalom et al. section 5.4.2; its mean is the number of states for a
+    consistent filter. Returns ``(nees_nav (N,), nees_15 (N,) or None, z (N, 9 or 15))``
+    with ``z`` each state's error over its sd.
+    """
+    from nav.kalman import nees
+
+    e = error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth)
+    ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(P[:, :15, :15].reshape(len(P), -1)), axis=1)
+    nn = np.full(len(t_ns), np.nan)
+    nn[ok] = nees(e[ok, :9], P[ok, :9, :9])
+    nf = None
+    if imu_truth:
+        nf = np.full(len(t_ns), np.nan)
+        nf[ok] = nees(e[ok, :15], P[ok, :15, :15])
+    m = e.shape[1]
+    z = e / np.sqrt(np.maximum(np.diagonal(P[:, :m, :m], axis1=1, axis2=2), 1e-300))
+    return nn, nf, z
+
+
+def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None) -> dict:
+    """NEES of a Method 2 trace against the trial's truth; adds ``consistency/*`` series.
+
+    The replay runner calls this with the full (unblinded) trial after
+    ``nav.evaluate`` (the method itself never sees truth). Returns summary
+    keys: ``nees_mean`` (15 INS states with IMU-error truth, else the 9
+    navigation states; a consistent filter gives its dof, ``nees_dof``),
+    ``nees_nav_mean`` and ``nees_nav_mean_outage``. Empty without truth.
+    """
+    inp = getattr(trace, "consistency_input", None)
+    truth = trial.streams.get("truth")
+    if not inp or not truth or len(inp["t_ns"]) == 0:
+        return {}
+    imu_truth = trial.streams.get("truth_imu_error") or None
+    t = inp["t_ns"]
+    inside = (t >= truth.t_ns[0]) & (t <= truth.t_ns[-1])
+    if not inside.any():
+        return {}
+    t = t[inside]
+    nees_nav, nees_full, zerr = nees_against_truth(t, inp["nav"][inside], inp["q_nb"][inside], inp["P"][inside],
+                                                   truth, imu_truth)
+    out: dict = {}
+    trace.add("consistency/nees_nav", t, nees_nav, "")
+    trace.add("consistency/normalized_error", t, zerr, "", STATE_NAMES[: zerr.shape[1]])
+    out["nees_nav_mean"] = float(np.nanmean(nees_nav))
+    out["nees_nav_dof"] = 9
+    if nees_full is not None:
+        trace.add("consistency/nees", t, nees_full, "")
+        out["nees_mean"] = float(np.nanmean(nees_full))
+        out["nees_dof"] = 15
+    else:
+        out["nees_mean"] = out["nees_nav_mean"]
+        out["nees_dof"] = 9
+    if outage_start_ns is not None:
+        after = t >= outage_start_ns
+        if after.any():
+            out["nees_nav_mean_outage"] = float(np.nanmean(nees_nav[after]))
+    trace.summary.update(out)
+    return out

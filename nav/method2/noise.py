@@ -1,0 +1,68 @@
+"""Method 2's error model set-up: the white-noise PSDs and correlation times (Table 1, Table 2's role) and P0.
+
+The 18 states are those of :mod:`nav.error_model`; states a run does not
+estimate (gyrocompass bias without the heading aid, DVL scale or yaw when
+switched off) get zero initial variance and zero noise, so they stay frozen.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nav.error_model import BA, BG, BGC, DKS, DPSI, N_STATES, gauss_markov_psd
+from nav.method2.config import Method2Config
+from nav.method2.kernel import Noise
+
+DEG = math.pi / 180.0
+RTH = 60.0  # sqrt(3600 s/h): per sqrt(hour) -> per sqrt(second)
+
+
+def _bias_instability(config: Method2Config) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Markov steady-state sd of the gyro (rad/s) and accelerometer (m/s^2) biases."""
+    bi_g = np.asarray(config.gyro_bias_instability_deg_h, float) * DEG / 3600.0 * config.gyro_bias_gm_sd_factor
+    bi_a = np.asarray(config.accel_bias_instability_mps2, float) * config.accel_bias_gm_sd_factor
+    return bi_g, bi_a
+
+
+def process_noise(config: Method2Config) -> Noise:
+    """White-noise PSDs (15,) in the order of ``nav.error_model.noise_covariance`` and the correlation times."""
+    arw = np.asarray(config.gyro_arw_deg_rth, float) * DEG / RTH
+    vrw = np.asarray(config.accel_vrw_mps_rth, float) / RTH
+    bi_g, bi_a = _bias_instability(config)
+    tau_g = np.asarray(config.gyro_bias_tau_s, float)
+    tau_a = np.asarray(config.accel_bias_tau_s, float)
+    use_gc = config.heading_aid == "gyrocompass"
+    tau_x = np.array([config.gyrocompass_bias_tau_s if use_gc else np.inf, np.inf, np.inf])
+    qdiag = np.zeros(15)
+    qdiag[0:3] = arw**2
+    qdiag[3:6] = vrw**2
+    qdiag[6:9] = gauss_markov_psd(bi_g, tau_g)
+    qdiag[9:12] = gauss_markov_psd(bi_a, tau_a)
+    if use_gc:
+        qdiag[12] = gauss_markov_psd(config.gyrocompass_bias_sd_deg * DEG, config.gyrocompass_bias_tau_s)
+    if config.estimate_dvl_scale:
+        qdiag[13] = config.dvl_scale_rw**2
+    if config.estimate_dvl_misalignment:
+        qdiag[14] = (config.dvl_misalignment_rw_deg_rth * DEG / RTH) ** 2
+    return Noise(qdiag, tau_g, tau_a, tau_x)
+
+
+def initial_covariance(config: Method2Config, gnss_sd_m: np.ndarray) -> np.ndarray:
+    """P0 (18, 18), diagonal; ``gnss_sd_m`` (3,) the sd of the fix the position came from."""
+    bi_g, bi_a = _bias_instability(config)
+    use_gc = config.heading_aid == "gyrocompass"
+    sd0 = np.zeros(N_STATES)
+    sd0[0:2] = config.init_tilt_sd_deg * DEG
+    sd0[2] = config.init_heading_sd_deg * DEG
+    sd0[3:6] = config.init_velocity_sd_mps
+    sd0[6:9] = np.maximum(gnss_sd_m, 0.1) + 0.5
+    sd0[BG:BG + 3] = np.hypot(np.asarray(config.gyro_static_bias_deg_s, float) * DEG, bi_g)
+    sd0[BA:BA + 3] = np.hypot(np.asarray(config.accel_static_bias_mps2, float), bi_a)
+    sd0[BGC] = config.gyrocompass_bias_sd_deg * DEG if use_gc else 0.0
+    sd0[DKS] = config.dvl_scale_sd if config.estimate_dvl_scale else 0.0
+    sd0[DPSI] = config.dvl_misalignment_sd_deg * DEG if config.estimate_dvl_misalignment else 0.0
+    P0 = np.zeros((N_STATES, N_STATES))
+    P0[np.diag_indices(N_STATES)] = sd0**2
+    return P0

@@ -1,0 +1,208 @@
+"""Method 2 as a state and a step: :func:`init`, :func:`step`, :func:`finish` (and :func:`blocks` to feed it).
+
+``init(config, trial) -> state`` aligns and builds the noise, the aids and
+the event table; ``step(state, imu_block, events) -> (state, outputs)``
+runs the compiled kernel over a block of IMU samples and the events they
+close; ``finish(state) -> Trace``. Replay runs one step over the whole
+trial; live navigation runs the same step block by block, and blocks of any
+length give the same numbers (tests/test_method2_package.py).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav.complementary import complementary_roll_pitch
+from nav.error_model import N_STATES
+from nav.kalman import chi2_gate
+from nav.measurements.dvl import misalignment_dcm
+from nav.method2 import events as events_table
+from nav.method2.alignment import Alignment, Inputs, _rel, align, read_inputs
+from nav.method2.config import Method2Config, Method2Error
+from nav.method2.kernel import FilterState, ImuBlock, Noise, Outputs, Schedule, run_block
+from nav.method2.models import (
+    ATTITUDE,
+    DVL,
+    GNSS_POSITION,
+    GNSS_VELOCITY,
+    HEADING,
+    KINDS,
+    N_KINDS,
+    NOT_SEEN,
+    SURFACE,
+    Aids,
+)
+from nav.method2.noise import DEG, initial_covariance, process_noise
+
+
+@dataclass
+class Method2State:
+    """Everything between :func:`init` and :func:`finish`: the set-up, the filter, the outputs so far."""
+
+    config: Method2Config
+    trial: object
+    outage_start_ns: int | None
+    inp: Inputs
+    al: Alignment
+    noise: Noise
+    P0: np.ndarray
+    aids: Aids
+    events: events_table.Events
+    sched: Schedule
+    filt: FilterState
+    complementary: np.ndarray     # (n, 2) roll, pitch of the complementary filter at every IMU sample
+    hd_t: np.ndarray              # gyrocompass times used (s)
+    at_t: np.ndarray              # roll/pitch measurement times used (s)
+    dvl_reopen_n: int
+    next_sample: int              # the next IMU sample a step takes
+    outputs: list = field(default_factory=list)
+    block_events: list = field(default_factory=list)
+    loop_s: float = 0.0
+    t_wall: float = 0.0
+
+
+def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Indices of the first sample in each 1/rate bin."""
+    if t_s.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    bins = np.floor(t_s * rate_hz + 1e-9).astype(np.int64)
+    keep = np.ones(t_s.size, dtype=bool)
+    keep[1:] = bins[1:] != bins[:-1]
+    return np.nonzero(keep)[0]
+
+
+def _config(config) -> Method2Config:
+    if config is None:
+        config = Method2Config()
+    elif isinstance(config, dict):
+        config = Method2Config.from_dict(config)
+    config.validate()
+    return config
+
+
+def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
+    """Align on the trial's GNSS and set the filter up; the state is at the alignment sample."""
+    t_wall = time.perf_counter()
+    config = _config(config)
+    if outage_start_ns is None:
+        outage_start_ns = trial.outage_start_ns
+    cut_ns = outage_start_ns
+    if config.gnss_until_ns is not None:
+        cut_ns = config.gnss_until_ns if cut_ns is None else min(cut_ns, config.gnss_until_ns)
+    inp = read_inputs(trial, cut_ns, config)
+    heading = trial.streams.get("heading")
+    al = align(inp, heading)
+    xe0 = np.zeros(9)
+    xe0[8] = inp.mis_dvl[2]
+    P0 = initial_covariance(config, inp.gp_sd[al.kp0])
+
+    # gyrocompass heading (decimated) and roll/pitch of the complementary filter as measurements
+    if config.heading_aid == "gyrocompass":
+        if not heading:
+            raise Method2Error("--heading-aid gyrocompass: the trial has no /heading stream")
+        ht = _rel(heading.t_ns, inp.t0)
+        hv = np.asarray(heading["valid"], bool) & np.isfinite(heading["heading_rad"])
+        idx = _decimate(ht, config.gyrocompass_rate_hz)
+        idx = idx[hv[idx]]
+        hd_t, hd_psi = ht[idx], np.asarray(heading["heading_rad"], float)[idx]
+    else:
+        hd_t, hd_psi = np.zeros(0), np.zeros(0)
+    vb_imu = np.zeros((len(inp.imu_t), 3))
+    if inp.dv_t.size and inp.dv_ok.any():
+        C_bd, _ = misalignment_dcm(*inp.mis_dvl)
+        vb_d = inp.dv_v[inp.dv_ok] @ C_bd.T
+        for j in range(3):
+            vb_imu[:, j] = np.interp(inp.imu_t, inp.dv_t[inp.dv_ok], np.nan_to_num(vb_d[:, j]))
+    cf = complementary_roll_pitch(inp.imu_t, inp.imu_w, inp.imu_f, config.complementary_gain, v_b=vb_imu)
+    if config.roll_pitch == "complementary":
+        idx = _decimate(inp.imu_t, config.complementary_rate_hz)
+        idx = idx[inp.imu_t[idx] > al.t_start]
+        at_t, at_rp = inp.imu_t[idx], np.ascontiguousarray(cf[idx])
+    else:
+        at_t, at_rp = np.zeros(0), np.zeros((0, 2))
+
+    reopen_n = 0
+    if config.dvl_gate_reopen_s > 0 and len(inp.dv_t) > 1:
+        reopen_n = max(1, int(round(config.dvl_gate_reopen_s / float(np.median(np.diff(inp.dv_t))))))
+    gate = np.full(N_KINDS, np.inf)
+    gate[GNSS_POSITION] = gate[GNSS_VELOCITY] = chi2_gate(3, config.gnss_gate_probability)
+    gate[DVL] = chi2_gate(config.dvl_axes, config.dvl_gate_probability)
+    gate[HEADING] = chi2_gate(1, config.gyrocompass_gate_probability)
+    reopen = np.zeros(N_KINDS, np.int64)
+    reopen[DVL] = reopen_n
+    aids = Aids(inp.gp_llh, inp.gp_sd, inp.r_ant, inp.gv_v, inp.gv_sd,
+                inp.dv_v, inp.dv_ok, inp.r_dvl, inp.mis_dvl, np.asarray(config.dvl_sd_mps, float), int(config.dvl_axes),
+                al.h_ref, float(config.surface_height_sd_m), float(config.surface_vertical_velocity_sd_mps),
+                hd_psi, config.gyrocompass_sd_deg * DEG, at_rp, config.complementary_sd_deg * DEG,
+                gate, reopen, np.array([k.unusable_status for k in KINDS], np.int64))
+    kinds = [(GNSS_POSITION, inp.gp_t), (GNSS_VELOCITY, inp.gv_t), (DVL, inp.dv_t), (HEADING, hd_t), (ATTITUDE, at_t)]
+    if config.surface_constraint:
+        kinds.append((SURFACE, inp.dv_t))
+    ev = events_table.build(inp.imu_t, al.i0, kinds, SURFACE if config.surface_constraint else DVL)
+
+    n_prop = max(1, round(1.0 / (config.propagation_hz * inp.dt_nom)))
+    n_outstep = max(1, round(1.0 / (config.output_hz * inp.dt_nom)))
+    filt = FilterState(np.concatenate([al.q0, al.v0, [al.lat0, al.lon0, al.h0]]).astype(float), xe0, P0.copy(),
+                       np.eye(N_STATES), np.zeros((2, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4),
+                       np.array([0.0, inp.imu_t[al.i0]]), np.array([0, 1], np.int64), np.zeros(N_KINDS, np.int64))
+    return Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
+                        Schedule(al.i0, n_prop, n_outstep, bool(config.smooth)), filt, cf, hd_t, at_t, reopen_n,
+                        al.i0 + 1, t_wall=t_wall)
+
+
+def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outputs:
+    n_out = n_samples // sched.n_outstep + 2
+    n_ev = len(ev.t)
+    n_snap = int(np.sum(ev.snap))
+    n_s = n_ev + 2 if sched.smooth else 1
+    return Outputs(np.zeros(n_out), np.zeros((n_out, 9)), np.zeros((n_out, 9)), np.zeros((n_out, N_STATES)),
+                   np.full((n_ev, 3), np.nan), np.full((n_ev, 3), np.nan), np.full(n_ev, np.nan),
+                   np.full(n_ev, NOT_SEEN, np.int64), np.full((n_ev, 3), np.nan),
+                   np.full((n_snap, 15), np.nan), np.full((n_snap, 4), np.nan), np.full((n_snap, N_STATES, N_STATES), np.nan),
+                   np.zeros(n_s), np.zeros((n_s, N_STATES, N_STATES)), np.zeros((n_s, N_STATES, N_STATES)),
+                   np.zeros((n_s, N_STATES, N_STATES)), np.zeros((n_s, N_STATES)), np.zeros((n_s, 4)),
+                   np.zeros((n_s, 6)), np.zeros((n_s, 9)), np.zeros(3, np.int64))
+
+
+def step(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> tuple[Method2State, Outputs]:
+    """Run the filter over ``imu`` (the samples after the last step's) and the events they close."""
+    if imu.i_first != state.next_sample:
+        raise ValueError(f"step: the block starts at IMU sample {imu.i_first}, the filter is at {state.next_sample}")
+    out = _allocate(len(imu.t), ev, state.sched)
+    t = time.perf_counter()
+    run_block(imu, state.filt, state.sched, state.noise, state.aids, ev, out)
+    state.loop_s += time.perf_counter() - t
+    n_out, n_snap, n_s = (int(c) for c in out.counts)
+    out = out._replace(t=out.t[:n_out], nav=out.nav[:n_out], xe=out.xe[:n_out], pd=out.pd[:n_out],
+                       c_nav=out.c_nav[:n_snap], c_q=out.c_q[:n_snap], c_P=out.c_P[:n_snap],
+                       **{f: getattr(out, f)[:n_s] for f in ("s_t", "s_Pm", "s_Pp", "s_Phi", "s_dx", "s_q", "s_nav", "s_xe")})
+    state.next_sample = imu.i_first + len(imu.t)
+    state.outputs.append(out)
+    state.block_events.append(ev)
+    return state, out
+
+
+def blocks(state: Method2State, block_s: float | None = None):
+    """(ImuBlock, Events) over the rest of the trial in blocks of ``block_s`` seconds (None: one block)."""
+    inp, n = state.inp, len(state.inp.imu_t)
+    size = n if block_s is None else max(1, round(block_s / inp.dt_nom))
+    a = state.next_sample
+    while a < n:
+        b = min(n, a + size)
+        imu = ImuBlock(inp.imu_t[a:b], inp.imu_w[a:b], inp.imu_f[a:b], a, b == n)
+        yield imu, events_table.between(state.events, a, b - 1)
+        a = b
+
+
+def finish(state: Method2State):
+    """The :class:`nav.trace.Trace` of the run so far (after the last step)."""
+    from nav.method2.trace import build
+
+    ev = events_table.Events(*(np.concatenate([getattr(e, f) for e in state.block_events])
+                               for f in events_table.Events._fields))
+    outs = state.outputs
+    out = Outputs(*(np.concatenate([getattr(o, f) for o in outs]) for f in Outputs._fields))
+    return build(state, ev, out)
