@@ -18,7 +18,7 @@ silent positional mix-up):
 ============ ===============================================================
 
 Every event goes the same way: :func:`nav.method2.models.measure` gives
-``(nu, H, R, ok, extra)``, :func:`gated_update` gates (chi-square) and
+``(nu, H, R, ok)`` (and ``extra``), :func:`gated_update` gates (chi-square) and
 applies the Joseph update, :func:`_apply_correction` feeds the estimate back
 (closed loop), and the event's row of ``out`` records it.
 """
@@ -119,32 +119,28 @@ def _reinitialize_velocity(P, nu, H, R, v):
 def gated_update(P, nu, H, R, gate, reopen_n, n_rej, v, dx):
     """Chi-square gated Joseph update of P in place (the correction into dx): the one update of every kind.
 
-    Returns ``(status, nis, s, n_rej, applied)``: the status code
+    Returns ``(status, nis, S, n_rej, applied)``: the status code
     (nav.method2.models: applied, rejected, unusable when S is not positive
-    definite, reopened), the NIS, the innovation sd ``s`` (3,) (NaN beyond m),
-    the count of consecutive rejections, and whether dx holds a correction.
+    definite, reopened), the NIS, the innovation covariance S (m, m) (before a
+    reopening's reset), the count of consecutive rejections, and whether dx holds a correction.
     ``gate = inf`` never rejects; ``reopen_n > 0`` takes the measurement after
     that many rejections in a row, with the velocity re-initialized.
     """
     S, L, nis = innovation_stats(P, nu, H, R)
-    m = nu.shape[0]
-    s = np.full(3, np.nan)
-    for j in range(m):
-        s[j] = np.sqrt(S[j, j])
     if np.isnan(nis):
-        return UNUSABLE, nis, s, n_rej, False
+        return UNUSABLE, nis, S, n_rej, False
     if nis > gate and (reopen_n <= 0 or n_rej < reopen_n):
-        return REJECTED, nis, s, n_rej + 1, False
+        return REJECTED, nis, S, n_rej + 1, False
     status = APPLIED
     nis_now = nis
     if nis > gate:
         _reinitialize_velocity(P, nu, H, R, v)
-        S, L, nis_now = innovation_stats(P, nu, H, R)
+        _S, L, nis_now = innovation_stats(P, nu, H, R)
         status = REOPENED
     applied = not np.isnan(nis_now)
     if applied:
         joseph_update_lowrank(P, nu, H, R, L, dx)
-    return status, nis, s, 0, applied
+    return status, nis, S, 0, applied
 
 
 @njit(cache=True)
@@ -175,6 +171,7 @@ def run_block(imu, st, sched, noise, aids, ev, out):
     state = np.empty(10)
     work = np.zeros((7, N_STATES, N_STATES))
     dx = np.zeros(N_STATES)
+    extra = np.zeros(3)
     n = imu.t.shape[0]
     n_ev = ev.t.shape[0]
     k = 0
@@ -252,19 +249,21 @@ def run_block(imu, st, sched, noise, aids, ev, out):
                 while k < n_ev and ev.i[k] <= i:
                     kind = ev.kind[k]
                     C_nb = quat_to_dcm(q)
-                    nu, H, R, ok, extra = measure(kind, ev.row[k], aids, C_nb, v, lat, lon, h, xe, w_nb)
+                    nu, H, R, ok = measure(kind, ev.row[k], aids, C_nb, v, lat, lon, h, xe, w_nb, extra)
                     for j in range(nu.shape[0]):
                         out.e_nu[k, j] = nu[j]
-                    out.e_extra[k] = extra
+                    for j in range(3):
+                        out.e_extra[k, j] = extra[j]
                     if not ok:
                         out.e_status[k] = aids.unusable[kind]
                     else:
-                        status, nis, s, rej, applied = gated_update(
+                        status, nis, S, rej, applied = gated_update(
                             P, nu, H, R, aids.gate[kind], aids.reopen_n[kind], n_rej[kind], v, dx)
                         n_rej[kind] = rej
                         out.e_status[k] = status
                         out.e_nis[k] = nis
-                        out.e_s[k] = s
+                        for j in range(nu.shape[0]):
+                            out.e_s[k, j] = np.sqrt(S[j, j])
                         if applied:
                             q, v, lat, lon, h, xe = _apply_correction(q, v, lat, lon, h, xe, dx)
                             dx_tot += dx

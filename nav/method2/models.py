@@ -3,13 +3,13 @@
 Each kind is a row of :data:`KINDS` (its id, its order among the kinds closed
 by one IMU sample, the status it gets when unusable) and a branch of
 :func:`measure`, which calls the kind's model in :mod:`nav.measurements` and
-returns ``(nu, H, R, ok, extra)``:
+returns ``(nu, H, R, ok)`` and writes ``extra``:
 
 * ``nu`` (m,) innovation ``z - h(x)``, ``H`` (m, 18), ``R`` (m, m), as every
   model of :mod:`nav.measurements` returns (pyins ``compute_matrices``);
 * ``ok`` False when the measurement cannot be used (no bottom lock, NaN);
-* ``extra`` (3,) a value the trace wants from the nominal state just before
-  this update (the INS body velocity at a DVL ping, the INS heading at a
+* ``extra`` (3,), given by the kernel and written here (no allocation per
+  event): a value the trace wants from the nominal state just before this update (the INS body velocity at a DVL ping, the INS heading at a
   gyrocompass reading), NaN where a kind has none.
 
 The kernel then gates, updates and records every kind the same way
@@ -66,14 +66,14 @@ Aids = namedtuple("Aids", [
 
 
 @njit(cache=True)
-def measure(kind, row, aids, C_nb, v, lat, lon, h, xe, w_nb):
-    """``(nu, H, R, ok, extra)`` of event (kind, row) at the nominal state; see the module docstring.
+def measure(kind, row, aids, C_nb, v, lat, lon, h, xe, w_nb, extra):
+    """``(nu, H, R, ok)`` of event (kind, row) at the nominal state, ``extra`` (3,) written; see the module docstring.
 
     ``C_nb`` (3, 3), ``v`` (3,) m/s, ``lat``, ``lon`` rad, ``h`` m, ``xe`` (9,)
     the estimated biases and DVL mount, ``w_nb`` (3,) rad/s the body rate
     relative to n (for lever arms).
     """
-    extra = np.full(3, np.nan)
+    extra[:] = np.nan
     if kind == GNSS_POSITION:
         p = aids.gp_llh[row]
         nu, H, R, ok = position_model(p[0], p[1], p[2], aids.gp_sd[row], lat, lon, h, C_nb, aids.r_ant)
@@ -82,7 +82,7 @@ def measure(kind, row, aids, C_nb, v, lat, lon, h, xe, w_nb):
     elif kind == DVL:  # paper Eq. 38-40; the yaw misalignment and scale factor are states
         mis = np.array([aids.mis_rp[0], aids.mis_rp[1], xe[8]])
         nu, H, R, ok = dvl_model(aids.dv_v[row], C_nb, v, w_nb, aids.r_dvl, xe[7], mis, aids.dvl_sd, aids.n_axes)
-        extra = mv3(C_nb.T, v) + cross(w_nb, aids.r_dvl)
+        extra[:] = mv3(C_nb.T, v) + cross(w_nb, aids.r_dvl)
         if not aids.dv_ok[row]:
             ok = False
         if not ok:
@@ -94,4 +94,4 @@ def measure(kind, row, aids, C_nb, v, lat, lon, h, xe, w_nb):
         extra[0] = np.arctan2(C_nb[1, 0], C_nb[0, 0])
     else:  # ATTITUDE
         nu, H, R, ok = roll_pitch_model(aids.at_rp[row, 0], aids.at_rp[row, 1], aids.at_sd, C_nb)
-    return nu, H, R, ok, extra
+    return nu, H, R, ok

@@ -201,8 +201,9 @@ def finish(state: Method2State):
     """The :class:`nav.trace.Trace` of the run so far (after the last step)."""
     from nav.method2.trace import build
 
+    if len(state.outputs) == 1:
+        return build(state, state.block_events[0], state.outputs[0])
     ev = events_table.Events(*(np.concatenate([getattr(e, f) for e in state.block_events])
                                for f in events_table.Events._fields))
-    outs = state.outputs
-    out = Outputs(*(np.concatenate([getattr(o, f) for o in outs]) for f in Outputs._fields))
+    out = Outputs(*(np.concatenate([getattr(o, f) for o in state.outputs]) for f in Outputs._fields))
     return build(state, ev, out)

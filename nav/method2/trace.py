@@ -63,12 +63,6 @@ def build(state, ev, out) -> Trace:
     sol_T, sol_nav, smoothed = _solution(tr, state, out, T, ns)
     _states(tr, cfg, out, T)
     dvl = per_kind(ev, out, DVL, len(inp.dv_t))
-    # the state after each DVL epoch, by DVL row (for NEES)
-    snap_rows = ev.row[ev.snap]
-    d_nav = np.full((len(inp.dv_t), 15), np.nan)
-    d_q = np.full((len(inp.dv_t), 4), np.nan)
-    d_P = np.full((len(inp.dv_t), *out.c_P.shape[1:]), np.nan)
-    d_nav[snap_rows], d_q[snap_rows], d_P[snap_rows] = out.c_nav, out.c_q, out.c_P
     Td = ns(inp.dv_t)
     _dvl(tr, state, dvl, Td)
     gp = per_kind(ev, out, GNSS_POSITION, len(inp.gp_t))
@@ -86,8 +80,8 @@ def build(state, ev, out) -> Trace:
 
     # consistency against truth (NEES): here when the trial has truth, else by the runner's
     # post-evaluation hook (nav.replay blinds the trial: no truth for the method)
-    seen = dvl["status"] != NOT_SEEN
-    tr.consistency_input = {"t_ns": Td[seen], "nav": d_nav[seen], "q_nb": d_q[seen], "P": d_P[seen]}
+    # (the state after each DVL epoch the filter reached: one snapshot per DVL ping seen, in order)
+    tr.consistency_input = {"t_ns": Td[ev.row[ev.snap]], "nav": out.c_nav, "q_nb": out.c_q, "P": out.c_P}
     if trial.streams.get("truth"):
         summary.update(evaluate_consistency(tr, trial, state.outage_start_ns))
     if state.outage_start_ns is not None:
