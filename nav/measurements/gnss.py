@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from nav.error_model import BG, N_STATES, POS, VEL, mm3, mv3, skew
-from nav.strapdown import radii_scalar
+from nav.strapdown import cross, radii_scalar
 
 
 @njit(cache=True)
@@ -25,7 +25,10 @@ def position_model(lat_m, lon_m, h_m, sd_ned, lat, lon, h, C_nb, r_ant_b):
     nu[1] = dlon * (R_E + h) * np.cos(lat) - la[1]
     nu[2] = -(h_m - h) - la[2]
     H = np.zeros((3, N_STATES))
-    H[:, 0:3] = -skew(la)
+    S = skew(la)
+    for a in range(3):  # H[:, 0:3] = -[la x] (element by element: a slice assignment costs seconds of compile)
+        for b in range(3):
+            H[a, b] = -S[a, b]
     H[0, POS] = 1.0
     H[1, POS + 1] = 1.0
     H[2, POS + 2] = 1.0
@@ -41,14 +44,18 @@ def position_model(lat_m, lon_m, h_m, sd_ned, lat, lon, h, C_nb, r_ant_b):
 @njit(cache=True)
 def velocity_model(v_meas_n, sd, v_n, C_nb, omega_nb_b, r_ant_b):
     """Innovation (3,) m/s, H (3, 18), R (3, 3), valid."""
-    lv = mv3(C_nb, np.cross(omega_nb_b, r_ant_b))
+    lv = mv3(C_nb, cross(omega_nb_b, r_ant_b))  # (np.cross compiles its error messages: seconds)
     nu = v_meas_n - v_n - lv
     H = np.zeros((3, N_STATES))
-    H[:, 0:3] = -skew(lv)
+    S = skew(lv)
+    M = mm3(C_nb, skew(r_ant_b))
+    for a in range(3):  # H[:, 0:3] = -[lv x], H[:, BG:BG + 3] = C_nb [r x] (element by element, see above)
+        for b in range(3):
+            H[a, b] = -S[a, b]
+            H[a, BG + b] = M[a, b]
     H[0, VEL] = 1.0
     H[1, VEL + 1] = 1.0
     H[2, VEL + 2] = 1.0
-    H[:, BG:BG + 3] = mm3(C_nb, skew(r_ant_b))
     R = np.zeros((3, 3))
     valid = True
     for j in range(3):

@@ -75,6 +75,26 @@ Outputs = namedtuple("Outputs", "t nav xe pd e_nu e_s e_nis e_status e_extra c_n
 
 
 @njit(cache=True)
+def _put(dst, offset, src):
+    """``dst[offset:offset + len(src)] = src`` element by element.
+
+    A slice assignment from an array makes numba compile its shape-mismatch
+    error message (string formatting: seconds of compile on a fresh
+    checkout for each dimensionality); a loop does not.
+    """
+    for j in range(src.shape[0]):
+        dst[offset + j] = src[j]
+
+
+@njit(cache=True)
+def _put2(dst, src):
+    """``dst[:, :] = src`` element by element (see :func:`_put`)."""
+    for a in range(src.shape[0]):
+        for b in range(src.shape[1]):
+            dst[a, b] = src[a, b]
+
+
+@njit(cache=True)
 def _apply_correction(q, v, lat, lon, h, xe, dx):
     """Feed the error estimate back into the nominal state (closed loop); returns the new state."""
     q = quat_mul(quat_from_rotvec(dx[0:3]), q)
@@ -189,23 +209,25 @@ def run_block(imu, st, sched, noise, aids, ev, out):
             dth[j] = (imu.w[ii, j] - xe[j]) * dt
             dvb[j] = (imu.f[ii, j] - xe[3 + j]) * dt
         if first:
-            dth_prev[:] = dth
-            dv_prev[:] = dvb
+            _put(dth_prev, 0, dth)
+            _put(dv_prev, 0, dvb)
             first = False
         # specific force into n with the attitude at the start of the interval (for F)
         qw, qx, qy, qz = q[0], q[1], q[2], q[3]
         fn_sum[0] += (1.0 - 2.0 * (qy * qy + qz * qz)) * dvb[0] + 2.0 * (qx * qy - qw * qz) * dvb[1] + 2.0 * (qx * qz + qw * qy) * dvb[2]
         fn_sum[1] += 2.0 * (qx * qy + qw * qz) * dvb[0] + (1.0 - 2.0 * (qx * qx + qz * qz)) * dvb[1] + 2.0 * (qy * qz - qw * qx) * dvb[2]
         fn_sum[2] += 2.0 * (qx * qz - qw * qy) * dvb[0] + 2.0 * (qy * qz + qw * qx) * dvb[1] + (1.0 - 2.0 * (qx * qx + qy * qy)) * dvb[2]
-        state[0:4] = q
-        state[4:7] = v
+        _put(state, 0, q)
+        _put(state, 4, v)
         state[7], state[8], state[9] = lat, lon, h
         strapdown_update(state, dth, dvb, dth_prev, dv_prev, dt)
-        q[:] = state[0:4]
-        v[:] = state[4:7]
+        for j in range(4):
+            q[j] = state[j]
+        for j in range(3):
+            v[j] = state[4 + j]
         lat, lon, h = state[7], state[8], state[9]
-        dth_prev[:] = dth
-        dv_prev[:] = dvb
+        _put(dth_prev, 0, dth)
+        _put(dv_prev, 0, dvb)
         for j in range(3):
             ring[i % N_RECENT, j] = dth[j]
         ring_dt[i % N_RECENT] = dt
@@ -229,7 +251,7 @@ def run_block(imu, st, sched, noise, aids, ev, out):
             Phi = propagate_covariance(P, F, GQG, dt_sum, work)
             if sched.smooth:
                 _sparse_matmul(Phi, Phi_acc, Phi_tmp)
-                Phi_acc[:, :] = Phi_tmp
+                _put2(Phi_acc, Phi_tmp)
             w_mean = np.zeros(3)
             for j in range(3):
                 w_mean[j] = np.sum(ring[:, j]) / np.sum(ring_dt)
@@ -272,21 +294,21 @@ def run_block(imu, st, sched, noise, aids, ev, out):
                             for b in range(N_STATES):
                                 out.c_P[n_snap, a, b] = P[a, b]
                         out.c_nav[n_snap, 0], out.c_nav[n_snap, 1], out.c_nav[n_snap, 2] = lat, lon, h
-                        out.c_nav[n_snap, 3:6] = v
-                        out.c_nav[n_snap, 6:15] = xe
-                        out.c_q[n_snap] = q
+                        _put(out.c_nav[n_snap], 3, v)
+                        _put(out.c_nav[n_snap], 6, xe)
+                        _put(out.c_q[n_snap], 0, q)
                         n_snap += 1
                     k += 1
                 if sched.smooth:
                     out.s_t[n_s] = t_now
-                    out.s_Pm[n_s] = P_prior
-                    out.s_Pp[n_s] = P
-                    out.s_Phi[n_s] = Phi_acc
-                    out.s_dx[n_s] = dx_tot
-                    out.s_q[n_s] = q
+                    _put2(out.s_Pm[n_s], P_prior)
+                    _put2(out.s_Pp[n_s], P)
+                    _put2(out.s_Phi[n_s], Phi_acc)
+                    _put(out.s_dx[n_s], 0, dx_tot)
+                    _put(out.s_q[n_s], 0, q)
                     out.s_nav[n_s, 0], out.s_nav[n_s, 1], out.s_nav[n_s, 2] = lat, lon, h
-                    out.s_nav[n_s, 3:6] = v
-                    out.s_xe[n_s] = xe
+                    _put(out.s_nav[n_s], 3, v)
+                    _put(out.s_xe[n_s], 0, xe)
                     n_s += 1
                     Phi_acc = I18.copy()
 
@@ -297,20 +319,20 @@ def run_block(imu, st, sched, noise, aids, ev, out):
         roll, pitch, yaw = dcm_to_euler(C_nb)
         out.t[n_out] = t_now
         out.nav[n_out, 0], out.nav[n_out, 1], out.nav[n_out, 2] = lat, lon, h
-        out.nav[n_out, 3:6] = v
+        _put(out.nav[n_out], 3, v)
         out.nav[n_out, 6], out.nav[n_out, 7], out.nav[n_out, 8] = roll, pitch, yaw
-        out.xe[n_out] = xe
+        _put(out.xe[n_out], 0, xe)
         for a in range(N_STATES):
             out.pd[n_out, a] = P[a, a]
         n_out += 1
 
-    nav[0:4] = q
-    nav[4:7] = v
+    _put(nav, 0, q)
+    _put(nav, 4, v)
     nav[7], nav[8], nav[9] = lat, lon, h
-    st.xe[:] = xe
-    st.Phi_acc[:, :] = Phi_acc
-    st.prev[0] = dth_prev
-    st.prev[1] = dv_prev
+    _put(st.xe, 0, xe)
+    _put2(st.Phi_acc, Phi_acc)
+    _put(st.prev[0], 0, dth_prev)
+    _put(st.prev[1], 0, dv_prev)
     st.f64[DT_SUM] = dt_sum
     st.f64[T_PREV] = t_prev
     st.i64[CNT] = cnt
