@@ -44,6 +44,9 @@ machine code, and :func:`run` calls it first and reports its time as
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 from nav.method2.config import DEFAULT_DVL_MISALIGNMENT_DEG, Method2Config, Method2Error
@@ -53,9 +56,10 @@ from nav.method2.trace import NAME, _distinct
 
 __all__ = ["DEFAULT_DVL_MISALIGNMENT_DEG", "NAME", "Method2Config", "Method2Error", "Method2State", "blocks",
            "error_state_against_truth", "evaluate_consistency", "finish", "init", "nees_against_truth", "run",
-           "step", "warm_up"]
+           "step", "warm_up", "warm_up_in_background"]
 
 _warm = False
+_background: subprocess.Popen | None = None
 
 
 def run(trial, outage_start_ns: int | None = None, config: Method2Config | dict | None = None,
@@ -102,10 +106,13 @@ def warm_up() -> float:
     synthetic trial has the types of a real one (every measurement kind,
     the smoother), so a real run compiles nothing more.
     """
-    global _warm
+    global _warm, _background
     if _warm:
         return 0.0
     t = time.perf_counter()
+    if _background is not None:  # a subprocess is filling the cache: wait for it, then load from the cache
+        _background.wait()
+        _background = None
     import numpy as np
 
     from nav.dataset import Stream, Trial
@@ -132,3 +139,26 @@ def warm_up() -> float:
     finish(state)
     _warm = True
     return time.perf_counter() - t
+
+
+def warm_up_in_background() -> None:
+    """Start :func:`warm_up` in a subprocess that fills numba's cache while this process does other work.
+
+    On a fresh checkout the compile takes about 20 s of CPU; a command that
+    first simulates or loads a trial calls this at its start, and the
+    :func:`warm_up` of its first run waits for the subprocess and then only
+    loads the cache (docs/method2.md). With a warm cache the subprocess
+    costs about a second of the other core. Does nothing when the code is
+    already loaded in this process or a subprocess is running.
+    """
+    global _background
+    if _warm or _background is not None:
+        return
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        _background = subprocess.Popen([sys.executable, "-c", "import nav.method2 as m; m.warm_up()"], env=env,
+                                       stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:  # no subprocess here: the first run compiles in this process
+        _background = None

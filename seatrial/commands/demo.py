@@ -50,6 +50,15 @@ def _marks_outage(result) -> bool:
     return isinstance(trial, Trial) and trial.outage_start_ns is not None
 
 
+def _warm_up_methods() -> None:
+    """Let Method 2 fill numba's cache in a subprocess while the trial is simulated and written (docs/method2.md)."""
+    try:
+        from nav.method2 import warm_up_in_background
+    except ImportError:  # Method 2 not in this version
+        return
+    warm_up_in_background()
+
+
 def run(args) -> int:
     import math
 
@@ -66,6 +75,7 @@ def run(args) -> int:
     except OSError as exc:
         raise OSError(exc.errno, exc.strerror, str(out)) from None
     mcap = out / "trial.mcap"
+    _warm_up_methods()
     print(f"simulating {args.scenario}" + (f" ({args.duration:g} s)" if args.duration else "") + " ...", flush=True)
     result = sim.simulate(args.scenario, seed=args.seed, duration_s=args.duration, progress=_progress())
     sim.write_trial(result, mcap)
