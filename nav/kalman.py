@@ -197,6 +197,38 @@ def correct(x, P, z_minus_hx, H, R, gate=np.inf):
     return x_new, P_new, nis, True
 
 
+@njit(cache=True)
+def joseph_update_scalar(x, P, i, y, r):
+    """Scalar Joseph-form update observing state ``i`` (``H = e_i``) with innovation ``y``, variance ``r``, in place.
+
+    ``P = (I - K H) P (I - K H)' + K r K'``, ``K = P H' / s``, ``s = H P H' + r``
+    (Groves Eq. 3.58), written out elementwise as
+    ``P - K P[i,:] - P[:,i] K' + s K K'``: no matrix temporaries, and the
+    "solve with S" is a division by ``s``. Refuses (returns False, leaves x
+    and P as they were) when s is not positive. The one scalar update:
+    Method 1's direction and speed filters observe their states directly
+    (nav.kf_small, nav.speed_kf).
+    """
+    n = x.shape[0]
+    s = P[i, i] + r
+    if not (s > 0.0):
+        return False
+    K = np.empty(n)
+    for a in range(n):
+        K[a] = P[a, i] / s
+    Pi = np.empty(n)
+    for b in range(n):
+        Pi[b] = P[i, b]
+    for a in range(n):
+        x[a] += K[a] * y
+    for a in range(n):
+        for b in range(a, n):
+            v = P[a, b] - K[a] * Pi[b] - Pi[a] * K[b] + s * K[a] * K[b]
+            P[a, b] = v
+            P[b, a] = v
+    return True
+
+
 def correct_linear(x, P, z, H, R, gate=np.inf):
     """:func:`correct` for a linear model: innovation ``z - H x`` (Python convenience)."""
     x = np.asarray(x, dtype=float)

@@ -8,7 +8,8 @@ component each, and every step can be written without matrix temporaries:
 calling generic numpy or LAPACK routines per step would cost more than the
 arithmetic (and a generic compiled kernel took 25 s to compile here).
 
-:func:`update_component` is the Joseph-form update (Groves Eq. 3.58)
+:func:`update_component` is the Joseph-form update (Groves Eq. 3.58) of
+:func:`nav.kalman.joseph_update_scalar`
 
     P = (I - K H) P (I - K H)' + K r K',   K = P H' / s,   s = H P H' + r
 
@@ -23,28 +24,15 @@ vector updates) in ``tests/test_method1_kf.py``, rtol 1e-10.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import njit
+
+from nav.kalman import joseph_update_scalar
 
 
 @njit(cache=True)
 def update_component(x, P, i, y, r):
-    """Scalar Joseph-form update observing state ``i`` with innovation ``y`` and variance ``r``, in place."""
-    n = x.shape[0]
-    s = P[i, i] + r
-    if not (s > 0.0):
-        return False
-    K = np.empty(n)
-    for a in range(n):
-        K[a] = P[a, i] / s
-    Pi = np.empty(n)
-    for b in range(n):
-        Pi[b] = P[i, b]
-    for a in range(n):
-        x[a] += K[a] * y
-    for a in range(n):
-        for b in range(a, n):
-            v = P[a, b] - K[a] * Pi[b] - Pi[a] * K[b] + s * K[a] * K[b]
-            P[a, b] = v
-            P[b, a] = v
-    return True
+    """Scalar Joseph-form update observing state ``i`` with innovation ``y`` and variance ``r``, in place.
+
+    :func:`nav.kalman.joseph_update_scalar`, the one implementation.
+    """
+    return joseph_update_scalar(x, P, i, y, r)

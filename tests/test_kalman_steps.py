@@ -140,3 +140,25 @@ def test_filter_is_consistent_on_a_random_walk():
     # mean of n chi2(1) samples: sd sqrt(2/n) = 0.022
     assert abs(np.mean(nees[100:]) - 1.0) < 0.1
     assert abs(np.mean(nis[100:]) - 1.0) < 0.1
+
+
+def test_scalar_joseph_equals_dense_joseph_and_refuses_a_non_positive_s():
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(5, 5))
+    P = A @ A.T + 5 * np.eye(5)
+    x = rng.normal(size=5)
+    for i in range(5):
+        H = np.zeros((1, 5))
+        H[0, i] = 1.0
+        R = np.array([[0.3]])
+        nu = np.array([0.7])
+        _S, L, _nis = kalman.innovation_stats(P, nu, H, R)
+        x_d, P_d, _ = kalman.joseph_update(x, P, nu, H, R, L)
+        x_s, P_s = x.copy(), P.copy()
+        assert kalman.joseph_update_scalar(x_s, P_s, i, 0.7, 0.3)
+        np.testing.assert_allclose(x_s, x_d, rtol=1e-12)
+        np.testing.assert_allclose(P_s, P_d, rtol=1e-10, atol=1e-12)
+    bad = np.diag([-1.0, 1.0])
+    x0 = np.zeros(2)
+    assert not kalman.joseph_update_scalar(x0, bad, 0, 1.0, 0.5)
+    assert np.array_equal(bad, np.diag([-1.0, 1.0])) and np.array_equal(x0, np.zeros(2))
