@@ -32,16 +32,21 @@ from nav.method2.models import KINDS
 Events = namedtuple("Events", "t i kind row snap")
 
 
-def closing_sample(imu_t: np.ndarray, i0: int, t: np.ndarray) -> np.ndarray:
+def _stepped(imu_t: np.ndarray, i0: int) -> tuple[np.ndarray, np.ndarray]:
+    """The samples after ``i0`` the filter steps over (``dt > 0``), with ``n`` appended; and their times."""
+    stepped = i0 + 1 + np.nonzero(np.diff(imu_t[i0:]) > 0.0)[0]
+    return np.append(stepped, len(imu_t)), imu_t[stepped]
+
+
+def closing_sample(imu_t: np.ndarray, i0: int, t: np.ndarray, stepped=None) -> np.ndarray:
     """The IMU sample that closes each measurement of one kind (its rows in order), -1 before the alignment.
 
     A kind's rows are taken in order (a row is never taken before the one
     before it), at the first sample the filter steps over (``dt > 0``) at or
     after its time; rows before ``imu_t[i0]`` are skipped.
     """
-    n = len(imu_t)
-    stepped = i0 + 1 + np.nonzero(np.diff(imu_t[i0:]) > 0.0)[0]
-    i = np.append(stepped, n)[np.searchsorted(imu_t[stepped], t, side="left")]
+    samples, times = _stepped(imu_t, i0) if stepped is None else stepped
+    i = samples[np.searchsorted(times, t, side="left")]
     if len(i):
         i = np.maximum.accumulate(i)
     before = np.logical_and.accumulate(t < imu_t[i0]) if len(t) else np.zeros(0, bool)
@@ -51,9 +56,10 @@ def closing_sample(imu_t: np.ndarray, i0: int, t: np.ndarray) -> np.ndarray:
 def build(imu_t: np.ndarray, i0: int, kinds: list[tuple[int, np.ndarray]], snap_kind: int) -> Events:
     """The table of ``kinds`` ((kind id, times s) per kind), with ``snap`` on every event of ``snap_kind``."""
     cols = {"t": [], "i": [], "kind": [], "row": []}
+    stepped = _stepped(imu_t, i0)
     for kind, t in kinds:
         t = np.asarray(t, float)
-        i = closing_sample(imu_t, i0, t)
+        i = closing_sample(imu_t, i0, t, stepped)
         keep = i >= 0
         cols["t"].append(t[keep])
         cols["i"].append(i[keep])
