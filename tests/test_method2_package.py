@@ -90,3 +90,15 @@ def test_runtime_excludes_the_warm_up(seen):
     tr = method2.run(trial, t_out)
     assert "compile_s" not in tr.summary
     assert 0 < tr.summary["filter_loop_s"] <= tr.summary["runtime_s"]
+
+
+def test_warm_up_waits_for_the_background_compile():
+    code = ("import nav.method2 as m\n"
+            "m.warm_up_in_background()\n"
+            "p = m._background\n"
+            "assert p is not None\n"
+            "m.warm_up()\n"
+            "assert p.returncode == 0 and m._background is None and m._warm\n"
+            "m.warm_up_in_background()\n"
+            "assert m._background is None  # already loaded here: nothing started\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=600)
