@@ -148,3 +148,25 @@ def test_chi2_gate_is_scipy_chi2_ppf_exactly():
     for dof in (1, 2, 3, 6, 15):
         for p in (0.5, 0.95, 0.99, 0.999, 0.9999):
             assert kalman.chi2_gate(dof, p) == float(chi2.ppf(p, dof)), (dof, p)
+
+
+def test_scalar_joseph_equals_dense_joseph_and_refuses_a_non_positive_s():
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(5, 5))
+    P = A @ A.T + 5 * np.eye(5)
+    x = rng.normal(size=5)
+    for i in range(5):
+        H = np.zeros((1, 5))
+        H[0, i] = 1.0
+        R = np.array([[0.3]])
+        nu = np.array([0.7])
+        _S, L, _nis = kalman.innovation_stats(P, nu, H, R)
+        x_d, P_d, _ = kalman.joseph_update(x, P, nu, H, R, L)
+        x_s, P_s = x.copy(), P.copy()
+        assert kalman.joseph_update_scalar(x_s, P_s, i, 0.7, 0.3)
+        np.testing.assert_allclose(x_s, x_d, rtol=1e-12)
+        np.testing.assert_allclose(P_s, P_d, rtol=1e-10, atol=1e-12)
+    bad = np.diag([-1.0, 1.0])
+    x0 = np.zeros(2)
+    assert not kalman.joseph_update_scalar(x0, bad, 0, 1.0, 0.5)
+    assert np.array_equal(bad, np.diag([-1.0, 1.0])) and np.array_equal(x0, np.zeros(2))
