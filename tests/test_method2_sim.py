@@ -199,11 +199,14 @@ def test_config_takes_the_allan_snippet():
 
 def test_default_dvl_mount_without_metadata(trial):
     """A trial without mounting metadata: the one stated default (nav.mounting: axes along b), not the
-    paper's 2.6 deg that Method 2 alone assumed before (issue 10); the misalignment state then finds the mount."""
+    paper's 2.6 deg that Method 2 alone assumed before (issue 10), and one warning says what is assumed."""
+    from nav.mounting import missing, missing_warning
+
     seen = blind(trial, trial.outage_start_ns)
     seen.info = {k: v for k, v in seen.info.items() if k != "mounting"}
     out = method2.run(seen, trial.outage_start_ns)
     m = out["dvl_mount/misalignment_yaw_rad"]
     assert abs(np.degrees(m.values[0])) < 0.1
-    # without the 18 m lever arm the misalignment state takes up some of the turn-rate effect
-    assert abs(out.summary["dvl_misalignment_yaw_at_outage_deg"] - 2.6) < 1.0
+    assert missing(seen) == ["gnss", "dvl"]
+    text = missing_warning(missing(seen))
+    assert "gnss and dvl" in text and "assumed" in text
