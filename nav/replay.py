@@ -90,13 +90,36 @@ _DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+)\s*(ms|s|sec|min|m|h)?\s*$", re.IG
 _UNIT_S = {None: 1.0, "s": 1.0, "sec": 1.0, "ms": 1e-3, "min": 60.0, "m": 60.0, "h": 3600.0}
 
 
+def parse_time(spec: str | float, start_ns: int, option: str = "--outage-start") -> int:
+    """A time given on the command line, in int ns since the Unix epoch.
+
+    ``spec`` is an offset from ``start_ns`` (a number of seconds, or "900",
+    "900s", "15min", "0.25h", "250ms"), or a UTC time in ISO 8601
+    ("2020-10-28T01:10:00Z"; a time without a zone is taken as UTC). ``option``
+    names the option in the error, a ReplayError of one line.
+    """
+    if isinstance(spec, (int, float, np.integer, np.floating)) and not isinstance(spec, bool):
+        return int(start_ns) + round(float(spec) * 1e9)
+    text = str(spec).strip()
+    m = _DURATION.match(text)
+    if m:
+        return int(start_ns) + round(float(m.group(1)) * _UNIT_S[(m.group(2) or "").lower() or None] * 1e9)
+    try:
+        when = _dt.datetime.fromisoformat(text.replace("Z", "+00:00").replace("z", "+00:00"))
+    except ValueError:
+        raise ReplayError(f"{option} {text!r}: give seconds from the trial start (900, 15min) "
+                          "or a UTC time (2020-10-28T01:10:00Z)") from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=_dt.UTC)
+    delta = when - _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
+    return (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+
+
 def resolve_outage_start(trial: Trial, spec: str | float | None) -> int:
     """The outage start in int ns.
 
-    ``spec`` is None (the trial's marked start, ``Trial.outage_start_ns``), an
-    offset from the trial start (a number of seconds, or "900", "900s",
-    "15min", "0.25h"), or a UTC time in ISO 8601 ("2020-10-28T01:10:00Z";
-    a time without a zone is taken as UTC). It must fall inside the trial.
+    ``spec`` is None (the trial's marked start, ``Trial.outage_start_ns``) or
+    a time as :func:`parse_time` reads it. It must fall inside the trial.
     """
     start, end = trial.start_ns, trial.end_ns
     if spec is None:
@@ -104,23 +127,8 @@ def resolve_outage_start(trial: Trial, spec: str | float | None) -> int:
         if t is None:
             raise ReplayError(f"{trial.path or 'trial'}: no outage start is marked in the trial: give --outage-start")
         t = int(t)
-    elif isinstance(spec, (int, float, np.integer, np.floating)) and not isinstance(spec, bool):
-        t = start + round(float(spec) * 1e9)
     else:
-        text = str(spec).strip()
-        m = _DURATION.match(text)
-        if m:
-            t = start + round(float(m.group(1)) * _UNIT_S[(m.group(2) or "").lower() or None] * 1e9)
-        else:
-            try:
-                when = _dt.datetime.fromisoformat(text.replace("Z", "+00:00").replace("z", "+00:00"))
-            except ValueError:
-                raise ReplayError(f"--outage-start {text!r}: give seconds from the trial start (900, 15min) "
-                                  "or a UTC time (2020-10-28T01:10:00Z)") from None
-            if when.tzinfo is None:
-                when = when.replace(tzinfo=_dt.UTC)
-            delta = when - _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
-            t = (delta.days * 86400 + delta.seconds) * 1_000_000_000 + delta.microseconds * 1000
+        t = parse_time(spec, start)
     if not (start < t < end):
         what = "the trial's marked outage start" if spec is None else "outage start"
         hint = ": give --outage-start" if spec is None else ""
