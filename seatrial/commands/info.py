@@ -26,7 +26,7 @@ MIN_FOR_RATE = 3
 #: most gaps listed per channel (the JSON gives the total too)
 MAX_GAPS = 1000
 #: channels whose messages are events, not a sampled stream: no gap analysis
-EVENT_TOPICS = ("/annotations",)
+EVENT_TOPICS = ("/annotations", "/annotations/log")
 
 
 def add_arguments(parser) -> None:
@@ -68,7 +68,7 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
     channels with gaps), ``metadata`` (record name -> values, the
     ``seatrial.dataset`` values decoded from JSON), ``attachments`` (``name``,
     ``media_type``, ``size_bytes``), ``annotations`` (``start_ns``, ``end_ns``,
-    ``label``, ``text``).
+    ``label``, ``text``), ``card`` (the ``seatrial.card`` record decoded, or None).
     """
     import numpy as np
 
@@ -101,9 +101,14 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
                             for i in where[:MAX_GAPS]
                         ]
         channels[topic] = entry
+    from schemas.card import CARD_METADATA, decode as decode_card
+
     metadata = {}
     for name, values in s.metadata.items():
         metadata[name] = decode_metadata_values(values) if name == DATASET_METADATA else dict(values)
+    card = decode_card(s.metadata[CARD_METADATA]) if CARD_METADATA in s.metadata else None
+    if card is not None:
+        metadata[CARD_METADATA] = card
     start, end = s.start_ns, s.end_ns
     return {
         "path": s.path,
@@ -122,6 +127,7 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
         "metadata": metadata,
         "attachments": [{"name": n, "media_type": m, "size_bytes": size} for n, m, size in s.attachments],
         "annotations": [{"start_ns": a, "end_ns": b, "label": label, "text": text} for a, b, label, text in s.annotations],
+        "card": card,
     }
 
 
@@ -198,8 +204,13 @@ def _sections(report: dict):
             gap_rows.append([topic, f"... {more} more", "", ""])
     if gap_rows:
         yield "Gaps", ["topic", "from (UTC)", "to (UTC)", "length"], gap_rows
+    if report.get("card"):
+        from schemas.card import flatten
+
+        yield "Card", ["key", "value"], [[k, _value(v)] for k, v in flatten(report["card"]).items()]
     for name, values in report["metadata"].items():
-        yield f"Metadata {name}", ["key", "value"], [[k, _value(v)] for k, v in values.items()]
+        if name != "seatrial.card":
+            yield f"Metadata {name}", ["key", "value"], [[k, _value(v)] for k, v in values.items()]
     if report["attachments"]:
         yield "Attachments", ["name", "media type", "size"], [[a["name"], a["media_type"], _size(a["size_bytes"])] for a in report["attachments"]]
     if report["annotations"]:
