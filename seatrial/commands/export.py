@@ -16,7 +16,9 @@ DESCRIPTION = (
 def add_arguments(parser) -> None:
     parser.add_argument("dataset", help="the MCAP file")
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the tables (created)")
-    parser.add_argument("--format", choices=("csv", "parquet"), default="csv", help="table format (default csv; parquet needs pyarrow)")
+    parser.add_argument("--format", choices=("csv", "parquet", "ros2"), default="csv",
+                        help="table format (default csv; parquet needs pyarrow), or ros2: a ROS 2 bag (-o x.mcap: one MCAP "
+                             "file; else a rosbag2 folder; needs rosbags)")
     parser.add_argument("--force", action="store_true", help="write into a folder that is not empty")
 
 
@@ -27,6 +29,10 @@ def run(args) -> int:
     from schemas.tabular import TableError, export_dataset
 
     out = pathlib.Path(args.output)
+    if args.format == "ros2":
+        from seatrial.commands._ros2 import export_ros2
+
+        return export_ros2(args.dataset, out, args.force)
     if out.exists():
         if not out.is_dir():
             raise TableError(str(out), "exists and is not a directory")

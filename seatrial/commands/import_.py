@@ -17,10 +17,12 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("format", choices=("csv", "parquet"), help="table format")
+    parser.add_argument("format", choices=("csv", "parquet", "ros2"), help="table format, or ros2 (a ROS 2 bag; needs rosbags)")
     parser.add_argument("directory", help="folder holding the tables")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
     parser.add_argument("--force", action="store_true", help="replace the output file if it exists")
+    parser.add_argument("--topic", action="append", default=[], metavar="ROS_TOPIC=STREAM",
+                        help="ros2: read ROS_TOPIC as STREAM (/imu, /dvl, /gnss/fix, /heading, ...; empty: leave it out)")
 
 
 def run(args) -> int:
@@ -34,6 +36,10 @@ def run(args) -> int:
         raise TableError(str(out), "exists (use --force to replace it)")
     if out.is_dir():
         raise TableError(str(out), "is a directory")
+    if args.format == "ros2":
+        from seatrial.commands._ros2 import import_ros2
+
+        return import_ros2(args.directory, out, args.topic)
     counts = import_tables(args.directory, out, args.format)
     n = len(counts)
     print(f"wrote {sum(counts.values())} messages on {n} channel{'' if n == 1 else 's'} to {out}", file=sys.stderr)
