@@ -1,0 +1,81 @@
+"""``seatrial events trial.mcap [--write] [--json]``: events found in the data, with their evidence.
+
+Bottom lock lost and regained, DVL jumps, GNSS fix quality drops and position
+jumps, turns with their angle, device gaps (:mod:`nav.events`). ``--write``
+stores them as annotations (author ``seatrial events``; the evidence as
+``key=value`` tags), replacing the ones an earlier ``--write`` stored.
+"""
+
+from __future__ import annotations
+
+NAME = "events"
+HELP = "find events in the data (bottom lock lost, DVL jumps, GNSS drops and jumps, turns, gaps); --write annotates them"
+ORDER = 36
+DESCRIPTION = (
+    "Find what happened in a trial from its data: DVL bottom lock lost and regained, DVL velocity "
+    "jumps, GNSS fix quality drops and position jumps, turns with their angle, device gaps. Each "
+    "event has its evidence. --write stores them as annotations (author 'seatrial events'), "
+    "replacing those of an earlier --write; the dataset is rewritten atomically."
+)
+
+AUTHOR = "seatrial events"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("--write", action="store_true", help="store the events as annotations in the dataset")
+    parser.add_argument("--json", action="store_true", help="print the events as a JSON list")
+    parser.add_argument("--gap-factor", type=float, default=5.0, metavar="K",
+                        help="a device gap is longer than K median periods (default 5, as `info`)")
+
+
+def run(args) -> int:
+    import json
+    import sys
+    import time
+
+    from nav.dataset import load
+    from nav.events import find_events
+    from schemas import annotations as A
+    from seatrial.commands.info import build_report
+
+    if not args.gap_factor > 1:
+        raise ValueError("--gap-factor must be greater than 1")
+    path = args.dataset
+    trial = load(path, ("dvl", "gnss_fix", "heading"))
+    if not (trial.streams.get("heading") and len(trial.streams["heading"]) > 10):
+        trial = load(path, ("dvl", "gnss_fix", "heading", "imu"))
+    report = build_report(path, gap_factor=args.gap_factor)
+    # device streams only (not the fix's Foxglove mirror, annotations, truth or solutions)
+    gaps = {t: g for t, g in report["gaps"].items()
+            if t != "/gnss/location" and not t.startswith(("/annotations", "/truth/", "/nav/"))}
+    events = find_events(trial, gaps=gaps)
+    if args.json:
+        json.dump([{"label": e.label, "start_ns": e.start_ns, "end_ns": e.end_ns, "start_utc": A.utc(e.start_ns),
+                    "end_utc": A.utc(e.end_ns), "text": e.text, "evidence": e.evidence} for e in events], sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        t0 = report["start_ns"] or 0
+        for e in events:
+            span = f"+{(e.start_ns - t0) / 1e9:8.1f} s" + (f" to +{(e.end_ns - t0) / 1e9:.1f} s" if e.end_ns > e.start_ns else "")
+            print(f"{span:28s} {e.label:22s} {e.text}")
+    counts: dict[str, int] = {}
+    for e in events:
+        counts[e.label] = counts.get(e.label, 0) + 1
+    summary = ", ".join(f"{n} {k}" for k, n in sorted(counts.items())) or "no events"
+    if args.write:
+        old = [a for a in A.read_annotations(path) if a.author != AUTHOR]
+        taken = {A.effective_id(a) for a in old}
+        now = time.time_ns()
+        new = []
+        for e in events:
+            a = A.Annotation(start_ns=e.start_ns, end_ns=e.end_ns, label=e.label, text=e.text, author=AUTHOR,
+                             created_ns=now, tags=["event"] + [f"{k}={v}" for k, v in e.evidence.items()])
+            a.id = A.new_id(a, taken)
+            taken.add(a.id)
+            new.append(a)
+        A.write_annotations(path, old + new)
+        print(f"{path}: {summary}: written as annotations", file=sys.stderr)
+    else:
+        print(f"{path}: {summary}", file=sys.stderr)
+    return 0
