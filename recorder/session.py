@@ -79,8 +79,11 @@ class Recorder:
     def __init__(self, config: TrialConfig, output, *, duration_s: float | None = None,
                  rotate_bytes: int | None = None, rotate_seconds: float | None = None, fsync: bool | None = None,
                  monotonic=time.monotonic_ns, wall=time.time_ns, on_message=None, on_status=None,
-                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None):
+                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None, mark_socket: str | None = None):
         self.config = config
+        #: where ``seatrial mark`` reaches this recording (recorder/marks.py); None: no marks
+        self.mark_socket = mark_socket
+        self.marks = None
         self.duration_s = duration_s
         self._mono = monotonic
         self._wall = wall
@@ -223,10 +226,21 @@ class Recorder:
         last_flush = last_status = last_host = self._mono()
         finished: set[int] = set()
         ok = False
+        if self.mark_socket:
+            from recorder.marks import MarkServer
+
+            self.marks = MarkServer(self.mark_socket, self._mono)
+            started, why = self.marks.start()
+            if not started:
+                self.marks = None
+                self._alert(why)
         try:
             self.processor.tick(last_flush)
             while not self._stop.is_set():
                 self._drain(finished, first_timeout=0.05)
+                if self.marks is not None:
+                    for mark in self.marks.take():
+                        self._write_mark(mark)
                 now = self._mono()
                 self.processor.tick(now)
                 if now - last_flush >= flush_ns:
@@ -254,6 +268,10 @@ class Recorder:
             for t in self._threads:
                 t.join(timeout=1.0)
             self._drain(finished, first_timeout=0.0)
+            if self.marks is not None:
+                self.marks.close()
+                for mark in self.marks.take():
+                    self._write_mark(mark)
             self.processor.close(self._mono())
             self.output.close()
             ok = True
@@ -262,6 +280,8 @@ class Recorder:
             raise
         finally:
             self._reader_stop.set()
+            if self.marks is not None:
+                self.marks.close()
             if not ok and self.output.failed is None:
                 self.output.abort()
         dur = (self._mono() - self.start_mono) / 1e9
@@ -270,6 +290,15 @@ class Recorder:
                 for n, s in self.processor.devices.items()}
         return RecordResult(files=list(self.output.files), messages=self.output.messages, duration_s=dur,
                             devices=devs, stopped_by=self.stopped_by)
+
+    def _write_mark(self, mark: dict) -> None:
+        """A mark from ``seatrial mark`` as an annotation at the recorder's (GNSS-disciplined) time of receipt."""
+        from schemas.annotations import mark_messages
+
+        t = self.clock.to_utc(mark["mono_ns"])
+        for topic, message in mark_messages(t, mark, created_ns=mark["created_ns"] or self._wall()):
+            self.output.write(topic, message, t)
+        self._alert(f"mark {mark['id']}: {mark['label']}: {mark['text']}")
 
     def _drain(self, finished: set[int], first_timeout: float) -> None:
         q = self.queue

@@ -104,6 +104,18 @@ def replacements(annotations: Iterable[Annotation]) -> dict[str, Replacement]:
     return {TOPIC: Replacement(Annotation, msgs), LOG_TOPIC: Replacement(Log, logs)}
 
 
+def mark_messages(t_ns: int, mark: dict, created_ns: int) -> list[tuple[str, object]]:
+    """A live mark (recorder/marks.py) as its ``/annotations`` message and ``/annotations/log`` mirror."""
+    a = Annotation(start_ns=t_ns, end_ns=t_ns, label=mark.get("label") or "note", text=mark.get("text", ""),
+                   author=mark.get("author", ""), id=mark.get("id", ""), created_ns=created_ns, tags=["live"])
+    out: list[tuple[str, object]] = [(TOPIC, a)]
+    for _, data in _log_entries(a):
+        log = Log()
+        log.ParseFromString(data)
+        out.append((LOG_TOPIC, log))
+    return out
+
+
 def write_annotations(path: str | os.PathLike, annotations: Iterable[Annotation], dst=None) -> RewriteResult:
     """Rewrite the dataset with exactly these annotations (and their Foxglove mirror); all else unchanged."""
     return rewrite(path, dst, replace=replacements(annotations))

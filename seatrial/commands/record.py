@@ -31,6 +31,8 @@ def add_arguments(p) -> None:
     g.add_argument("--status", dest="status", action="store_true", default=None, help="always draw the status line")
     g.add_argument("--no-status", dest="status", action="store_false", help="never draw the status line")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary at the end")
+    p.add_argument("--mark-socket", metavar="PATH", default=None,
+                   help="where `seatrial mark` reaches this recording (default: a private per-user socket; 'off': none)")
 
 
 def _live_viewer(spec: str, config):
@@ -55,6 +57,14 @@ def _with_events(viewer):
             on_message(topic, message, log_time_ns)
 
     return callback
+
+
+def _mark_socket(spec: str | None) -> str | None:
+    if spec == "off":
+        return None
+    from recorder.marks import default_socket_path
+
+    return spec or default_socket_path()
 
 
 def run(args) -> int:
@@ -96,6 +106,7 @@ def run(args) -> int:
         rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
         rotate_seconds=args.rotate_duration, fsync=False if args.no_fsync else None,
         on_message=on_message, on_status=status, overwrite=args.overwrite, on_alert=alert,
+        mark_socket=_mark_socket(args.mark_socket),
     )
 
     def _stop(signum, _frame):
