@@ -179,6 +179,8 @@ class Trial:
     config_toml : str or None
         The trial config attachment, if any.
     path : str
+    card : dict
+        The dataset card (``seatrial.card``, schemas/card.py), {} when there is none.
     """
 
     streams: dict[str, Stream]
@@ -186,6 +188,7 @@ class Trial:
     annotations: list[Annotation] = field(default_factory=list)
     config_toml: str | None = None
     path: str = ""
+    card: dict[str, Any] = field(default_factory=dict)
 
     def __getattr__(self, name: str) -> Stream:
         streams = self.__dict__.get("streams", {})
@@ -288,7 +291,10 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None) -> Tri
     annotations: list[Annotation] = []
     info: dict[str, Any] = {}
     config = None
+    card: dict[str, Any] = {}
     from mcap.records import Attachment, Metadata
+
+    from schemas.card import CARD_METADATA, decode as decode_card
 
     from schemas.messages import Annotation as AnnotationMsg
 
@@ -298,6 +304,8 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None) -> Tri
         if isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
                 info = decode_metadata_values(dict(record.metadata))
+            elif record.name == CARD_METADATA:
+                card = decode_card(dict(record.metadata))
             continue
         if isinstance(record, Attachment):
             if record.name in ("config.toml", "trial.toml") and config is None:
@@ -324,4 +332,4 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None) -> Tri
     for topic, (group, cols) in _EXTRACT.items():
         out[group] = _columns(rows.get(topic, []), cols)
     annotations.sort(key=lambda a: a.start_ns)
-    return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path))
+    return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path), card=card)

@@ -112,6 +112,8 @@ def default_blueprint(
     info: list[rrb.View] = []
     if L.SUMMARY in paths:
         info.append(rrb.TextDocumentView(origin=L.SUMMARY, name="Results"))
+    if L.CARD in paths:
+        info.append(rrb.TextDocumentView(origin=L.CARD, name="Trial card"))
     if _has(paths, L.EVENTS):
         info.append(rrb.TextLogView(origin=L.EVENTS, name="Events"))
     if info:

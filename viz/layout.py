@@ -42,6 +42,7 @@ ATTITUDE = "/attitude"
 SPEED = "/speed"
 EVENTS = "/events"
 SUMMARY = "/summary"
+CARD = "/card"
 
 #: trace series that have a fixed place in the layout (see nav.trace)
 STANDARD_SERIES = {

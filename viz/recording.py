@@ -608,6 +608,16 @@ def _plan_summary(plan: _Plan, summary: dict) -> None:
         _static(plan, L.SUMMARY, rr.TextDocument(results_markdown(summary), media_type=rr.MediaType.MARKDOWN))
 
 
+def _plan_card(plan: _Plan, card: dict) -> None:
+    import rerun as rr
+
+    from viz.tables import card_markdown
+
+    text = card_markdown(card)
+    if text:
+        _static(plan, L.CARD, rr.TextDocument("## The trial (dataset card)\n\n" + text, media_type=rr.MediaType.MARKDOWN))
+
+
 # --------------------------------------------------------------------------- entry points
 
 
@@ -624,6 +634,7 @@ def plan_recording(trial, traces, summary, *, outage_start_ns: int | None = None
         outage = trial.outage_start_ns
     plan = _Plan()
     _plan_summary(plan, summary or {})
+    _plan_card(plan, getattr(trial, "card", {}))
     _plan_map(plan, trial, traces, outage)
     _plan_world(plan, trial, traces, max_rate_hz)
     _plan_standard(plan, trial, traces, max_rate_hz)

@@ -252,7 +252,7 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     ------
     viz.errors.VizError when the folder cannot be written or nothing can be drawn.
     """
-    from viz.tables import results_markdown
+    from viz.tables import annotations_markdown, card_markdown, results_markdown
 
     out = check_report_dir(out_dir)
     try:
@@ -309,6 +309,12 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     md.append(results_markdown(summary, missing=missing))
     if missing:
         md += ["", "Not run (not available in this version): " + ", ".join(L.method_title(m) for m in missing)]
+    card = card_markdown(getattr(trial, "card", {}))
+    if card:
+        md += ["", "## The trial (dataset card)", "", card]
+    notes = annotations_markdown(trial.annotations, outage)
+    if notes:
+        md += ["", "## Annotations", "", "Minutes from the GNSS outage start." if outage is not None else "", "", notes]
     md += ["", "## Figures", ""]
     for title, name in figures:
         md += [f"### {title}", "", f"![{title}]({name})", ""]

@@ -118,3 +118,31 @@ def metric_label(key: str) -> str:
         if key.endswith(suffix) and len(key) > len(suffix):
             return f"{key[: -len(suffix)].replace('_', ' ')} ({unit})"
     return key.replace("_", " ")
+
+
+def card_markdown(card: dict[str, Any]) -> str:
+    """The dataset card (schemas/card.py) as a two-column markdown table; "" without a card."""
+    import json
+
+    from schemas.card import flatten
+
+    flat = flatten(card or {})
+    if not flat:
+        return ""
+    rows = ["| | |", "|---|---|"]
+    for k, v in flat.items():
+        text = v if isinstance(v, str) else json.dumps(v)
+        rows.append(f"| {k} | {str(text).replace('|', '/')} |")
+    return "\n".join(rows)
+
+
+def annotations_markdown(annotations, t0_ns: int | None = None) -> str:
+    """The trial's annotations (start UTC, minutes from t0, length, label, text) as a markdown table."""
+    if not annotations:
+        return ""
+    rows = ["| start (UTC) | min | length (s) | label | text |", "|---|---:|---:|---|---|"]
+    for a in sorted(annotations, key=lambda a: a.start_ns):
+        minutes = "" if t0_ns is None else f"{(a.start_ns - t0_ns) / 60e9:+.1f}"
+        length = "" if a.end_ns <= a.start_ns else f"{(a.end_ns - a.start_ns) / 1e9:.1f}"
+        rows.append(f"| {_utc(a.start_ns)} | {minutes} | {length} | {a.label} | {a.text.replace('|', '/')} |")
+    return "\n".join(rows)
