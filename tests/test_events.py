@@ -107,3 +107,21 @@ def test_simulated_turns_and_dvl_jumps(sim_trial):
     assert len(runs) >= 15
     assert hit >= 0.75 * len(runs) and false <= 3, (hit, len(runs), false)
     assert not [e for e in ev if e.label.startswith("gnss-")]  # the simulated fixes are clean
+
+
+def test_replay_annotate_writes_the_methods_events(short_trial, tmp_path, capsys):
+    import shutil
+
+    path = tmp_path / "trial.mcap"
+    shutil.copy(short_trial, path)  # the session's cached trial stays as it is
+    before = A.read_annotations(path)
+    assert main(["replay", str(path), "--method", "1", "--json", "--annotate"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    anns = A.read_annotations(path)
+    mine = [a for a in anns if a.author == "seatrial replay method1"]
+    assert len(mine) == summary["annotations_written"] > 0
+    assert "outage-start" in {a.label for a in mine} and all("replay" in a.tags for a in mine)
+    key = lambda a: (a.start_ns, a.end_ns, a.label, a.text, a.author)  # noqa: E731 (ids are written in)
+    assert sorted(map(key, (a for a in anns if a.author != "seatrial replay method1"))) == sorted(map(key, before))
+    assert main(["replay", str(path), "--method", "1", "--json", "--annotate"]) == 0  # again: replaced, not added
+    assert len(A.read_annotations(path)) == len(anns)

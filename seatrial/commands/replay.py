@@ -29,6 +29,28 @@ PAPER = {
 }
 
 
+def _annotate(path, traces) -> int:
+    """The methods' events as annotations in the trial (schemas/annotations.py); how many were written."""
+    import time
+
+    from schemas import annotations as A
+
+    authors = {f"seatrial replay {name}" for name in traces}
+    keep = [a for a in A.read_annotations(path) if a.author not in authors]
+    taken = {A.effective_id(a) for a in keep}
+    now = time.time_ns()
+    new = []
+    for name, tr in traces.items():
+        for e in tr.events:
+            a = A.Annotation(start_ns=int(e.t_ns), end_ns=int(e.t_ns), label=e.kind, text=e.text,
+                             author=f"seatrial replay {name}", created_ns=now, tags=["replay", name, e.level])
+            a.id = A.new_id(a, taken)
+            taken.add(a.id)
+            new.append(a)
+    A.write_annotations(path, keep + new)
+    return len(new)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="the trial (MCAP)")
     parser.add_argument("--method", default="1", choices=["1", "2", "both", "method1", "method2"],
@@ -38,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(2020-10-28T01:10:00Z); default the trial's marked start")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
+    parser.add_argument("--annotate", action="store_true",
+                        help="store the methods' events (DVL rejected, bottom lock, DZUPT windows, ...) in the trial as "
+                             "annotations (author 'seatrial replay <method>', replacing an earlier --annotate's)")
     m1 = parser.add_argument_group("Method 1 (yaw-rate gyro and DVL dead reckoning)")
     m1.add_argument("--no-slip", action="store_true", help="Method 1 without the slip-angle correction")
     m1.add_argument("--drift", choices=["model", "dvl"], default=None,
@@ -132,6 +157,8 @@ def run(args) -> int:
     if args.rrd:
         _write_rrd(trial, traces, summary, args.rrd)
         summary["rrd"] = str(args.rrd)
+    if args.annotate:
+        summary["annotations_written"] = _annotate(args.path, traces)
     if args.json:
         print(json.dumps(_jsonable(summary), indent=2, allow_nan=False))
     else:
