@@ -24,6 +24,9 @@ evidence (``Event.evidence``, numbers in SI units and degrees where named):
   (``angle_deg``, positive to starboard; ``peak_rate_deg_s``). From the
   gyrocompass, else the IMU's yaw rate.
 - ``device-gap``: the gaps ``seatrial info`` finds (passed in as ``gaps``).
+- ``clock-step``: the recorder's clock model (``/recorder/clock``, passed in
+  as ``clock``) jumping by more than ``clock_step_s`` from what its previous
+  offset and drift predict (``step_s``, ``source``).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ DEFAULTS = {
     "turn_join_s": 10.0,
     "turn_smooth_s": 5.0,
     "turn_settle_s": 5.0,
+    "clock_step_s": 0.005,
 }
 
 EARTH_RADIUS_M = 6_371_000.0
@@ -61,8 +65,13 @@ class Event:
     evidence: dict[str, Any] = field(default_factory=dict)
 
 
-def find_events(trial, gaps: dict[str, list] | None = None, config: dict | None = None) -> list[Event]:
-    """Every event of the trial, sorted by start time; see the module docstring."""
+def find_events(trial, gaps: dict[str, list] | None = None, config: dict | None = None,
+                clock: dict[str, np.ndarray] | None = None) -> list[Event]:
+    """Every event of the trial, sorted by start time; see the module docstring.
+
+    ``clock``: the ``/recorder/clock`` columns ``t_ns``, ``reference_monotonic_ns``,
+    ``offset_ns``, ``drift_ppb``, ``source`` (arrays), when the file has them.
+    """
     cfg = {**DEFAULTS, **(config or {})}
     out: list[Event] = []
     dvl = trial.streams.get("dvl")
@@ -83,6 +92,8 @@ def find_events(trial, gaps: dict[str, list] | None = None, config: dict | None 
         dt = np.diff(t) * 1e-9
         yaw = np.concatenate([[0.0], np.cumsum(imu["omega_ib_b"][1:, 2] * dt)])  # FRD z down: + to starboard
         out += turns(t, yaw, cfg, source="imu yaw rate")
+    if clock is not None and len(clock["t_ns"]) > 1:
+        out += clock_steps(clock, cfg)
     for topic, gs in (gaps or {}).items():
         for g in gs:
             out.append(Event("device-gap", int(g["start_ns"]), int(g["end_ns"]),
@@ -245,4 +256,21 @@ def turns(t_ns, yaw_rad, cfg, source: str) -> list[Event]:
         out.append(Event("turn", int(t[i]), int(t[j]),
                          f"turn {abs(angle):.0f} deg to {side} at up to {abs(peak):.1f} deg/s ({source})",
                          {"angle_deg": round(angle, 2), "peak_rate_deg_s": round(peak, 3), "source": source}))
+    return out
+
+
+def clock_steps(clock: dict[str, np.ndarray], cfg) -> list[Event]:
+    """Jumps of the recorder's clock model beyond what its offset and drift predict."""
+    ref = np.asarray(clock["reference_monotonic_ns"], np.int64)
+    off = np.asarray(clock["offset_ns"], np.int64)
+    drift = np.asarray(clock["drift_ppb"], np.float64)
+    t = np.asarray(clock["t_ns"], np.int64)
+    out = []
+    for k in range(1, len(t)):
+        predicted = off[k - 1] + drift[k - 1] * 1e-9 * (ref[k] - ref[k - 1])
+        step = (off[k] - predicted) * 1e-9
+        if abs(step) > cfg["clock_step_s"]:
+            src = str(clock["source"][k])
+            out.append(Event("clock-step", int(t[k]), int(t[k]),
+                             f"recorder clock stepped by {step:+.3f} s ({src})", {"step_s": round(float(step), 6), "source": src}))
     return out

@@ -41,6 +41,10 @@ def _write_known(path):
         q = m.FixQuality.FIX_QUALITY_SPS if 150 <= t < 170 else m.FixQuality.FIX_QUALITY_RTK_FIXED
         events.append((T0 + i * S // 5, "/gnss/fix", m.GnssFix(time_ns=T0 + i * S // 5, latitude_deg=35 + math.degrees(north / 6_371_000),
                                                                longitude_deg=139.8, quality=q)))
+    for i in range(300):  # the recorder's clock model once a second; a +0.5 s step at 120 s
+        off = T0 + (500_000_000 if i >= 120 else 0) + int(rng.normal(0, 1e5))
+        events.append((T0 + i * S + 7, "/recorder/clock", m.ClockModel(time_ns=T0 + i * S + 7, reference_monotonic_ns=i * S,
+                                                                        offset_ns=off, drift_ppb=0.0, source="gnss-zda")))
     events.sort(key=lambda e: e[0])
     with DatasetWriter(path) as w:
         for t, topic, msg in events:
@@ -55,7 +59,10 @@ def test_known_events_with_evidence(tmp_path, capsys):
     by = {}
     for e in ev:
         by.setdefault(e["label"], []).append(e)
-    assert sorted(by) == ["device-gap", "dvl-bottom-lock-lost", "dvl-jump", "gnss-fix-degraded", "gnss-position-jump", "turn"]
+    assert sorted(by) == ["clock-step", "device-gap", "dvl-bottom-lock-lost", "dvl-jump", "gnss-fix-degraded",
+                          "gnss-position-jump", "turn"]
+    (step,) = by["clock-step"]
+    assert step["start_ns"] == T0 + 120 * S + 7 and step["evidence"]["step_s"] == pytest.approx(0.5, abs=1e-3)
     (turn,) = by["turn"]
     assert turn["evidence"]["angle_deg"] == pytest.approx(90, abs=0.5) and turn["evidence"]["source"] == "gyrocompass"
     assert abs(turn["start_ns"] - (T0 + 100 * S)) < 3 * S and abs(turn["end_ns"] - (T0 + 145 * S)) < 3 * S
@@ -81,7 +88,7 @@ def test_write_is_idempotent_and_keeps_other_annotations(tmp_path, capsys):
     first = A.read_annotations(path)
     assert main(["events", str(path), "--write"]) == 0
     again = A.read_annotations(path)
-    assert len(again) == len(first) == 1 + 6
+    assert len(again) == len(first) == 1 + 7
     assert [a.label for a in again if a.author != "seatrial events"] == ["note"]
     turn = next(a for a in again if a.label == "turn")
     assert "event" in turn.tags and any(t.startswith("angle_deg=") for t in turn.tags)

@@ -13,12 +13,26 @@ HELP = "find events in the data (bottom lock lost, DVL jumps, GNSS drops and jum
 ORDER = 36
 DESCRIPTION = (
     "Find what happened in a trial from its data: DVL bottom lock lost and regained, DVL velocity "
-    "jumps, GNSS fix quality drops and position jumps, turns with their angle, device gaps. Each "
+    "jumps, GNSS fix quality drops and position jumps, turns with their angle, device gaps, recorder "
+    "clock steps. Each "
     "event has its evidence. --write stores them as annotations (author 'seatrial events'), "
     "replacing those of an earlier --write; the dataset is rewritten atomically."
 )
 
 AUTHOR = "seatrial events"
+
+
+def _clock(path) -> dict:
+    import numpy as np
+
+    from schemas.dataset import DatasetReader
+
+    rows = [(m.time_ns or raw.log_time, m.reference_monotonic_ns, m.offset_ns, m.drift_ppb, m.source)
+            for _, m, raw in DatasetReader(path).decoded(["/recorder/clock"])]
+    cols = list(zip(*rows)) if rows else [[], [], [], [], []]
+    return {"t_ns": np.array(cols[0], np.int64), "reference_monotonic_ns": np.array(cols[1], np.int64),
+            "offset_ns": np.array(cols[2], np.int64), "drift_ppb": np.array(cols[3], np.float64),
+            "source": np.array(cols[4], object)}
 
 
 def add_arguments(parser) -> None:
@@ -49,7 +63,8 @@ def run(args) -> int:
     # device streams only (not the fix's Foxglove mirror, annotations, truth or solutions)
     gaps = {t: g for t, g in report["gaps"].items()
             if t != "/gnss/location" and not t.startswith(("/annotations", "/truth/", "/nav/"))}
-    events = find_events(trial, gaps=gaps)
+    clock = _clock(path) if "/recorder/clock" in report["channels"] else None
+    events = find_events(trial, gaps=gaps, clock=clock)
     if args.json:
         json.dump([{"label": e.label, "start_ns": e.start_ns, "end_ns": e.end_ns, "start_utc": A.utc(e.start_ns),
                     "end_utc": A.utc(e.end_ns), "text": e.text, "evidence": e.evidence} for e in events], sys.stdout, indent=2)
