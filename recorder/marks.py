@@ -3,6 +3,7 @@
     default_socket_path() -> str                 # this process's: <folder>/record-<pid>.sock
     MarkServer(path, monotonic).start() -> (ok, why); .take() -> list[dict]; .close()
     send_mark(text, label="note", path=None, author=None) -> dict   # the client
+    KeyMarks(fd, on_key).start() / .close()      # the status line's ``m`` key
 
 The recorder listens on a Unix socket that only this user can reach: it is
 created with mode 0600 in a folder of mode 0700 that must belong to this
@@ -233,3 +234,66 @@ def send_mark(text: str, label: str = "note", path: str | None = None, author: s
     if not reply.get("ok"):
         raise MarkError(f"{path}: mark refused: {reply.get('error', 'no reason given')}")
     return reply
+
+
+class KeyMarks:
+    """The status line's mark key: ``m`` pressed in the recorder's terminal marks the moment.
+
+    Reads the terminal ``fd`` in cbreak mode (no echo, no line buffering) in
+    a thread and calls ``on_key()`` for each ``m``; ``close()`` restores the
+    terminal. Other keys are ignored (Ctrl-C still stops the recording).
+    """
+
+    KEY = b"m"
+
+    def __init__(self, fd: int, on_key):
+        self.fd = fd
+        self.on_key = on_key
+        self._saved = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> bool:
+        try:
+            import termios
+            import tty
+        except ImportError:  # no terminals here (Windows): no key
+            return False
+        try:
+            self._saved = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd)
+        except (OSError, ValueError, termios.error):  # not a terminal: no key
+            self._saved = None
+            return False
+        self._thread = threading.Thread(target=self._read, name="mark-key", daemon=True)
+        self._thread.start()
+        return True
+
+    def _read(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self.fd], [], [], 0.2)
+                if not ready:
+                    continue
+                data = os.read(self.fd, 64)
+            except OSError:
+                return
+            if not data:
+                return
+            for _ in range(data.count(self.KEY)):
+                self.on_key()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self._saved is not None:
+            import termios
+
+            try:
+                termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+            except OSError:
+                pass
+            self._saved = None

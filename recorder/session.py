@@ -84,6 +84,7 @@ class Recorder:
         #: where ``seatrial mark`` reaches this recording (recorder/marks.py); None: no marks
         self.mark_socket = mark_socket
         self.marks = None
+        self._local_marks: queue.SimpleQueue = queue.SimpleQueue()  # from mark() (the status line's key)
         self.duration_s = duration_s
         self._mono = monotonic
         self._wall = wall
@@ -238,9 +239,7 @@ class Recorder:
             self.processor.tick(last_flush)
             while not self._stop.is_set():
                 self._drain(finished, first_timeout=0.05)
-                if self.marks is not None:
-                    for mark in self.marks.take():
-                        self._write_mark(mark)
+                self._take_marks()
                 now = self._mono()
                 self.processor.tick(now)
                 if now - last_flush >= flush_ns:
@@ -270,8 +269,7 @@ class Recorder:
             self._drain(finished, first_timeout=0.0)
             if self.marks is not None:
                 self.marks.close()
-                for mark in self.marks.take():
-                    self._write_mark(mark)
+            self._take_marks()
             self.processor.close(self._mono())
             self.output.close()
             ok = True
@@ -290,6 +288,25 @@ class Recorder:
                 for n, s in self.processor.devices.items()}
         return RecordResult(files=list(self.output.files), messages=self.output.messages, duration_s=dur,
                             devices=devs, stopped_by=self.stopped_by)
+
+    def mark(self, text: str, label: str = "note", author: str = "") -> str:
+        """Mark this moment (thread-safe; the loop writes it): the id of the annotation to be."""
+        import uuid
+
+        ident = uuid.uuid4().hex[:8]
+        self._local_marks.put({"id": ident, "text": text, "label": label, "author": author,
+                               "created_ns": self._wall(), "mono_ns": self._mono()})
+        return ident
+
+    def _take_marks(self) -> None:
+        marks = self.marks.take() if self.marks is not None else []
+        while True:
+            try:
+                marks.append(self._local_marks.get_nowait())
+            except queue.Empty:
+                break
+        for mark in sorted(marks, key=lambda m: m["mono_ns"]):
+            self._write_mark(mark)
 
     def _write_mark(self, mark: dict) -> None:
         """A mark from ``seatrial mark`` as an annotation at the recorder's (GNSS-disciplined) time of receipt."""

@@ -32,18 +32,21 @@ def status_text(rec) -> str:
 class StatusLine:
     """A rich Live line on stderr, updated from the recorder's on_status hook."""
 
-    def __init__(self, console=None):
+    def __init__(self, console=None, hint: str = ""):
         from rich.console import Console
         from rich.live import Live
         from rich.text import Text
 
         self._Text = Text
+        #: shown after the status, e.g. "m: mark"
+        self.hint = hint
         self.console = console or Console(stderr=True)
         self._live = Live(Text(""), console=self.console, refresh_per_second=4, transient=True)
         self._live.start()
 
     def __call__(self, rec) -> None:
-        self._live.update(self._Text(status_text(rec), overflow="ellipsis", no_wrap=True))
+        text = status_text(rec) + (f" | {self.hint}" if self.hint else "")
+        self._live.update(self._Text(text, overflow="ellipsis", no_wrap=True))
 
     def stop(self) -> None:
         self._live.stop()

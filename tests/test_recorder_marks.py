@@ -111,3 +111,43 @@ def test_bad_request_is_refused(tmp_path, private):
         rec.stop()
         th.join(timeout=10)
     assert A.read_annotations(tmp_path / "o.mcap") == []
+
+
+def test_status_line_key_marks(tmp_path):
+    """`m` pressed in the recorder's terminal (a pty here) marks the moment; the terminal is restored."""
+    import termios
+
+    from recorder.marks import KeyMarks
+
+    master, slave = os.openpty()
+    saved = termios.tcgetattr(slave)
+    out = tmp_path / "k.mcap"
+    rec = Recorder(_config(), str(out))
+    keys = KeyMarks(slave, lambda: rec.mark("marked from the status line", author="mate"))
+    assert keys.start()
+    assert not termios.tcgetattr(slave)[3] & termios.ICANON  # cbreak while recording
+    th = threading.Thread(target=rec.run)
+    th.start()
+    try:
+        os.write(master, b"xm")
+        time.sleep(0.3)
+        os.write(master, b"m")
+        time.sleep(0.3)
+    finally:
+        keys.close()
+        rec.stop()
+        th.join(timeout=10)
+        restored = termios.tcgetattr(slave)
+        os.close(master)
+        os.close(slave)
+    assert restored == saved
+    anns = A.read_annotations(out)
+    assert [(a.label, a.text, a.author) for a in anns] == [("note", "marked from the status line", "mate")] * 2
+    assert anns[0].start_ns < anns[1].start_ns and anns[0].id != anns[1].id
+
+
+def test_key_marks_off_without_a_terminal(tmp_path):
+    from recorder.marks import KeyMarks
+
+    with open(tmp_path / "f", "w+b") as f:
+        assert KeyMarks(f.fileno(), lambda: None).start() is False

@@ -114,12 +114,24 @@ def run(args) -> int:
             raise KeyboardInterrupt
         rec.stop(signal.Signals(signum).name)
 
+    keys = None
+    if status is not None and sys.stdin.isatty():  # the status line's mark key
+        import getpass
+
+        from recorder.marks import KeyMarks
+
+        user = getpass.getuser()
+        keys = KeyMarks(sys.stdin.fileno(), lambda: rec.mark("marked from the status line", author=user))
+        if keys.start():
+            status.hint = "m: mark"
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file size limit becomes EFBIG, handled as a full disk
     try:
         result = rec.run()
     finally:
+        if keys is not None:
+            keys.close()
         for s, h in old.items():
             signal.signal(s, h)
         if status is not None:
