@@ -21,6 +21,7 @@ from google.protobuf.message import DecodeError
 from mcap.records import Attachment, Channel, Message, Metadata
 
 from schemas.dataset import DATASET_METADATA, CorruptDatasetError, DatasetReader, MessageBlock, decode_metadata_values
+from schemas.card import CARD_METADATA, decode as decode_card
 from schemas.messages import OUTAGE_START_LABEL
 from schemas.streams import BY_TOPIC, STREAMS as STREAM_TABLE, columns_of
 from schemas.wire import Layout
@@ -80,6 +81,8 @@ class Trial:
     config_toml : str or None
         The trial config attachment, if any.
     path : str
+    card : dict
+        The dataset card (``seatrial.card``, schemas/card.py), {} when there is none.
     """
 
     streams: dict[str, Stream]
@@ -87,6 +90,7 @@ class Trial:
     annotations: list[Annotation] = field(default_factory=list)
     config_toml: str | None = None
     path: str = ""
+    card: dict[str, Any] = field(default_factory=dict)
 
     def __getattr__(self, name: str) -> Stream:
         streams = self.__dict__.get("streams", {})
@@ -270,6 +274,7 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
     annotations: list[Annotation] = []
     info: dict[str, Any] = {}
     config = None
+    card: dict[str, Any] = {}
     batch = _Batch(reader, wanted, decoder, annotations)
     loose: list[Message] = []  # messages outside chunks, kept in file order among the blocks
     for record in reader.records(blocks=True):
@@ -285,6 +290,8 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
         elif isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
                 info = decode_metadata_values(dict(record.metadata), reader.path)
+            elif record.name == CARD_METADATA:
+                card = decode_card(dict(record.metadata))
         elif isinstance(record, Attachment):
             if record.name in ("config.toml", "trial.toml") and config is None:
                 config = record.data.decode("utf-8", errors="replace")
@@ -310,4 +317,4 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
             s = Stream(cols)
         out[spec.group] = _sorted(s)
     annotations.sort(key=lambda a: a.start_ns)
-    return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path))
+    return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path), card=card)

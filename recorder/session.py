@@ -89,8 +89,12 @@ class Recorder:
     def __init__(self, config: TrialConfig, output, *, duration_s: float | None = None,
                  rotate_bytes: int | None = None, rotate_seconds: float | None = None, fsync: bool | None = None,
                  monotonic=time.monotonic_ns, wall=time.time_ns, on_message=None, on_status=None,
-                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None):
+                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None, mark_socket: str | None = None):
         self.config = config
+        #: where ``seatrial mark`` reaches this recording (recorder/marks.py); None: no marks
+        self.mark_socket = mark_socket
+        self.marks = None
+        self._local_marks: queue.SimpleQueue = queue.SimpleQueue()  # from mark() (the status line's key)
         self.duration_s = duration_s
         self._mono = monotonic
         self._wall = wall
@@ -258,10 +262,19 @@ class Recorder:
         last_flush = last_status = last_host = self._mono()
         finished: set[int] = set()
         ok = False
+        if self.mark_socket:
+            from recorder.marks import MarkServer
+
+            self.marks = MarkServer(self.mark_socket, self._mono)
+            started, why = self.marks.start()
+            if not started:
+                self.marks = None
+                self._alert(why)
         try:
             self.processor.tick(last_flush)
             while not self._stop.is_set():
                 self._drain(finished, first_timeout=0.05)
+                self._take_marks()
                 now = self._mono()
                 self.processor.tick(now, self._received())
                 if now - last_flush >= flush_ns:
@@ -289,6 +302,9 @@ class Recorder:
             for t in self._threads:
                 t.join(timeout=1.0)
             self._drain(finished, first_timeout=0.0)
+            if self.marks is not None:
+                self.marks.close()
+            self._take_marks()
             self.processor.close(self._mono())
             self.output.close()
             ok = True
@@ -297,6 +313,8 @@ class Recorder:
             raise
         finally:
             self._reader_stop.set()
+            if self.marks is not None:
+                self.marks.close()
             if not ok and self.output.failed is None:
                 self.output.abort()
         dur = (self._mono() - self.start_mono) / 1e9
@@ -307,6 +325,34 @@ class Recorder:
                 for n, s in self.processor.devices.items()}
         return RecordResult(files=list(self.output.files), messages=self.output.messages, duration_s=dur,
                             devices=devs, stopped_by=self.stopped_by)
+
+    def mark(self, text: str, label: str = "note", author: str = "") -> str:
+        """Mark this moment (thread-safe; the loop writes it): the id of the annotation to be."""
+        import uuid
+
+        ident = uuid.uuid4().hex[:8]
+        self._local_marks.put({"id": ident, "text": text, "label": label, "author": author,
+                               "created_ns": self._wall(), "mono_ns": self._mono()})
+        return ident
+
+    def _take_marks(self) -> None:
+        marks = self.marks.take() if self.marks is not None else []
+        while True:
+            try:
+                marks.append(self._local_marks.get_nowait())
+            except queue.Empty:
+                break
+        for mark in sorted(marks, key=lambda m: m["mono_ns"]):
+            self._write_mark(mark)
+
+    def _write_mark(self, mark: dict) -> None:
+        """A mark from ``seatrial mark`` as an annotation at the recorder's (GNSS-disciplined) time of receipt."""
+        from schemas.annotations import mark_messages
+
+        t = self.clock.to_utc(mark["mono_ns"])
+        for topic, message in mark_messages(t, mark, created_ns=mark["created_ns"] or self._wall()):
+            self.output.write(topic, message, t)
+        self._alert(f"mark {mark['id']}: {mark['label']}: {mark['text']}")
 
     def _drain(self, finished: set[int], first_timeout: float) -> None:
         q = self.queue

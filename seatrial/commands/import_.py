@@ -25,10 +25,10 @@ DESCRIPTION = (
 
 def add_arguments(parser) -> None:
     parser.add_argument("format", metavar="FORMAT",
-                        help="csv or parquet (tables), or the protocol of device logs: nmea, ubx, sbf, and "
-                             "every other registered protocol with an importer")
+                        help="csv or parquet (tables), ros2 (a ROS 2 bag; needs rosbags), or the protocol of device "
+                             "logs: nmea, ubx, sbf, pd0, and every other registered protocol with an importer")
     parser.add_argument("inputs", nargs="+", metavar="INPUT",
-                        help="folder holding the tables (csv, parquet), or the log files (a protocol)")
+                        help="folder holding the tables (csv, parquet), the bag (ros2), or the log files (a protocol)")
     parser.add_argument("-o", "--output", required=True, metavar="FILE", help="the MCAP file to write")
     add_overwrite(parser, "--force", what="an existing output file (--force: the old name)")
     parser.add_argument("--device", default="", metavar="NAME",
@@ -42,6 +42,8 @@ def add_arguments(parser) -> None:
                         help="receive time minus time of validity of a log's untimed data (default 0)")
     parser.add_argument("--mapping", metavar="MAP.toml", default=None,
                         help="a mapping (docs/dataset.md): which file and column is which quantity, units, time, axes")
+    parser.add_argument("--topic", action="append", default=[], metavar="ROS_TOPIC=STREAM",
+                        help="ros2: read ROS_TOPIC as STREAM (/imu, /dvl, /gnss/fix, /heading, ...; empty: leave it out)")
 
 
 def _options(items: list[str]) -> dict:
@@ -73,6 +75,14 @@ def run(args) -> int:
 
     from schemas.tabular import TableError, import_tables
 
+    if args.format == "ros2":
+        from seatrial.commands._ros2 import import_ros2
+
+        if len(args.inputs) != 1:
+            raise TableError(args.inputs[1], "import ros2 takes one bag (a folder or a .mcap file)")
+        out = pathlib.Path(args.output)
+        refuse_file(out, args.overwrite)
+        return import_ros2(args.inputs[0], out, args.topic)
     if args.format not in ("csv", "parquet"):
         from recorder.log_import import import_logs
 
