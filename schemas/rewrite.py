@@ -27,9 +27,6 @@ changes is only what the caller asks:
 
 A source cut short is refused (``seatrial recover`` first): a rewrite must
 not silently lose its tail.
-
-(A ``schemas.dataset.rewrite_with_info`` may exist on another branch; this
-module is the general form: the lead reconciles the two.)
 """
 
 from __future__ import annotations

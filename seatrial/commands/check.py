@@ -50,10 +50,12 @@ def run(args) -> int:
         _print(report)
     if args.apply:
         from nav.calibration import merge
-        from schemas.dataset import rewrite_with_info
+        from schemas.dataset import DATASET_METADATA, SCHEMA_VERSION, DatasetReader, _meta_value
+        from schemas.rewrite import rewrite
 
         cal = merge(dict(trial.info.get("calibration") or {}), report.calibration())
-        rewrite_with_info(args.path, out, {"calibration": cal})
+        info = DatasetReader(args.path).metadata().get(DATASET_METADATA) or {"schema_version": str(SCHEMA_VERSION)}
+        rewrite(args.path, out, metadata={DATASET_METADATA: {**info, "calibration": _meta_value(cal)}})
         n = sum(1 for f in report.findings if f.correction)
         print(f"wrote {out}: {n} correction{'' if n == 1 else 's'} as calibration metadata", file=sys.stderr)
     return 0
