@@ -85,27 +85,31 @@ class HeadingResult:
     windows_prev_bias_rad_s: np.ndarray
 
 
+def new_state(heading0_rad: float, bias0_rad_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loop's state before the first sample: floats [psi, bias, window start time, window sum, leg sum,
+    last sample time], ints [window start index, window count, leg count, samples seen, windows so far]."""
+    return (np.array([float(heading0_rad), float(bias0_rad_s), 0.0, 0.0, 0.0, 0.0]),
+            np.zeros(5, dtype=np.int64))
+
+
 @njit(cache=True)
-def _heading_loop(t_s, omega, smooth_raw, psi0, b0, thr, window_s, enabled, max_windows, leg_mean):
+def _heading_loop(t_s, omega, smooth_raw, st, sti, thr, window_s, enabled, max_windows, leg_mean):
+    """Eq. 12-14 over one block of samples, resumable: ``st``, ``sti`` (:func:`new_state`) are carried in
+    and out in place. Window indices count samples from the first one ever given."""
     n = t_s.shape[0]
     psi = np.empty(n)
     bias = np.empty(n)
     rate = np.empty(n)
-    w_start = np.empty(max_windows, dtype=np.int64)
-    w_end = np.empty(max_windows, dtype=np.int64)
-    w_bias = np.empty(max_windows)
-    w_prev = np.empty(max_windows)
+    w_start = np.empty(n, dtype=np.int64)
+    w_end = np.empty(n, dtype=np.int64)
+    w_bias = np.empty(n)
+    w_prev = np.empty(n)
     nw = 0
-    b = b0
-    p = psi0
-    win_start = 0
-    win_sum = 0.0
-    win_n = 0
-    leg_sum = 0.0
-    leg_n = 0
+    p, b, win_start_t, win_sum, leg_sum, t_prev = st[0], st[1], st[2], st[3], st[4], st[5]
+    win_start, win_n, leg_n, seen, total = sti[0], sti[1], sti[2], sti[3], sti[4]
     for k in range(n):
-        if k > 0:
-            p += (omega[k] - b) * (t_s[k] - t_s[k - 1])            # Eq. 12
+        if seen + k > 0:
+            p += (omega[k] - b) * (t_s[k] - (t_s[k - 1] if k > 0 else t_prev))   # Eq. 12
         psi[k] = p
         bias[k] = b
         r = smooth_raw[k] - b
@@ -114,12 +118,13 @@ def _heading_loop(t_s, omega, smooth_raw, psi0, b0, thr, window_s, enabled, max_
             continue
         if abs(r) < thr:
             if win_n == 0:
-                win_start = k
+                win_start = seen + k
+                win_start_t = t_s[k]
             win_sum += omega[k]
             win_n += 1
-            if t_s[k] - t_s[win_start] >= window_s and nw < max_windows:
+            if t_s[k] - win_start_t >= window_s and total < max_windows:
                 w_start[nw] = win_start
-                w_end[nw] = k
+                w_end[nw] = seen + k
                 w_prev[nw] = b
                 leg_sum += win_sum
                 leg_n += win_n
@@ -129,6 +134,7 @@ def _heading_loop(t_s, omega, smooth_raw, psi0, b0, thr, window_s, enabled, max_
                     b = win_sum / win_n                             # Eq. 13
                 w_bias[nw] = b
                 nw += 1
+                total += 1
                 win_n = 0
                 win_sum = 0.0
         else:
@@ -136,6 +142,10 @@ def _heading_loop(t_s, omega, smooth_raw, psi0, b0, thr, window_s, enabled, max_
             win_sum = 0.0
             leg_sum = 0.0
             leg_n = 0
+    st[0], st[1], st[2], st[3], st[4] = p, b, win_start_t, win_sum, leg_sum
+    if n:
+        st[5] = t_s[n - 1]
+    sti[0], sti[1], sti[2], sti[3], sti[4] = win_start, win_n, leg_n, seen + n, total
     return psi, bias, rate, w_start[:nw], w_end[:nw], w_bias[:nw], w_prev[:nw]
 
 
@@ -159,8 +169,9 @@ def integrate_heading(t_ns, omega_z, heading0_rad: float, bias0_rad_s: float, pa
         raise ValueError("no IMU samples over the outage")
     t_s = (t_ns - t_ns[0]) * 1e-9
     smooth = trailing_mean(t_s, omega_z, float(p["dzupt_smooth_s"])) if p["dzupt_smooth_s"] > 0 else omega_z
+    st, sti = new_state(heading0_rad, bias0_rad_s)
     psi, bias, rate, ws, we, wb, wp = _heading_loop(
-        t_s, omega_z, smooth, float(heading0_rad), float(bias0_rad_s), float(p["dzupt_threshold_rad_s"]),
+        t_s, omega_z, smooth, st, sti, float(p["dzupt_threshold_rad_s"]),
         float(p["dzupt_window_s"]), bool(p["dzupt_enabled"]), MAX_WINDOWS, p["dzupt_average"] == "leg")
     return HeadingResult(
         heading_rad=(psi + np.pi) % (2 * np.pi) - np.pi, heading_unwrapped_rad=psi, bias_rad_s=bias, rate_rad_s=rate,

@@ -97,12 +97,12 @@ import numpy as np
 from numba import njit
 
 from nav import direction_kf, dzupt, slip, speed_kf
+from nav.complementary import _run as _complementary_run
 from nav.complementary import complementary_roll_pitch
 from nav.dataset import Trial
 from nav.dvl_mount import dvl_velocity_at_reference, rate_at
 from nav.earth import gravity, lla_to_ned, ned_to_lla, wrap_pi
 from nav.mounting import device_mounting
-from nav.temperature import watch
 from nav.trace import Trace
 
 DEG = np.pi / 180.0
@@ -128,6 +128,7 @@ DEFAULTS: dict = {
     "complementary_gain": 0.001,
     "levelling_accel_s": 3.0,
     "align_window_s": 10.0,
+    "dvl_interp_max_gap_s": 5.0,
     "initial_bias_rad_s": None,
     "temperature_range_c": 3.0,
     "trace_rate_hz": 10.0,
@@ -184,122 +185,872 @@ def _step_fill(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray, before=n
     return out
 
 
-@dataclass
-class _Run:
-    """What one run of Method 1 knows so far: the inputs, then each stage's results (filled in order by :func:`run`).
+class _Grow:
+    """A numpy array that grows at its end (capacity doubles): the state's record of the data and outputs so far."""
 
-    Inputs: the config, the trial, the trace being built, the outage start
-    (int ns), the IMU arrays (``imu_t`` (M,) ns, ``omega_b`` (M, 3) rad/s,
-    ``wz`` its z column, ``f_b`` (M, 3) m/s^2, ``imu_rate`` Hz), ``i0`` the
-    first IMU sample of the outage, ``pre_imu`` (M,) bool before it, and the
-    GNSS velocity and fixes before the outage.
+    def __init__(self, tail: tuple = (), dtype=float):
+        self._a = np.empty((256,) + tuple(tail), dtype)
+        self.n = 0
+
+    def extend(self, rows) -> None:
+        rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
+        m = len(rows)
+        if self.n + m > len(self._a):
+            grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+        self._a[self.n: self.n + m] = rows
+        self.n += m
+
+    @property
+    def a(self) -> np.ndarray:
+        return self._a[: self.n]
+
+    def __len__(self) -> int:
+        return self.n
+
+
+@dataclass
+class State:
+    """Method 1 so far: what :func:`init` learnt on the GNSS leg, each stage's carried state, the data and outputs.
+
+    Made by :func:`init`, advanced by :func:`step`, closed by :func:`finish`.
+    The data seen are kept in growing arrays (IMU samples ``imu_*``, DVL
+    pings ``dvl_*``); each stage below has a cursor into them and carries its
+    own loop state, so a block is processed once, whatever the block size.
     """
 
     cfg: dict
-    trial: Trial
+    trial: Trial                 # the GNSS leg (its metadata: mountings)
     trace: Trace
     outage_start_ns: int
-    imu_t: np.ndarray
-    omega_b: np.ndarray
-    wz: np.ndarray
-    f_b: np.ndarray
-    imu_rate: float
-    i0: int
-    pre_imu: np.ndarray
     gvel: object
     gfix: object
-    # 1. direction filter: its result, the yaw-rate bias at the outage, and in use at each IMU sample before it
+    imu_rate: float = 0.0        # Hz, mean over the GNSS leg
+    per_step: int = 1            # IMU samples per speed-filter step
+    step_rate: float = 0.0       # Hz
+    finished: bool = False
+    calibrated: bool = False     # the leg's speed filter, alignment and ship-model verdict are done
+    # the data so far
+    imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    omega_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    f_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    temp_g: _Grow = field(default_factory=lambda: _Grow(()))
+    omega_corr_g: _Grow = field(default_factory=lambda: _Grow((3,)))     # z less the leg's bias
+    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums for the step means
+    cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    dvl_raw_lock: _Grow = field(default_factory=lambda: _Grow((), bool))
+    dvl_raw_v: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_wv: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_wlock: _Grow = field(default_factory=lambda: _Grow((), bool))
+    has_water: bool = False
+    i0: int | None = None        # the first IMU sample at or after the outage start
+    n_pre: int = 0               # IMU samples before the outage start
+    # 1. direction filter
     d: direction_kf.DirectionResult | None = None
     bias0: float = 0.0
     bias_imu_pre: np.ndarray | None = None
-    # 2. speed filter, and the DVL velocity at the reference point it ran on
-    s: speed_kf.SpeedResult | None = None
+    # 2. speed filter: the DVL at the reference point, the steps and their inputs, the filter
     C_bd: np.ndarray | None = None
-    dvl_t: np.ndarray | None = None
-    v_ref_b: np.ndarray | None = None
+    r_dvl: np.ndarray | None = None
+    lock_prev: bool | None = None
+    n_dvl_raw_done: int = 0
+    dvl_pending: list = field(default_factory=list)      # raw indices of valid pings waiting for their IMU rate
+    dvl_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    v_ref_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    step_idx: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    w_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    f_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    v_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    a_k: _Grow = field(default_factory=lambda: _Grow((2,)))
+    w_level_bias: np.ndarray | None = None
+    roll_pitch: np.ndarray | None = None       # the complementary filter's [roll, pitch] after the last step
+    lag: int = 0
+    lag_s: float = 1.0
+    gain: float = 0.0
+    g: float = 9.8
+    acc_offset: np.ndarray | None = None
+    kf_x: np.ndarray | None = None             # the speed filter's state and covariance after its last step
+    kf_P: np.ndarray | None = None
+    kf_xs: _Grow = field(default_factory=lambda: _Grow((4,)))
+    kf_Ps: _Grow = field(default_factory=lambda: _Grow((4, 4)))
+    n_dvl_kf: int = 0                          # pings the filter has seen
+    kf_dvl_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    kf_inno: _Grow = field(default_factory=lambda: _Grow((2,)))
+    kf_S: _Grow = field(default_factory=lambda: _Grow((2, 2)))
+    kf_used: _Grow = field(default_factory=lambda: _Grow((), bool))
     # 3. alignment, rad
     direction0: float = 0.0
     drift0: float = 0.0
     heading0: float = 0.0
-    # 4. heading over the outage, and the bias in use at every IMU sample
-    h: dzupt.HeadingResult | None = None
-    bias_all: np.ndarray | None = None
+    # 4. heading over the outage (DZUPT)
+    smooth_w: int = 0                          # the yaw-rate smoothing window in samples (0: by time)
+    cs_wz: _Grow = field(default_factory=lambda: _Grow(()))
+    dz_st: np.ndarray | None = None
+    dz_sti: np.ndarray | None = None
+    psi_g: _Grow = field(default_factory=lambda: _Grow(()))
+    hbias_g: _Grow = field(default_factory=lambda: _Grow(()))
+    hrate_g: _Grow = field(default_factory=lambda: _Grow(()))
+    windows: list = field(default_factory=list)          # (start ns, end ns, bias, previous bias)
     # 5. slip
-    rate_lp: np.ndarray | None = None
+    rate_lp_g: _Grow = field(default_factory=lambda: _Grow(()))
     slip_gain: float = 0.0
     full_rate: float | None = None
     ship: bool = False
     use_slip: bool = False
-    beta: np.ndarray | None = None
-    # 6. position
-    current_n: np.ndarray | None = None
+    beta_g: _Grow = field(default_factory=lambda: _Grow(()))
+    # 6. current, crab, position
+    cur_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))     # pings of the current's mean
+    cur_cs: _Grow = field(default_factory=lambda: _Grow((2,)))
+    cur_mean: _Grow = field(default_factory=lambda: _Grow((2,)))
+    n_dvl_cur: int = 0
+    current_g: _Grow | None = None            # at the speed filter's steps; None: no current vector
+    n_windows_crab: int = 0
     fit: dict | None = None
+    mode: int = 2
     ship_applied: bool = False
     crab_t: list = field(default_factory=list)
     crab_v: list = field(default_factory=list)
+    dr_st: np.ndarray | None = None
+    dr_sti: np.ndarray | None = None
+    dr_plain_st: np.ndarray | None = None
+    dr_plain_sti: np.ndarray | None = None
+    speed_g: _Grow = field(default_factory=lambda: _Grow(()))
+    v_ne_g: _Grow = field(default_factory=lambda: _Grow((2,)))
+    ned_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    ned_plain_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    origin: tuple[float, float, float] | None = None
+    # 7. temperature: 1 s means, the reference, the change over the outage
+    temp_m: int = 1
+    temp_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    temp_1s_g: _Grow = field(default_factory=lambda: _Grow(()))
+    temp_ref: float | None = None
+    temp_ready: bool = False
+    temp_change_g: _Grow = field(default_factory=lambda: _Grow(()))
+    temp_out: bool = False
+    stages: dict = field(default_factory=dict)
+    runtime_s: float = 0.0
+    # filled by finish() for the trace
+    h: dzupt.HeadingResult | None = None
+    s: speed_kf.SpeedResult | None = None
+    current_n: np.ndarray | None = None
+    beta: np.ndarray | None = None
+    rate_lp: np.ndarray | None = None
     speed: np.ndarray | None = None
     v_ne: np.ndarray | None = None
     ned: np.ndarray | None = None
     ned_plain: np.ndarray | None = None
-    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # 7. temperature: 1 s means, the reference, the change over the outage
     temp_t: np.ndarray | None = None
     temp_1s: np.ndarray | None = None
-    temp_ref: float | None = None
     temp_change: np.ndarray | None = None
+    dvl_t: np.ndarray | None = None
+    v_ref_b: np.ndarray | None = None
+
+    @property
+    def imu_t(self) -> np.ndarray:
+        return self.imu_t_g.a
+
+    @property
+    def wz(self) -> np.ndarray:
+        return self.omega_g.a[:, 2]
 
     @property
     def t_out(self) -> np.ndarray:
-        return self.imu_t[self.i0:]
+        return self.imu_t_g.a[self.i0:]
+
+    @property
+    def kf_t(self) -> np.ndarray:
+        return self.imu_t_g.a[self.step_idx.a[: len(self.kf_xs)]]
 
 
-def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
-    """Navigate ``trial`` from ``outage_start_ns`` on by Method 1; see the module docstring."""
+def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
+    """The state at the outage start from the GNSS leg: the rows of ``leg`` before ``outage_start_ns``.
+
+    Runs the direction filter (Eq. 1-11) and the calibrations of the leg (the
+    yaw-rate bias, the x, y gyro biases, the slip model's scale, the speed
+    filter's step grid). The speed filter over the leg, the alignment and the
+    ship model's verdict need the first DVL ping after the outage start:
+    they complete in the first :func:`step` that brings it.
+    """
     cfg = _config(config)
     t_start = time.perf_counter()
-    stages: dict[str, float] = {}
-    stage = ("setup", time.perf_counter())
-    r = _inputs(trial, int(outage_start_ns), cfg)
-    for name, fn in (("direction_kf", _direction_stage), ("speed_kf", _speed_stage), ("alignment", _alignment),
-                     ("heading", _heading_stage), ("slip", _slip_stage), ("position", _position_stage),
-                     ("temperature", _temperature_stage)):
-        stage = _stage(stages, stage, name)
-        fn(r)
-    runtime = time.perf_counter() - t_start
-    stage = _stage(stages, stage, 'trace')
-    _write_trace(r)
-    _stage(stages, stage, None)
-    r.trace.summary.update({"runtime_s": runtime, "stage_times_s": stages, **_summary(r)})
-    return r.trace
-
-
-def _inputs(trial: Trial, outage_start_ns: int, cfg: dict) -> _Run:
-    imu, gvel, gfix = trial.imu, trial.gnss_vel, trial.gnss_fix
-    if len(imu) < 2:
+    outage_start_ns = int(outage_start_ns)
+    imu, gvel, gfix = leg.imu.between(None, outage_start_ns), leg.gnss_vel, leg.gnss_fix
+    if len(leg.imu) < 2:
         raise Method1Error("method1: the trial has no IMU data")
     gvel = gvel.between(None, outage_start_ns)
     gfix = gfix.between(None, outage_start_ns)
     if len(gvel) < 2:
         raise Method1Error("method1: no GNSS velocity before the outage start: nothing to align on")
-    imu_t = imu.t_ns
-    if outage_start_ns > imu_t[-1] or outage_start_ns <= imu_t[0]:
+    if len(imu) < 2:
         raise Method1Error("method1: the outage start is outside the IMU data")
-    omega_b = np.asarray(imu["omega_ib_b"], dtype=float)
-    imu_rate = 1e9 * (len(imu_t) - 1) / float(imu_t[-1] - imu_t[0])   # mean rate (a median would sort 400k intervals)
     trace = Trace(NAME)
     trace.event(outage_start_ns, "outage-start", "GNSS outage starts: Method 1 dead reckoning from here")
-    return _Run(cfg=cfg, trial=trial, trace=trace, outage_start_ns=outage_start_ns, imu_t=imu_t, omega_b=omega_b,
-                wz=omega_b[:, 2], f_b=np.asarray(imu["f_ib_b"], dtype=float), imu_rate=imu_rate,
-                i0=int(np.searchsorted(imu_t, outage_start_ns, "left")), pre_imu=imu_t < outage_start_ns,
-                gvel=gvel, gfix=gfix)
+    r = State(cfg=cfg, trial=leg, trace=trace, outage_start_ns=outage_start_ns, gvel=gvel, gfix=gfix)
+    imu_t = imu.t_ns
+    r.imu_rate = 1e9 * (len(imu_t) - 1) / float(imu_t[-1] - imu_t[0])   # mean rate (a median would sort 400k intervals)
+    r.per_step = max(1, round(r.imu_rate / float(cfg["speed_kf_rate_hz"])))
+    r.step_rate = r.imu_rate / r.per_step
+    r.temp_m = max(1, round(r.imu_rate))
+    omega_b = np.asarray(imu["omega_ib_b"], dtype=float)
+    stage = ("direction_kf", time.perf_counter())
+    _direction_stage(r, imu_t, omega_b)
+    stage = _stage(r.stages, stage, "setup")
+    dvl_mount = device_mounting(leg, cfg["dvl_device"])
+    r.r_dvl, r.C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
+    dvl = leg.dvl if "dvl" in leg.streams else None
+    r.has_water = dvl is not None and "water_v_d" in dvl
+    if dvl is None or not len(dvl):
+        trace.event(outage_start_ns, "dvl", "the trial has no DVL: speed from the accelerometers alone", "warning")
+        raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    r.g = float(gravity(float(gfix["lat_rad"][-1]) if len(gfix) else 0.0, 0.0))
+    r.gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** r.per_step   # the same time constant at the step rate
+    r.lag = max(1, round(cfg["levelling_accel_s"] * r.step_rate)) if cfg["levelling_accel_s"] > 0 else 0
+    r.lag_s = r.lag / r.step_rate if r.lag else 1.0
+    r.smooth_w = _smoothing_window(imu_t, float(cfg["dzupt_smooth_s"]))
+    _append(r, imu, dvl.between(None, outage_start_ns))
+    r.n_pre = len(imu_t)
+    # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
+    _steps(r)
+    pre_k = r.imu_t[r.step_idx.a] < outage_start_ns
+    r.w_level_bias = np.array([*r.w_k.a[pre_k, :2].mean(axis=0), 0.0])
+    _slip_calibration(r)
+    _stage(r.stages, stage, None)
+    r.runtime_s += time.perf_counter() - t_start
+    return r
 
 
-def _direction_stage(r: _Run) -> None:
-    """1. The direction filter on the GNSS leg (Eq. 1-11) and the yaw-rate bias at the outage."""
-    cfg, trace, outage_start_ns, imu_t, pre_imu = r.cfg, r.trace, r.outage_start_ns, r.imu_t, r.pre_imu
-    course, speed_g = _gnss_velocity_at_reference(r.trial, r.gvel, imu_t, r.omega_b, cfg)
+def step(state: State, block: Trial) -> tuple[State, dict]:
+    """Advance Method 1 over ``block`` (IMU and DVL rows after the ones seen so far); the outputs now final.
+
+    The outputs (a dict of arrays, one row per IMU sample of the outage):
+    ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m`` (north, east), ``heading_rad``,
+    ``course_rad``, ``speed_mps``, ``bias_rad_s``, ``slip_rad``; the samples
+    whose outputs are final after this block, which lag the block's end by at
+    most the latency of :func:`latency_ns` (the next DVL ping, the next speed
+    filter step).
+    """
+    t_start = time.perf_counter()
+    imu = block.imu if "imu" in block.streams else None
+    dvl = block.dvl if "dvl" in block.streams else None
+    last = int(state.imu_t[-1]) if len(state.imu_t_g) else None
+    if imu is not None and len(imu) and last is not None and int(imu.t_ns[0]) <= last:
+        raise ValueError("method1: a block must follow the data already seen")
+    _append(state, imu, dvl)
+    out = _advance(state)
+    state.runtime_s += time.perf_counter() - t_start
+    return state, out
+
+
+def finish(state: State) -> Trace:
+    """Close the run (the last speed-filter step is the last IMU sample, the last pings are used) and build the trace."""
+    t_start = time.perf_counter()
+    state.finished = True
+    if state.i0 is None:
+        raise Method1Error("method1: the outage start is outside the IMU data")
+    _advance(state)
+    if not state.calibrated:
+        raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    state.runtime_s += time.perf_counter() - t_start
+    stage = ("trace", time.perf_counter())
+    _assemble(state)
+    _write_trace(state)
+    _stage(state.stages, stage, None)
+    state.trace.summary.update({"runtime_s": state.runtime_s, "stage_times_s": state.stages, **_summary(state)})
+    return state.trace
+
+
+def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
+    """Navigate ``trial`` from ``outage_start_ns`` on by Method 1 (see the module docstring): init, one step, finish."""
+    state = init(config, trial, outage_start_ns)
+    state, _ = step(state, after(trial, int(outage_start_ns)))
+    return finish(state)
+
+
+def after(trial: Trial, start_ns: int, end_ns: int | None = None) -> Trial:
+    """The IMU and DVL rows of ``trial`` with start_ns <= t < end_ns: a block for :func:`step`."""
+    streams = {n: trial.streams[n].between(start_ns, end_ns) for n in ("imu", "dvl") if n in trial.streams}
+    return Trial(streams=streams, info=trial.info, annotations=[], config_toml=trial.config_toml, path=trial.path)
+
+
+def latency_ns(state: State) -> int:
+    """How far the outputs can lag the data: one speed-filter step, the DVL interpolation gap, the DVL rate window."""
+    return int(1e9 / state.step_rate) + int(float(state.cfg["dvl_interp_max_gap_s"]) * 1e9) + _RATE_HALF_NS
+
+
+_RATE_HALF_NS = 50_000_000     # the body rate at a DVL ping is the mean over +/- 50 ms (nav.dvl_mount.rate_at)
+
+
+def _append(r: State, imu, dvl) -> None:
+    """Take a block's rows into the state's arrays (the z rate less the leg's bias, running sums for the steps)."""
+    if imu is not None and len(imu):
+        omega = np.asarray(imu["omega_ib_b"], float)
+        f = np.asarray(imu["f_ib_b"], float)
+        corr = omega.copy()
+        corr[:, 2] = omega[:, 2] - r.bias0
+        n0 = len(r.imu_t_g)
+        r.imu_t_g.extend(imu.t_ns)
+        r.omega_g.extend(omega)
+        r.f_g.extend(f)
+        r.temp_g.extend(np.asarray(imu["temperature_c"], float))
+        r.omega_corr_g.extend(corr)
+        for cs, v in ((r.cs_omega, corr), (r.cs_f, f)):
+            c0 = cs.a[-1] if len(cs) else np.zeros(3)
+            cs.extend(np.cumsum(np.concatenate([c0[None, :], v]), axis=0)[1:])
+        if r.i0 is None:
+            k = np.flatnonzero(np.asarray(imu.t_ns) >= r.outage_start_ns)
+            if len(k):
+                r.i0 = n0 + int(k[0])
+    if dvl is not None and len(dvl):
+        r.dvl_raw_t.extend(dvl.t_ns)
+        r.dvl_raw_lock.extend(np.asarray(dvl["bottom_lock"], bool))
+        r.dvl_raw_v.extend(np.asarray(dvl["v_d"], float))
+        if r.has_water:
+            r.dvl_raw_wv.extend(np.asarray(dvl["water_v_d"], float))
+            r.dvl_raw_wlock.extend(np.asarray(dvl["water_lock"], bool))
+
+
+def _smoothing_window(imu_t: np.ndarray, window_s: float) -> int:
+    """DZUPT's yaw-rate smoothing window in samples when the IMU is regular (as in :func:`direction_kf.trailing_mean`), else 0."""
+    if window_s <= 0:
+        return -1
+    t_s = (imu_t - imu_t[0]) * 1e-9
+    n = len(t_s)
+    if n > 2:
+        dt = (t_s[-1] - t_s[0]) / (n - 1)
+        if dt > 0 and np.all(np.diff(t_s[:: max(1, n // 1000)]) > 0) and abs(float(np.max(np.diff(t_s))) - dt) < 0.01 * dt:
+            return max(1, int(np.floor(window_s / dt + 1e-9)))
+    return 0
+
+
+def _advance(r: State) -> dict:
+    """Run every stage as far as the data allow; the outputs that became final."""
+    stage = ("speed_kf", time.perf_counter())
+    _steps(r)
+    _dvl_pings(r)
+    _dvl_at_steps(r)
+    if not r.calibrated:
+        if not _calibration_ready(r):
+            _stage(r.stages, stage, None)
+            return _outputs(r, 0)
+        _front_end(r)
+        _leg_offset(r)
+        _speed(r)
+        stage = _stage(r.stages, stage, "alignment")
+        _alignment(r)
+        r.dz_st, r.dz_sti = dzupt.new_state(r.heading0, r.bias0)
+        stage = _stage(r.stages, stage, "heading")
+        _heading(r)
+        stage = _stage(r.stages, stage, "slip")
+        _slip(r)
+        stage = _stage(r.stages, stage, "position")
+        _current_start(r)
+        _current(r)
+        _choose(r)
+        r.calibrated = True
+    else:
+        _front_end(r)
+        _speed(r)
+        stage = _stage(r.stages, stage, "heading")
+        _heading(r)
+        stage = _stage(r.stages, stage, "slip")
+        _slip(r)
+        stage = _stage(r.stages, stage, "position")
+        _current(r)
+    _crab_windows(r)
+    n0 = len(r.ned_g)
+    _dead_reckoning(r)
+    if r.origin is None and len(r.speed_g):
+        r.origin = _start_position(r.trial, r.gfix, r.outage_start_ns, r.heading0, r.direction0, r.speed_g.a[0], r.cfg)
+    stage = _stage(r.stages, stage, "temperature")
+    _temperature(r)
+    _stage(r.stages, stage, None)
+    return _outputs(r, n0)
+
+
+def _outputs(r: State, n0: int) -> dict:
+    """The outputs of the outage samples n0 on that the dead reckoning has reached."""
+    n1 = len(r.ned_g)
+    t = r.imu_t[r.i0 + n0: r.i0 + n1] if r.i0 is not None else np.zeros(0, np.int64)
+    ned = r.ned_g.a[n0:n1]
+    if len(t):
+        lat, lon, _ = ned_to_lla(ned, *r.origin)
+    else:
+        lat = lon = np.zeros(0)
+    v_ne = r.v_ne_g.a[n0:n1]
+    return {"t_ns": t, "lat_rad": np.asarray(lat), "lon_rad": np.asarray(lon), "ned_m": ned[:, :2],
+            "heading_rad": wrap_pi(r.psi_g.a[n0:n1]), "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]),
+            "speed_mps": r.speed_g.a[n0:n1], "bias_rad_s": r.hbias_g.a[n0:n1], "slip_rad": r.beta_g.a[n0:n1]}
+
+
+def _steps(r: State) -> None:
+    """The speed filter's steps: every ``per_step``-th IMU sample (and the last one at the end), with the means of
+    the bias-corrected rate and of the specific force over each step's samples (previous step end, this step end]."""
+    n = len(r.imu_t_g)
+    done = len(r.step_idx)
+    first = 0 if done == 0 else int(r.step_idx.a[-1]) + 1
+    start = -(-first // r.per_step) * r.per_step
+    new = np.arange(start, n, r.per_step, dtype=np.int64)
+    if r.finished and n and (len(new) == 0 or new[-1] != n - 1) and (done == 0 or r.step_idx.a[-1] != n - 1):
+        new = np.append(new, n - 1)
+    if not len(new):
+        return
+    prev = np.concatenate([[r.step_idx.a[-1] if done else -1], new[:-1]])
+    cnt = (new - prev)[:, None]
+    for cs, out in ((r.cs_omega, r.w_k), (r.cs_f, r.f_k)):
+        c = cs.a
+        lo = np.where((prev >= 0)[:, None], c[np.maximum(prev, 0)], 0.0)
+        out.extend((c[new] - lo) / cnt)
+    r.step_idx.extend(new)
+
+
+def _dvl_pings(r: State) -> None:
+    """Bottom-lock changes (events) and each valid ping at the reference point, once the IMU covers its rate window."""
+    t, lock, v = r.dvl_raw_t.a, r.dvl_raw_lock.a, r.dvl_raw_v.a
+    for i in range(r.n_dvl_raw_done, len(t)):
+        if r.lock_prev is None and not lock[i]:
+            r.trace.event(int(t[i]), "bottom-lock-lost", "DVL has no bottom lock", "warning")
+        elif r.lock_prev is not None and lock[i] != r.lock_prev:
+            if lock[i]:
+                r.trace.event(int(t[i]), "bottom-lock-regained", "DVL bottom lock regained")
+            else:
+                r.trace.event(int(t[i]), "bottom-lock-lost",
+                              "DVL bottom lock lost: speed filter coasting on the accelerometers", "warning")
+        r.lock_prev = bool(lock[i])
+        if lock[i] and np.all(np.isfinite(v[i])):
+            r.dvl_pending.append(i)
+    r.n_dvl_raw_done = len(t)
+    if not r.dvl_pending or not len(r.imu_t_g):
+        return
+    imu_t = r.imu_t
+    pend = np.asarray(r.dvl_pending)
+    ready = pend if r.finished else pend[t[pend] + _RATE_HALF_NS <= imu_t[-1]]
+    if not len(ready):
+        return
+    r.dvl_pending = r.dvl_pending[len(ready):]
+    tp = t[ready]
+    r.dvl_t_g.extend(tp)
+    r.v_ref_g.extend(dvl_velocity_at_reference(v[ready], rate_at(imu_t, r.omega_corr_g.a, tp), r.C_bd, r.r_dvl))
+
+
+def _dvl_at_steps(r: State) -> None:
+    """The DVL velocity at each step, interpolated between the pings either side (held over a gap longer than
+    ``dvl_interp_max_gap_s``, and beyond the last ping): a step waits for its next ping, or for the gap to pass."""
+    k0, k1 = len(r.v_k), len(r.step_idx)
+    if k0 == k1 or not len(r.dvl_t_g):
+        return
+    pt, pv = r.dvl_t_g.a, r.v_ref_g.a
+    t_k = r.imu_t[r.step_idx.a[k0:k1]]
+    jq = np.searchsorted(pt, t_k, "right")
+    gap_ns = int(float(r.cfg["dvl_interp_max_gap_s"]) * 1e9)
+    if not r.finished:
+        # a ping within the gap would be here by now (a block brings the DVL rows up to its end)
+        waited = (jq > 0) & (pt[np.maximum(jq - 1, 0)] + gap_ns + _RATE_HALF_NS <= r.imu_t[-1])
+        ok = (jq < len(pt)) | waited
+        cut = int(np.argmin(ok)) if not ok.all() else len(ok)
+        t_k, jq = t_k[:cut], jq[:cut]
+    if not len(t_k):
+        return
+    v = np.zeros((len(t_k), 3))
+    v[:, 0] = np.interp(t_k, pt, pv[:, 0])
+    v[:, 1] = np.interp(t_k, pt, pv[:, 1])
+    jp = jq - 1
+    hold = (jp >= 0) & ((jq >= len(pt)) | (pt[np.minimum(jq, len(pt) - 1)] - pt[np.maximum(jp, 0)] > gap_ns))
+    v[hold, :2] = pv[jp[hold], :2]
+    r.v_k.extend(v)
+
+
+def _calibration_ready(r: State) -> bool:
+    """The leg's steps have their DVL velocity up to the first step after the outage's first IMU sample."""
+    if r.i0 is None or not len(r.v_k):
+        return False
+    if r.finished:
+        return len(r.v_k) == len(r.step_idx)
+    return int(r.imu_t[r.step_idx.a[len(r.v_k) - 1]]) > int(r.imu_t[r.i0])
+
+
+def _front_end(r: State) -> None:
+    """x, y acceleration at the steps that have their DVL velocity: the specific force, with gravity taken out by
+    the IMU's own complementary filter levelled on the specific force less the ship's acceleration (if configured)."""
+    k0, k1 = len(r.a_k), len(r.v_k)
+    if k0 == k1:
+        return
+    cfg = r.cfg
+    f_k, v_k = r.f_k.a, r.v_k.a
+    a = np.ascontiguousarray(f_k[k0:k1, :2])
+    if cfg["gravity_compensation"]:
+        idx = np.arange(k0, k1)
+        f_level = f_k[k0:k1].copy()
+        if r.lag:
+            # levelling sees gravity only once the ship's own acceleration (the DVL's velocity change over
+            # the last levelling_accel_s, causal) is taken out of the specific force
+            j = np.where(idx >= r.lag, idx - r.lag, 0)
+            f_level[:, 0] -= (v_k[idx, 0] - v_k[j, 0]) / r.lag_s
+            f_level[:, 1] -= (v_k[idx, 1] - v_k[j, 1]) / r.lag_s
+        w_level = r.w_k.a[k0:k1] - r.w_level_bias        # x, y gyro bias: the mean roll and pitch rate over the leg
+        t0 = r.imu_t[r.step_idx.a[0]]
+        t_s = (r.imu_t[r.step_idx.a[k0:k1]] - t0) * 1e-9
+        if k0 == 0:
+            rp = complementary_roll_pitch(t_s, w_level, f_level, gain=r.gain, v_b=v_k[k0:k1],
+                                          n_level=max(1, round(r.step_rate)))
+        else:   # resumed from the last step's roll and pitch
+            prev = k0 - 1
+            t_p = (r.imu_t[r.step_idx.a[prev]] - t0) * 1e-9
+            rp = np.empty((k1 - k0 + 1, 2))
+            _complementary_run(np.concatenate([[t_p], t_s]), np.vstack([np.zeros((1, 3)), w_level]),
+                               np.vstack([np.zeros((1, 3)), f_level]), np.vstack([np.zeros((1, 3)), v_k[k0:k1]]),
+                               float(r.gain), float(r.roll_pitch[0]), float(r.roll_pitch[1]), rp)
+            rp = rp[1:]
+        r.roll_pitch = rp[-1].copy()
+        _add_gravity(a, rp, r.g)
+    r.a_k.extend(a)
+
+
+def _leg_offset(r: State) -> None:
+    """The accelerometer offset: the observed acceleration's mean over the GNSS leg's steps (bias, levelling residue)."""
+    t_k = r.imu_t[r.step_idx.a[: len(r.a_k)]]
+    pre_k = t_k < r.outage_start_ns
+    a_obs_pre = r.a_k.a[pre_k]
+    if r.cfg["accel_rotation_terms"]:
+        w_k, v_k = r.w_k.a[: len(pre_k)], r.v_k.a[: len(pre_k)]
+        a_obs_pre = a_obs_pre + np.column_stack([w_k[pre_k, 2] * v_k[pre_k, 1], -w_k[pre_k, 2] * v_k[pre_k, 0]])
+    r.acc_offset = a_obs_pre.mean(axis=0) if pre_k.any() else np.zeros(2)
+
+
+def _speed(r: State) -> None:
+    """The speed filter (Eq. 16-17) over the steps that have their accelerations, resumed from its last state."""
+    k0, k1 = len(r.kf_xs), len(r.a_k)
+    if k0 == k1:
+        return
+    cfg = r.cfg
+    t_all = r.imu_t[r.step_idx.a[:k1]]
+    t_blk = t_all[k0:]
+    pt, pv = r.dvl_t_g.a, r.v_ref_g.a
+    j0 = r.n_dvl_kf
+    if k0 == 0:
+        j0 = int(np.searchsorted(pt, t_all[0], "left"))       # pings before the first step are not used
+    j1 = int(np.searchsorted(pt, t_blk[-1], "right"))
+    j1 = max(j1, j0)
+    if r.kf_x is None:
+        r.kf_x = np.zeros(4)
+        if j0 < len(pt):
+            r.kf_x[:2] = pv[j0, :2]
+        r.kf_P = np.diag([1.0, 1.0, 0.1, 0.1])
+    t_s = (t_blk - t_all[0]) * 1e-9
+    t_prev = (t_all[k0 - 1] - t_all[0]) * 1e-9 if k0 else 0.0
+    dvl_step = np.searchsorted(t_blk, pt[j0:j1], "left").astype(np.int64)
+    xs, Ps, inno, S, used = speed_kf._speed_block(
+        t_s, np.ascontiguousarray(r.a_k.a[k0:k1] - r.acc_offset), np.ascontiguousarray(r.w_k.a[k0:k1, 2]), dvl_step,
+        np.ascontiguousarray(pv[j0:j1, :2]), r.kf_x, r.kf_P, t_prev, k0 > 0,
+        float(cfg["speed_kf_jerk_psd"]), float(cfg["dvl_sd_mps"]) ** 2, float(cfg["accel_sd_mps2"]) ** 2,
+        float(cfg["dvl_gate_sigma"]), bool(cfg["accel_rotation_terms"]))
+    r.kf_xs.extend(xs)
+    r.kf_Ps.extend(Ps)
+    r.kf_dvl_t.extend(pt[j0:j1])
+    r.kf_inno.extend(inno)
+    r.kf_S.extend(S)
+    r.kf_used.extend(used)
+    r.n_dvl_kf = j1
+
+
+def _alignment(r: State) -> None:
+    """3. Heading at the outage: the direction carried to the outage by the gyro, less the DVL's drift angle."""
+    d, imu_t, i0, outage_start_ns = r.d, r.imu_t, r.i0, r.outage_start_ns
+    s_t, s_x = r.kf_t, r.kf_xs.a
+    last_dir = int(np.flatnonzero(np.isfinite(d.x[:, 0]))[-1])
+    j_dir = int(np.searchsorted(imu_t, int(d.t_ns[last_dir]), "right"))
+    dt_imu = np.diff(imu_t[: i0 + 1], prepend=imu_t[0]) * 1e-9
+    r.direction0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((r.wz[j_dir:i0 + 1] - r.bias0) * dt_imu[j_dir:i0 + 1])))
+    win = (s_t <= outage_start_ns) & (s_t > outage_start_ns - int(r.cfg["align_window_s"] * 1e9))
+    if not win.any():
+        win = s_t <= outage_start_ns
+    drift_samples = np.arctan2(s_x[win, 1], s_x[win, 0])
+    r.drift0 = float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
+    r.heading0 = float(wrap_pi(r.direction0 - r.drift0))
+
+
+def _heading(r: State) -> None:
+    """4. Heading integration with DZUPT (Eq. 12-14) over the outage samples not yet integrated (resumed loop)."""
+    cfg, i0 = r.cfg, r.i0
+    k0, k1 = i0 + len(r.psi_g), len(r.imu_t_g)
+    if k0 >= k1:
+        return
+    t_ns = r.imu_t[k0:k1]
+    t_s = (t_ns - r.imu_t[i0]) * 1e-9
+    omega = np.ascontiguousarray(r.wz[k0:k1])
+    c0 = r.cs_wz.a[-1] if len(r.cs_wz) else 0.0
+    r.cs_wz.extend(np.cumsum(np.concatenate([[c0], omega]))[1:])
+    if r.smooth_w < 0:
+        smooth = omega
+    else:   # trailing mean over dzupt_smooth_s (direction_kf.trailing_mean, carried over the blocks)
+        c = np.concatenate([[0.0], r.cs_wz.a])
+        idx = np.arange(k0 - i0 + 1, k1 - i0 + 1)
+        if r.smooth_w > 0:
+            lo = np.maximum(idx - r.smooth_w, 0)
+        else:
+            t_all = (r.imu_t[i0:k1] - r.imu_t[i0]) * 1e-9
+            lo = np.searchsorted(t_all, t_s - float(cfg["dzupt_smooth_s"]), "right")
+        smooth = (c[idx] - c[lo]) / (idx - lo)
+    psi, bias, rate, ws, we, wb, wp = dzupt._heading_loop(
+        t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,
+        float(cfg["dzupt_threshold_rad_s"]), float(cfg["dzupt_window_s"]), bool(cfg["dzupt_enabled"]),
+        dzupt.MAX_WINDOWS, cfg["dzupt_average"] == "leg")
+    r.psi_g.extend(psi)
+    r.hbias_g.extend(bias)
+    r.hrate_g.extend(rate)
+    t_out = r.imu_t[i0:]
+    for a, b, b_new, b_old in zip(t_out[ws], t_out[we], wb, wp):
+        r.windows.append((int(a), int(b), float(b_new), float(b_old)))
+        r.trace.event(int(b), "dzupt", f"DZUPT: straight {1e-9 * (b - a):.0f} s, yaw-rate bias "
+                      f"{b_old / DEG:+.4f} -> {b_new / DEG:+.4f} deg/s")
+
+
+def _slip_calibration(r: State) -> None:
+    """5. The slip model's scale from the turns of the GNSS leg; the low-passed yaw rate over the leg."""
+    cfg, n = r.cfg, r.n_pre
+    t_s = (r.imu_t[:n] - r.imu_t[0]) * 1e-9
+    x = r.wz[:n] - r.bias_imu_pre
+    r.rate_lp_g.extend(slip.lowpass(t_s, x, float(cfg["slip_lag_s"])))
+    r.ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
+    r.use_slip = bool(cfg["slip"]) and r.ship
+    if r.use_slip:
+        if cfg["slip_full_rate_deg_s"] is not None:
+            r.full_rate = float(cfg["slip_full_rate_deg_s"]) * DEG
+        else:
+            rate_2s = direction_kf.trailing_mean(t_s, x, 2.0)
+            r.full_rate = slip.calibrate_full_rate(t_s, rate_2s, float(cfg["slip_min_turn_deg"]))
+        if r.full_rate is None or r.full_rate <= 0:
+            r.trace.event(r.outage_start_ns, "slip", "no turn of 90 deg or more before the outage to scale the slip "
+                          "model on, and no slip_full_rate_deg_s in the config: slip correction off", "warning")
+            r.use_slip = False
+        else:
+            r.slip_gain = slip.gain_for_half_turn(r.full_rate, float(cfg["slip_max_deg"]) * DEG, float(cfg["slip_lag_s"]))
+
+
+def _slip(r: State) -> None:
+    """5. The low-passed yaw rate (less the bias in use) and the slip angle over the outage samples with a heading."""
+    k0, k1 = len(r.rate_lp_g), r.i0 + len(r.psi_g)
+    if k0 >= k1:
+        return
+    t_s = (r.imu_t[k0 - 1:k1] - r.imu_t[0]) * 1e-9
+    x = r.wz[k0:k1] - r.hbias_g.a[k0 - r.i0:]
+    y = slip.lowpass_block(t_s[1:], np.ascontiguousarray(x), float(r.cfg["slip_lag_s"]), float(r.rate_lp_g.a[-1]), t_s[0])
+    r.rate_lp_g.extend(y)
+    r.beta_g.extend(slip.slip_angle(y, r.slip_gain, float(r.cfg["slip_sign"])) if r.use_slip else np.zeros(len(y)))
+
+
+def _current_start(r: State) -> None:
+    """6. The sea current's pings of the GNSS leg (heading from the gyro carried back from the aligned heading)."""
+    cfg = r.cfg
+    if not (r.ship and cfg["current"] == "vector" and r.has_water):
+        r.current_g = None
+    else:
+        t = r.dvl_raw_t.a
+        pre = _current_pings(r, 0, len(t)) & (t < r.outage_start_ns)
+        if pre.sum() < 10:
+            r.current_g = None
+        else:
+            r.current_g = _Grow((2,))
+            _current_add(r, np.flatnonzero(pre), _leg_heading(r, t[pre]))
+            r.n_dvl_cur = int(np.searchsorted(t, r.outage_start_ns, "left"))
+    if r.current_g is None:
+        r.trace.event(r.outage_start_ns, "current", "no DVL water track before the outage: the current is taken as "
+                      "the crab angle at the outage instead of a vector", "warning")
+
+
+def _current_pings(r: State, i0: int, i1: int) -> np.ndarray:
+    """Raw DVL pings i0:i1 that measure the current: bottom and water lock, finite, within the window before the outage."""
+    t = r.dvl_raw_t.a[i0:i1]
+    v, wv = r.dvl_raw_v.a[i0:i1], r.dvl_raw_wv.a[i0:i1]
+    ok = (r.dvl_raw_lock.a[i0:i1] & r.dvl_raw_wlock.a[i0:i1] & np.all(np.isfinite(v), axis=1)
+          & np.all(np.isfinite(wv), axis=1) & (t >= r.outage_start_ns - int(float(r.cfg["current_window_s"]) * 1e9)))
+    if not r.cfg["current_track"]:
+        ok &= t < r.outage_start_ns
+    return ok
+
+
+def _current_add(r: State, idx: np.ndarray, psi: np.ndarray) -> None:
+    """Pings ``idx`` (raw) of the current with the heading at each: rotated to n, their trailing mean (causal)."""
+    t = r.dvl_raw_t.a[idx]
+    c_b = (r.dvl_raw_v.a[idx] - r.dvl_raw_wv.a[idx]) @ r.C_bd.T
+    c, s = np.cos(psi), np.sin(psi)
+    c_n = np.column_stack([c * c_b[:, 0] - s * c_b[:, 1], s * c_b[:, 0] + c * c_b[:, 1]])
+    n0 = len(r.cur_t)
+    c0 = r.cur_cs.a[-1] if n0 else np.zeros(2)
+    r.cur_cs.extend(np.cumsum(np.concatenate([c0[None, :], c_n]), axis=0)[1:])
+    r.cur_t.extend(t)
+    tt, cs = r.cur_t.a, np.concatenate([np.zeros((1, 2)), r.cur_cs.a])
+    idx_all = np.arange(n0 + 1, len(tt) + 1)
+    lo = np.searchsorted(tt, tt[n0:] - int(float(r.cfg["current_window_s"]) * 1e9), "right")
+    r.cur_mean.extend((cs[idx_all] - cs[lo]) / (idx_all - lo)[:, None])
+
+
+def _current(r: State) -> None:
+    """6. The current at the filtered steps: its pings up to each (heading of the moment), the last mean held."""
+    if r.current_g is None:
+        return
+    k1 = len(r.kf_xs)
+    t_last = int(r.imu_t[r.step_idx.a[k1 - 1]])
+    t = r.dvl_raw_t.a
+    i1 = int(np.searchsorted(t, t_last, "right"))
+    if i1 > r.n_dvl_cur:
+        ok = np.flatnonzero(_current_pings(r, r.n_dvl_cur, i1)) + r.n_dvl_cur
+        if len(ok):
+            t_out, psi = r.t_out[: len(r.psi_g)], r.psi_g.a
+            lo = max(0, int(np.searchsorted(t_out, t[ok[0]], "left")) - 1)
+            _current_add(r, ok, np.interp(t[ok], t_out[lo:], psi[lo:]))
+        r.n_dvl_cur = i1
+    k0 = len(r.current_g)
+    if k0 < k1:
+        j = np.searchsorted(r.cur_t.a, r.imu_t[r.step_idx.a[k0:k1]], "right") - 1
+        r.current_g.extend(r.cur_mean.a[np.clip(j, 0, len(r.cur_t) - 1)])
+
+
+def _choose(r: State) -> None:
+    """6. The GNSS leg's verdict on the ship model: the dead reckoning's mode, the slip and the crab at the outage."""
+    cfg = r.cfg
+    mode = 2 if not r.ship else (1 if r.current_g is not None else 0)
+    if r.current_g is not None:
+        c0 = r.current_g.a[min(int(np.searchsorted(r.kf_t, r.outage_start_ns)), len(r.current_g) - 1)]
+        r.trace.event(r.outage_start_ns, "current", f"current from DVL bottom minus water track at the outage: "
+                      f"{np.hypot(*c0):.2f} m/s toward {np.degrees(np.arctan2(c0[1], c0[0])) % 360:.0f} deg")
+    if r.ship:
+        i0 = r.i0
+        rate_lp = r.rate_lp_g.a
+        beta_leg = slip.slip_angle(rate_lp[:i0], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip else np.zeros(i0)
+        r.fit = _ship_model_fit(r, beta_leg, mode)
+        r.use_slip, r.ship_applied = _choose_ship_model(r.trace, r.fit, r.use_slip, mode, r.outage_start_ns, cfg)
+        if not r.use_slip:
+            n = len(r.beta_g)
+            r.beta_g = _Grow(())
+            r.beta_g.extend(np.zeros(n))
+        if not r.ship_applied:
+            mode = 2
+    r.mode = mode
+    crab0 = r.drift0 - (r.beta_g.a[0] if len(r.beta_g) else 0.0)
+    r.crab_t, r.crab_v = [r.outage_start_ns], [crab0]
+    r.dr_st, r.dr_sti = np.zeros(3), np.zeros(2, np.int64)
+    r.dr_plain_st, r.dr_plain_sti = np.zeros(3), np.zeros(2, np.int64)
+
+
+def _crab_windows(r: State) -> None:
+    """The crab re-read from the DVL on each DZUPT straight window the speed filter has passed (``crab_update``)."""
+    if not (r.ship_applied and r.cfg["crab_update"]):
+        return
+    k1 = len(r.kf_xs)
+    t_last = int(r.imu_t[r.step_idx.a[k1 - 1]])
+    s_t, s_x = r.kf_t, r.kf_xs.a
+    while r.n_windows_crab < len(r.windows) and (r.windows[r.n_windows_crab][1] <= t_last or r.finished):
+        ws, we = r.windows[r.n_windows_crab][:2]
+        r.n_windows_crab += 1
+        # on each DZUPT straight window the slip model is nil: the drift the DVL measures there is the crab
+        k = (s_t >= ws) & (s_t <= we)
+        if k.sum() < 10:
+            continue
+        a = np.arctan2(s_x[k, 1], s_x[k, 0])
+        r.crab_t.append(int(we))
+        r.crab_v.append(float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a)))))
+
+
+def _dead_reckoning(r: State) -> None:
+    """6. Eq. 18-19 over the outage samples whose next speed-filter step is done (all of them at the end)."""
+    k0 = len(r.ned_g)
+    n_h = len(r.psi_g)
+    n_kf = len(r.kf_xs)
+    kf_t = r.kf_t
+    t_out = r.t_out
+    k1 = n_h if r.finished and n_kf == len(r.step_idx) else min(n_h, int(np.searchsorted(t_out, kf_t[-1], "left")))
+    if k1 <= k0:
+        return
+    t0 = t_out[0]
+    t_s = (t_out[k0:k1] - t0) * 1e-9
+    kf_t_s = (kf_t - t0) * 1e-9
+    heading = (r.psi_g.a[k0:k1] + np.pi) % (2 * np.pi) - np.pi    # as dzupt.integrate_heading wraps
+    beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
+    crab = _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1])
+    cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a
+    speed, v_ne, ned = _dead_reckon_block(t_s, kf_t_s, r.kf_xs.a, heading, beta, crab, r.mode, cur, r.dr_st, r.dr_sti)
+    r.speed_g.extend(speed)
+    r.v_ne_g.extend(v_ne)
+    r.ned_g.extend(ned)
+    if r.mode != 2:   # the plain baseline: the same heading, the DVL's own drift angle (no ship model)
+        ned = _dead_reckon_block(t_s, kf_t_s, r.kf_xs.a, heading, beta, crab, 2, np.zeros((1, 2)),
+                                 r.dr_plain_st, r.dr_plain_sti)[2]
+    r.ned_plain_g.extend(ned)
+
+
+def _temperature(r: State) -> None:
+    """7. The IMU temperature on 1 s means: the reference before the outage, then the change and its crossings."""
+    m, n = r.temp_m, len(r.imu_t_g)
+    b0, b1 = len(r.temp_t_g), n // m
+    if b1 > b0:
+        imu_t = r.imu_t
+        r.temp_t_g.extend(imu_t[b0 * m: b1 * m: m] + (imu_t[m - 1] - imu_t[0]) // 2)
+        r.temp_1s_g.extend(r.temp_g.a[b0 * m: b1 * m].reshape(b1 - b0, m).mean(axis=1))
+    t, temp = r.temp_t_g.a, r.temp_1s_g.a
+    if not r.temp_ready:
+        if not (r.finished or (len(t) and t[-1] >= r.outage_start_ns)):
+            return
+        r.temp_ready = True
+        r.temp_ref = _temperature_reference(t, temp, r.outage_start_ns)
+    k0 = int(np.searchsorted(t, r.outage_start_ns, "left")) + len(r.temp_change_g)
+    if k0 >= len(t):
+        return
+    change = temp[k0:] - r.temp_ref
+    r.temp_change_g.extend(change)
+    if not np.isfinite(r.temp_ref):
+        return
+    range_c = float(r.cfg["temperature_range_c"])
+    for tk, ck in zip(t[k0:], change):     # judged on 1 s means (nav.temperature.watch)
+        out = abs(ck) > range_c
+        if out and not r.temp_out:
+            r.trace.event(int(tk), "temperature", (
+                f"IMU temperature {r.temp_ref + ck:.2f} C is {ck:+.2f} C from {r.temp_ref:.2f} C at the outage start "
+                f"(beyond +/-{range_c:g} C): the yaw-rate bias may have moved"), "warning")
+        elif r.temp_out and not out:
+            r.trace.event(int(tk), "temperature", f"IMU temperature back within +/-{range_c:g} C of {r.temp_ref:.2f} C",
+                          "info")
+        r.temp_out = out
+
+
+def _temperature_reference(t, temp, outage_start_ns, window_s: float = 60.0):
+    """The mean 1 s temperature over the minute before the outage (any before it if none); NaN without a sensor."""
+    before = (t < outage_start_ns) & (t >= outage_start_ns - int(window_s * 1e9)) & np.isfinite(temp)
+    if not before.any():
+        before = (t < outage_start_ns) & np.isfinite(temp)
+    return float(np.mean(temp[before])) if before.any() else float("nan")
+
+
+def _assemble(r: State) -> None:
+    """The whole run's arrays for the trace and the summary."""
+    t_out = r.t_out
+    w = r.windows
+    ws = np.array([x[0] for x in w], np.int64)
+    we = np.array([x[1] for x in w], np.int64)
+    psi = r.psi_g.a
+    r.h = dzupt.HeadingResult(heading_rad=(psi + np.pi) % (2 * np.pi) - np.pi, heading_unwrapped_rad=psi, bias_rad_s=r.hbias_g.a,
+                              rate_rad_s=r.hrate_g.a, windows_start_ns=ws, windows_end_ns=we,
+                              windows_bias_rad_s=np.array([x[2] for x in w]),
+                              windows_prev_bias_rad_s=np.array([x[3] for x in w]))
+    r.s = speed_kf.SpeedResult(t_ns=r.kf_t, x=r.kf_xs.a, P=r.kf_Ps.a, dvl_t_ns=r.kf_dvl_t.a,
+                               dvl_innovation=r.kf_inno.a, dvl_S=r.kf_S.a, dvl_used=r.kf_used.a)
+    r.current_n = None if r.current_g is None else r.current_g.a
+    r.beta, r.rate_lp = r.beta_g.a, r.rate_lp_g.a
+    r.speed, r.v_ne, r.ned, r.ned_plain = r.speed_g.a, r.v_ne_g.a, r.ned_g.a, r.ned_plain_g.a
+    r.temp_t, r.temp_1s = r.temp_t_g.a, r.temp_1s_g.a
+    r.temp_change = r.temp_change_g.a
+    r.dvl_t, r.v_ref_b = r.dvl_t_g.a, r.v_ref_g.a
+    assert len(r.ned) == len(t_out)
+
+
+def _direction_stage(r: State, imu_t: np.ndarray, omega_b: np.ndarray) -> None:
+    """1. The direction filter on the GNSS leg (Eq. 1-11; ``imu_t`` (M,), ``omega_b`` (M, 3) the IMU before the
+    outage) and the yaw-rate bias at the outage."""
+    cfg, trace, outage_start_ns = r.cfg, r.trace, r.outage_start_ns
+    course, speed_g = _gnss_velocity_at_reference(r.trial, r.gvel, imu_t, omega_b, cfg)
     init_bias = cfg["initial_bias_rad_s"]
-    d = direction_kf.run_direction_kf(r.gvel.t_ns, course, speed_g, imu_t[pre_imu], r.wz[pre_imu], cfg,
+    d = direction_kf.run_direction_kf(r.gvel.t_ns, course, speed_g, imu_t, omega_b[:, 2], cfg,
                                       bias_init_rad_s=np.nan if init_bias is None else float(init_bias))
     bias0 = d.bias0_rad_s
     if not np.isfinite(bias0):
@@ -314,155 +1065,10 @@ def _direction_stage(r: _Run) -> None:
     # bias in use over the whole trial: the direction stage's before the outage (DZUPT after, below)
     bias_pre = np.where(np.isfinite(d.bias_rad_s), d.bias_rad_s, bias0)
     r.d, r.bias0 = d, bias0
-    r.bias_imu_pre = _step_fill(d.t_ns, bias_pre, imu_t[pre_imu], before=bias_pre[0])
+    r.bias_imu_pre = _step_fill(d.t_ns, bias_pre, imu_t, before=bias_pre[0])
 
 
-def _speed_stage(r: _Run) -> None:
-    """2. The speed filter over the whole trial (Eq. 16-17) on the DVL at the reference point and the accelerometers."""
-    cfg, trace, outage_start_ns, imu_t, dvl = r.cfg, r.trace, r.outage_start_ns, r.imu_t, r.trial.dvl
-    dvl_mount = device_mounting(r.trial, cfg["dvl_device"])
-    r_dvl, C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
-    omega_corr = r.omega_b.copy()
-    omega_corr[:, 2] = r.wz - r.bias0
-    if len(dvl):
-        lock = np.asarray(dvl["bottom_lock"], dtype=bool)
-        v_d = np.asarray(dvl["v_d"], dtype=float)
-        ok = lock & np.all(np.isfinite(v_d), axis=1)
-        dvl_t = dvl.t_ns[ok]
-        v_ref_b = dvl_velocity_at_reference(v_d[ok], rate_at(imu_t, omega_corr, dvl_t), C_bd, r_dvl)
-        _lock_events(trace, dvl.t_ns, lock)
-    else:
-        dvl_t, v_ref_b = np.zeros(0, np.int64), np.zeros((0, 3))
-        trace.event(outage_start_ns, "dvl", "the trial has no DVL: speed from the accelerometers alone", "warning")
-    if len(dvl_t) == 0:
-        raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
-    # accelerometer: x, y acceleration (specific force plus gravity through the roll and pitch of
-    # the IMU's own complementary filter), less its mean over the GNSS leg, with the rotating-frame
-    # terms. All of it at the speed filter's steps (10 Hz): the IMU samples are averaged over each
-    # step first (0.1 s of roll moves gravity's share by less than 1 mm/s^2)
-    steps = speed_kf.step_grid(imu_t, float(cfg["speed_kf_rate_hz"]))
-    t_k = imu_t[steps]
-    w_k = speed_kf.step_means(steps, omega_corr)
-    v_k = np.zeros((len(t_k), 3))
-    v_k[:, 0] = np.interp(t_k, dvl_t, v_ref_b[:, 0])
-    v_k[:, 1] = np.interp(t_k, dvl_t, v_ref_b[:, 1])
-    pre_k = t_k < outage_start_ns
-    a_k = _step_accelerations(r, steps, t_k, w_k, v_k, pre_k)
-    a_obs_pre = a_k[pre_k]
-    if cfg["accel_rotation_terms"]:
-        a_obs_pre = a_obs_pre + np.column_stack([w_k[pre_k, 2] * v_k[pre_k, 1], -w_k[pre_k, 2] * v_k[pre_k, 0]])
-    acc_offset = a_obs_pre.mean(axis=0) if pre_k.any() else np.zeros(2)
-    r.s = speed_kf.run_speed_kf_steps(t_k, a_k - acc_offset, w_k[:, 2], dvl_t, v_ref_b[:, :2], cfg)
-    r.C_bd, r.dvl_t, r.v_ref_b = C_bd, dvl_t, v_ref_b
-
-
-def _step_accelerations(r: _Run, steps, t_k, w_k, v_k, pre_k) -> np.ndarray:
-    """x, y acceleration at the speed filter's steps: the specific force, with gravity taken out (if configured)."""
-    cfg, imu_t = r.cfg, r.imu_t
-    per_step = max(1, round(len(imu_t) / len(steps)))
-    step_rate = 1e9 * (len(t_k) - 1) / float(t_k[-1] - t_k[0]) if len(t_k) > 1 else float(cfg["speed_kf_rate_hz"])
-    f_k = speed_kf.step_means(steps, r.f_b)
-    a_k = np.ascontiguousarray(f_k[:, :2])
-    if cfg["gravity_compensation"]:
-        # x, y gyro bias: the mean roll and pitch rate over the GNSS leg is nil
-        w_level = w_k - np.array([*w_k[pre_k, :2].mean(axis=0), 0.0])
-        # levelling sees gravity only once the ship's own acceleration (the DVL's velocity change over
-        # the last levelling_accel_s, causal) is taken out of the specific force
-        lag = max(1, round(cfg["levelling_accel_s"] * step_rate)) if cfg["levelling_accel_s"] > 0 else 0
-        f_level = _levelling_force(f_k, v_k, lag, lag / step_rate if lag else 1.0)
-        gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** per_step   # the same time constant at the step rate
-        roll_pitch = complementary_roll_pitch((t_k - t_k[0]) * 1e-9, w_level, f_level, gain=gain, v_b=v_k,
-                                              n_level=max(1, round(step_rate)))
-        g = float(gravity(float(r.gfix["lat_rad"][-1]) if len(r.gfix) else 0.0, 0.0))
-        _add_gravity(a_k, roll_pitch, g)
-    return a_k
-
-
-def _alignment(r: _Run) -> None:
-    """3. Heading at the outage: the direction carried to the outage by the gyro, less the DVL's drift angle."""
-    d, s, imu_t, i0, outage_start_ns = r.d, r.s, r.imu_t, r.i0, r.outage_start_ns
-    last_dir = int(np.flatnonzero(np.isfinite(d.x[:, 0]))[-1])
-    j_dir = int(np.searchsorted(imu_t, int(d.t_ns[last_dir]), "right"))
-    dt_imu = np.diff(imu_t, prepend=imu_t[0]) * 1e-9
-    r.direction0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((r.wz[j_dir:i0 + 1] - r.bias0) * dt_imu[j_dir:i0 + 1])))
-    win = (s.t_ns <= outage_start_ns) & (s.t_ns > outage_start_ns - int(r.cfg["align_window_s"] * 1e9))
-    if not win.any():
-        win = s.t_ns <= outage_start_ns
-    drift_samples = np.arctan2(s.x[win, 1], s.x[win, 0])
-    r.drift0 = float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
-    r.heading0 = float(wrap_pi(r.direction0 - r.drift0))
-
-
-def _heading_stage(r: _Run) -> None:
-    """4. Heading integration with DZUPT over the outage (Eq. 12-14)."""
-    h = dzupt.integrate_heading(r.t_out, r.wz[r.i0:], r.heading0, r.bias0, r.cfg)
-    r.h, r.bias_all = h, np.concatenate([r.bias_imu_pre, h.bias_rad_s])
-    for ws, we, b_new, b_old in zip(h.windows_start_ns, h.windows_end_ns, h.windows_bias_rad_s, h.windows_prev_bias_rad_s):
-        r.trace.event(int(we), "dzupt", f"DZUPT: straight {1e-9 * (we - ws):.0f} s, yaw-rate bias "
-                      f"{b_old / DEG:+.4f} -> {b_new / DEG:+.4f} deg/s")
-
-
-def _slip_stage(r: _Run) -> None:
-    """5. The slip angle from the low-passed yaw rate, scaled on the turns of the GNSS leg."""
-    cfg, imu_t, pre_imu, wz = r.cfg, r.imu_t, r.pre_imu, r.wz
-    t_all_s = (imu_t - imu_t[0]) * 1e-9
-    r.rate_lp = slip.lowpass(t_all_s, wz - r.bias_all, float(cfg["slip_lag_s"]))
-    r.ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
-    r.use_slip = bool(cfg["slip"]) and r.ship
-    if r.use_slip:
-        if cfg["slip_full_rate_deg_s"] is not None:
-            r.full_rate = float(cfg["slip_full_rate_deg_s"]) * DEG
-        else:
-            rate_2s = direction_kf.trailing_mean(t_all_s[pre_imu], (wz - r.bias_all)[pre_imu], 2.0)
-            r.full_rate = slip.calibrate_full_rate(t_all_s[pre_imu], rate_2s, float(cfg["slip_min_turn_deg"]))
-        if r.full_rate is None or r.full_rate <= 0:
-            r.trace.event(r.outage_start_ns, "slip", "no turn of 90 deg or more before the outage to scale the slip "
-                          "model on, and no slip_full_rate_deg_s in the config: slip correction off", "warning")
-            r.use_slip = False
-        else:
-            r.slip_gain = slip.gain_for_half_turn(r.full_rate, float(cfg["slip_max_deg"]) * DEG, float(cfg["slip_lag_s"]))
-    r.beta = (slip.slip_angle(r.rate_lp[r.i0:], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip
-              else np.zeros(len(r.t_out)))
-
-
-def _position_stage(r: _Run) -> None:
-    """6. Position by Eq. 18-19 in the local plane, with the ship model where the GNSS leg supports it."""
-    cfg, s, h, i0, t_out, outage_start_ns = r.cfg, r.s, r.h, r.i0, r.t_out, r.outage_start_ns
-    r.current_n = _current_or_none(r) if r.ship and cfg["current"] == "vector" else None
-    mode = 2 if not r.ship else (1 if r.current_n is not None else 0)
-    if r.ship:
-        beta_leg = slip.slip_angle(r.rate_lp[:i0], r.slip_gain, float(cfg["slip_sign"])) if r.use_slip else np.zeros(i0)
-        r.fit = _ship_model_fit(r, beta_leg, mode)
-        r.use_slip, r.ship_applied = _choose_ship_model(r.trace, r.fit, r.use_slip, mode, outage_start_ns, cfg)
-        if not r.use_slip:
-            r.beta = np.zeros(len(t_out))
-        if not r.ship_applied:
-            mode = 2
-    crab0 = r.drift0 - (r.beta[0] if len(r.beta) else 0.0)
-    crab, r.crab_t, r.crab_v = _crab(crab0, t_out, h, s, r.ship_applied and cfg["crab_update"], outage_start_ns)
-    t_s, kf_t_s = (t_out - t_out[0]) * 1e-9, (s.t_ns - t_out[0]) * 1e-9
-    r.speed, r.v_ne, r.ned = _dead_reckon(t_s, kf_t_s, s.x, h.heading_rad, r.beta, crab, mode,
-                                          np.zeros((1, 2)) if r.current_n is None else r.current_n)
-    r.origin = _start_position(r.trial, r.gfix, outage_start_ns, r.heading0, r.direction0, r.speed[0], cfg)
-    # the plain baseline: the same heading, the DVL's own drift angle (no ship model), for the summary
-    r.ned_plain = r.ned if mode == 2 else _dead_reckon(t_s, kf_t_s, s.x, h.heading_rad, r.beta, crab, 2,
-                                                       np.zeros((1, 2)))[2]
-
-
-def _temperature_stage(r: _Run) -> None:
-    """7. The IMU temperature, watched on 1 s means."""
-    imu_t = r.imu_t
-    m_s = max(1, round(r.imu_rate))              # the watch works on 1 s means
-    nb = len(imu_t) // m_s
-    r.temp_t = imu_t[: nb * m_s: m_s] + (imu_t[m_s - 1] - imu_t[0]) // 2 if nb else imu_t[:0]
-    r.temp_1s = np.asarray(r.trial.imu["temperature_c"], float)[: nb * m_s].reshape(nb, m_s).mean(axis=1)
-    r.temp_ref, r.temp_change, temp_events = watch(r.temp_t, r.temp_1s, r.outage_start_ns,
-                                                   float(r.cfg["temperature_range_c"]))
-    for ev in temp_events:
-        r.trace.event(*ev)
-
-
-def _write_trace(r: _Run) -> None:
+def _write_trace(r: State) -> None:
     """Every intermediate into the trace (module docstring), the solution at ``trace_rate_hz``."""
     trace, d, s, h, t_out = r.trace, r.d, r.s, r.h, r.t_out
     sel = _decimate(len(t_out), r.imu_rate, float(r.cfg["trace_rate_hz"]))
@@ -509,7 +1115,7 @@ def _write_trace(r: _Run) -> None:
     trace.add("temperature/change_c", r.temp_t[after], r.temp_change, "C")
 
 
-def _write_speed_trace(r: _Run) -> None:
+def _write_speed_trace(r: State) -> None:
     trace, s = r.trace, r.s
     trace.add("speed_kf/state", s.t_ns, s.x, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
     iu = np.triu_indices(4)
@@ -527,7 +1133,7 @@ def _write_speed_trace(r: _Run) -> None:
     trace.add("dvl/used", s.dvl_t_ns, s.dvl_used.astype(float), "")
 
 
-def _summary(r: _Run) -> dict:
+def _summary(r: State) -> dict:
     fit, tc = r.fit, r.temp_change
     return {
         "initial_bias_deg_s": r.bias0 / DEG,
@@ -576,98 +1182,12 @@ def _gnss_velocity_at_reference(trial, gvel, imu_t, omega_b, cfg):
 
 
 @njit(cache=True)
-def _levelling_force(f_b, v_b, lag, lag_s):
-    """f_b less the ship's own x, y acceleration, (v_b[k] - v_b[k - lag]) / lag_s (lag 0: f_b as is)."""
-    out = f_b.copy()
-    if lag == 0:
-        return out
-    for k in range(f_b.shape[0]):
-        j = k - lag if k >= lag else 0
-        out[k, 0] -= (v_b[k, 0] - v_b[j, 0]) / lag_s
-        out[k, 1] -= (v_b[k, 1] - v_b[j, 1]) / lag_s
-    return out
-
-
-@njit(cache=True)
 def _add_gravity(a_xy, roll_pitch, g):
     """a_b = f_b + g_b with g_b = g [-sin(pitch), sin(roll) cos(pitch), ...] (Groves Eq. 5.xx), x and y, in place."""
     for k in range(a_xy.shape[0]):
         r, p = roll_pitch[k, 0], roll_pitch[k, 1]
         a_xy[k, 0] -= g * np.sin(p)
         a_xy[k, 1] += g * np.sin(r) * np.cos(p)
-
-
-def _current(r: _Run):
-    """Sea current (set and drift) in n at the speed filter's steps, (K, 2) m/s, from the DVL; None without water track.
-
-    Bottom track is the DVL's velocity over ground, water track its velocity
-    through the water: their difference is the current, in d (the lever arm,
-    the ship's rotation and its sideslip all cancel). Each ping's difference is
-    rotated to n with the heading of the moment (before the outage the gyro
-    integrated back from the aligned heading, after it Method 1's own heading)
-    and averaged over the trailing ``current_window_s`` (causal).
-    ``current_track`` False holds the value at the outage start; True keeps
-    averaging during the outage (the DVL is still there: only GNSS is lost).
-    """
-    dvl, C_bd, t_out, heading_out, at_ns = r.trial.dvl, r.C_bd, r.t_out, r.h.heading_unwrapped_rad, r.s.t_ns
-    window_s, track = float(r.cfg["current_window_s"]), bool(r.cfg["current_track"])
-    if not len(dvl) or "water_v_d" not in dvl:
-        return None
-    outage_start_ns = int(t_out[0])
-    t = dvl.t_ns
-    ok = (np.asarray(dvl["bottom_lock"], bool) & np.asarray(dvl["water_lock"], bool)
-          & np.all(np.isfinite(dvl["v_d"]), axis=1) & np.all(np.isfinite(dvl["water_v_d"]), axis=1)
-          & (t >= outage_start_ns - int(window_s * 1e9)))
-    if not track:
-        ok &= t < outage_start_ns
-    if (ok & (t < outage_start_ns)).sum() < 10:
-        return None
-    t = t[ok]
-    c_b = (np.asarray(dvl["v_d"], float)[ok] - np.asarray(dvl["water_v_d"], float)[ok]) @ C_bd.T
-    # heading at each ping
-    psi = np.where(t < outage_start_ns, _leg_heading(r, t),
-                   np.interp(t, t_out, heading_out))
-    c, s = np.cos(psi), np.sin(psi)
-    c_n = np.column_stack([c * c_b[:, 0] - s * c_b[:, 1], s * c_b[:, 0] + c * c_b[:, 1]])
-    # trailing mean at each ping, then held until the next ping
-    cs = np.concatenate([np.zeros((1, 2)), np.cumsum(c_n, axis=0)])
-    lo = np.searchsorted(t, t - int(window_s * 1e9), "right")
-    idx = np.arange(1, len(t) + 1)
-    mean = (cs[idx] - cs[lo]) / (idx - lo)[:, None]
-    j = np.searchsorted(t, at_ns, "right") - 1
-    return np.ascontiguousarray(mean[np.clip(j, 0, len(t) - 1)])
-
-
-def _current_or_none(r: _Run):
-    """The sea current from the DVL's water track (:func:`_current`), said in the events; None without water track."""
-    trace, s, outage_start_ns = r.trace, r.s, r.outage_start_ns
-    current_n = _current(r)
-    if current_n is None:
-        trace.event(outage_start_ns, "current", "no DVL water track before the outage: the current is taken as "
-                    "the crab angle at the outage instead of a vector", "warning")
-    else:
-        c0 = current_n[min(int(np.searchsorted(s.t_ns, outage_start_ns)), len(s.t_ns) - 1)]
-        trace.event(outage_start_ns, "current", f"current from DVL bottom minus water track at the outage: "
-                    f"{np.hypot(*c0):.2f} m/s toward {np.degrees(np.arctan2(c0[1], c0[0])) % 360:.0f} deg")
-    return current_n
-
-
-def _crab(crab0, t_out, h, s, update, outage_start_ns):
-    """The crab angle over the outage: ``crab0``, re-read from the DVL on each DZUPT straight window if ``update``."""
-    crab = np.full(len(t_out), crab0)
-    crab_t, crab_v = [outage_start_ns], [crab0]
-    if update:
-        # on each DZUPT straight window the slip model is nil: the drift the DVL measures there is the crab
-        for ws, we in zip(h.windows_start_ns, h.windows_end_ns):
-            k = (s.t_ns >= ws) & (s.t_ns <= we)
-            if k.sum() < 10:
-                continue
-            a = np.arctan2(s.x[k, 1], s.x[k, 0])
-            c = float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a))))
-            crab[np.searchsorted(t_out, we):] = c
-            crab_t.append(int(we))
-            crab_v.append(c)
-    return crab, crab_t, crab_v
 
 
 def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tuple[bool, bool]:
@@ -705,7 +1225,7 @@ def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tupl
     return False, False
 
 
-def _leg_heading(r: _Run, t_ns: np.ndarray) -> np.ndarray:
+def _leg_heading(r: State, t_ns: np.ndarray) -> np.ndarray:
     """Heading at times ``t_ns`` before the outage: the aligned heading less the gyro's turn since then, rad."""
     imu_t, wz, bias_pre, i0, heading0 = r.imu_t, r.wz, r.bias_imu_pre, r.i0, r.heading0
     outage_start_ns = int(imu_t[i0])
@@ -715,7 +1235,7 @@ def _leg_heading(r: _Run, t_ns: np.ndarray) -> np.ndarray:
     return heading0 - np.interp(t_ns, tt, turned)
 
 
-def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
+def _ship_model_fit(r: State, beta_leg: np.ndarray, mode: int) -> dict | None:
     """Does the ship's drift model explain the GNSS leg better than the DVL's own drift angle?
 
     On the GNSS leg the track is known. Both ways of turning the heading into
@@ -729,8 +1249,10 @@ def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
     shorter than two windows. ``beta_leg`` (i0,) is the slip model's angle at
     the IMU samples before the outage (zeros without slip), rad.
     """
-    cfg, gfix, imu_t, i0, s, current_n = r.cfg, r.gfix, r.imu_t, r.i0, r.s, r.current_n
-    drift0, slip0 = r.drift0, (r.beta[0] if len(r.beta) else 0.0)
+    cfg, gfix, imu_t, i0 = r.cfg, r.gfix, r.imu_t, r.i0
+    kf_t_ns, kf_x = r.kf_t, r.kf_xs.a
+    current_n = None if r.current_g is None else r.current_g.a
+    drift0, slip0 = r.drift0, (r.beta_g.a[0] if len(r.beta_g) else 0.0)
     r_ant = device_mounting(r.trial, cfg["gnss_device"]).lever_arm_b
     t_out = int(imu_t[i0])
     q = np.asarray(gfix["quality"]) if "quality" in gfix else np.ones(len(gfix))
@@ -747,7 +1269,7 @@ def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
     p_gnss = p_ant - np.column_stack([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1]])  # level ship
     beta_f = beta_leg[np.clip(np.searchsorted(imu_t[:i0], t_f), 0, max(i0 - 1, 0))] if i0 else np.zeros(len(t_f))
     t_s = (t_f - t_f[0]) * 1e-9
-    kf_t = (s.t_ns - t_f[0]) * 1e-9
+    kf_t = (kf_t_ns - t_f[0]) * 1e-9
     cur = np.zeros((1, 2)) if current_n is None else current_n
     starts = np.flatnonzero(np.diff(np.floor(t_s / 10.0), prepend=-1.0) > 0)          # one window start per 10 s
     ends = np.searchsorted(t_s, t_s[starts] + window_s, "left")
@@ -760,7 +1282,7 @@ def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
             continue
         # the crab is the drift at the outage less the slip there (as in run)
         crab = np.full(len(t_f), drift0 - (slip0 if beta is beta_f else 0.0))
-        ned = _dead_reckon(t_s, kf_t, s.x, heading, beta, crab, m, cur)[2][:, :2]
+        ned = _dead_reckon(t_s, kf_t, kf_x, heading, beta, crab, m, cur)[2][:, :2]
         e = (ned[ends] - ned[starts]) - d_gnss
         rms[name] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
     slip_fits = "model_no_slip" not in rms or rms["model"] <= rms["model_no_slip"]
@@ -770,7 +1292,7 @@ def _ship_model_fit(r: _Run, beta_leg: np.ndarray, mode: int) -> dict | None:
 
 
 @njit(cache=True)
-def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
+def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, st, sti):
     """Eq. 18-19 at the IMU rate: speed, velocity over ground (north, east) and the plane north/east.
 
     The speed filter's (Vx, Vy) is interpolated linearly to each IMU sample;
@@ -780,15 +1302,20 @@ def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
     the water), c the current vector (given at the speed filter's steps) and
     u >= 0 such that ``|u d + c| = V``;
     mode 2: V along ``heading + atan2(Vy, Vx)`` (the drift the DVL measures).
+
+    Resumable over blocks of samples: ``st`` [north, east, last sample time] and ``sti`` [speed-filter step,
+    samples so far] are carried in and out in place. A sample needs the speed filter's step after it
+    (all steps up to the last sample at the end).
     """
     n = t_s.shape[0]
     speed = np.empty(n)
     v_ne = np.empty((n, 2))
     ned = np.zeros((n, 3))
-    j = 0
+    j = sti[0]
+    seen = sti[1]
     m = kf_t_s.shape[0]
-    north = 0.0
-    east = 0.0
+    north = st[0]
+    east = st[1]
     for k in range(n):
         t = t_s[k]
         while j + 1 < m and kf_t_s[j + 1] <= t:
@@ -816,8 +1343,8 @@ def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
             c = heading[k] + (np.arctan2(vy, vx) if mode == 2 else crab[k] + beta[k])
             vn = v * np.cos(c)
             ve = v * np.sin(c)
-        if k > 0:
-            dt = t - t_s[k - 1]
+        if seen + k > 0:
+            dt = t - (t_s[k - 1] if k > 0 else st[2])
             north += vn * dt                                               # Eq. 18
             east += ve * dt                                                # Eq. 19
         speed[k] = v
@@ -825,7 +1352,20 @@ def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
         v_ne[k, 1] = ve
         ned[k, 0] = north
         ned[k, 1] = east
+    st[0] = north
+    st[1] = east
+    if n:
+        st[2] = t_s[n - 1]
+    sti[0] = j
+    sti[1] = seen + n
     return speed, v_ne, ned
+
+
+@njit(cache=True)
+def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
+    """:func:`_dead_reckon_block` over all the samples at once."""
+    return _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, np.zeros(3),
+                              np.zeros(2, np.int64))
 
 
 def _stage(stages: dict, stage: tuple, name):
@@ -833,19 +1373,6 @@ def _stage(stages: dict, stage: tuple, name):
     now = time.perf_counter()
     stages[stage[0]] = stages.get(stage[0], 0.0) + (now - stage[1])
     return (name, now)
-
-
-def _lock_events(trace: Trace, t_ns: np.ndarray, lock: np.ndarray) -> None:
-    if len(lock) == 0:
-        return
-    changes = np.flatnonzero(np.diff(lock.astype(np.int8))) + 1
-    if not lock[0]:
-        trace.event(int(t_ns[0]), "bottom-lock-lost", "DVL has no bottom lock", "warning")
-    for i in changes:
-        if lock[i]:
-            trace.event(int(t_ns[i]), "bottom-lock-regained", "DVL bottom lock regained")
-        else:
-            trace.event(int(t_ns[i]), "bottom-lock-lost", "DVL bottom lock lost: speed filter coasting on the accelerometers", "warning")
 
 
 def _start_position(trial, gfix, outage_start_ns, heading0, direction0, speed0, cfg):

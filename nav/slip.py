@@ -57,6 +57,18 @@ def lowpass(t_s, x, tau_s):
     return y
 
 
+@njit(cache=True)
+def lowpass_block(t_s, x, tau_s, y_prev, t_prev):
+    """:func:`lowpass` over one block, resumed after the output ``y_prev`` at ``t_prev`` (same numbers)."""
+    if tau_s <= 0.0:
+        return x.copy()
+    y = np.empty_like(x)
+    for k in range(x.shape[0]):
+        a = np.exp(-(t_s[k] - (t_s[k - 1] if k > 0 else t_prev)) / tau_s)
+        y[k] = a * (y[k - 1] if k > 0 else y_prev) + (1.0 - a) * x[k]
+    return y
+
+
 def turns(t_s: np.ndarray, rate: np.ndarray, threshold_rad_s: float = 0.3 * DEG):
     """Contiguous spans where |rate| exceeds the threshold: list of (i0, i1, heading change rad, peak |rate|)."""
     on = np.abs(rate) > threshold_rad_s

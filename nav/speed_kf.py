@@ -110,8 +110,18 @@ def _axis_update(st, P, ax, which, y, r):
 
 @njit(cache=True)
 def _speed_loop(t_s, acc, omega_z, dvl_step, dvl_v, x0, P0, q, r_dvl, r_acc, gate, rot_terms):
-    """The filter of Eq. 16-17. F, Q, H and R are block-diagonal per axis (x, y) and P0 is
-    diagonal, so each axis is a [V, a] filter of its own and the 4x4 covariance stays
+    """The whole filter from (x0, P0) (:func:`_speed_block` over one block)."""
+    x = x0.copy()
+    P = P0.copy()
+    return _speed_block(t_s, acc, omega_z, dvl_step, dvl_v, x, P, 0.0, False, q, r_dvl, r_acc, gate, rot_terms)
+
+
+@njit(cache=True)
+def _speed_block(t_s, acc, omega_z, dvl_step, dvl_v, x, P, t_prev, resumed, q, r_dvl, r_acc, gate, rot_terms):
+    """The filter of Eq. 16-17 over one block of steps, resumable: ``x``, ``P`` (updated in place) are the
+    state after the step at ``t_prev`` (``resumed``; else x, P are the prior at the first step).
+    ``dvl_step`` (D,) is each ping's step in the block. F, Q, H and R are block-diagonal per axis
+    (x, y) and P0 is diagonal, so each axis is a [V, a] filter of its own and the 4x4 covariance stays
     block-diagonal: the steps are written per axis, without temporaries (the same numbers
     as the generic 4-state filter; tests/test_method1_kf.py checks it against filterpy)."""
     n = t_s.shape[0]
@@ -121,12 +131,10 @@ def _speed_loop(t_s, acc, omega_z, dvl_step, dvl_v, x0, P0, q, r_dvl, r_acc, gat
     d_inno = np.full((nd, 2), np.nan)
     d_S = np.full((nd, 2, 2), np.nan)
     d_used = np.zeros(nd, dtype=np.bool_)
-    x = x0.copy()
-    P = P0.copy()
     j = 0
     for k in range(n):
-        if k > 0:
-            dt = t_s[k] - t_s[k - 1]
+        if k > 0 or resumed:
+            dt = t_s[k] - (t_s[k - 1] if k > 0 else t_prev)
             _axis_predict(x, P, 0, dt, q)                                  # Eq. 16
             _axis_predict(x, P, 1, dt, q)
         while j < nd and dvl_step[j] == k:                                 # Eq. 17, DVL
