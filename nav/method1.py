@@ -443,13 +443,16 @@ def step(state: State, block: Trial) -> tuple[State, dict]:
     return state, out
 
 
-def finish(state: State) -> Trace:
-    """Close the run (the last speed-filter step is the last IMU sample, the last pings are used) and build the trace."""
+def finish(state: State) -> tuple[dict, Trace]:
+    """Close the run: the last speed-filter step is the last IMU sample, the pings still waiting are used.
+
+    Returns the outputs that became final at the end (as :func:`step`'s) and the trace of the whole run.
+    """
     t_start = time.perf_counter()
     state.finished = True
     if state.i0 is None:
         raise Method1Error("method1: the outage start is outside the IMU data")
-    _advance(state)
+    out = _advance(state)
     if not state.calibrated:
         raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
     state.runtime_s += time.perf_counter() - t_start
@@ -458,14 +461,14 @@ def finish(state: State) -> Trace:
     _write_trace(state)
     _stage(state.stages, stage, None)
     state.trace.summary.update({"runtime_s": state.runtime_s, "stage_times_s": state.stages, **_summary(state)})
-    return state.trace
+    return out, state.trace
 
 
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
     """Navigate ``trial`` from ``outage_start_ns`` on by Method 1 (see the module docstring): init, one step, finish."""
     state = init(config, trial, outage_start_ns)
     state, _ = step(state, after(trial, int(outage_start_ns)))
-    return finish(state)
+    return finish(state)[1]
 
 
 def after(trial: Trial, start_ns: int, end_ns: int | None = None) -> Trial:

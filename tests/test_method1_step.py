@@ -1,0 +1,155 @@
+"""Method 1 as a state and a step: blocks of any size give the batch result, and a block's outputs are causal.
+
+On the short simulated tokyo-bay trial (seed 1: GNSS leg + 15 min of outage).
+``run()`` is ``init`` + one ``step`` over the outage + ``finish``; here the
+same trial is fed in blocks of 1 s, 60 s and at seeded random boundaries, and
+cut short after a block to show that what a block gives out does not depend
+on the data after it (beyond the stated latency).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nav import method1, replay
+from nav.dataset import Trial
+
+RTOL = 1e-9
+KEYS = ("lat_rad", "lon_rad", "ned_m", "heading_rad", "course_rad", "speed_mps", "bias_rad_s", "slip_rad")
+
+
+@pytest.fixture(scope="module")
+def seen(sim_result):
+    from tests.conftest import SHORT_TRIAL_S
+
+    trial = sim_result("tokyo-bay", 1, SHORT_TRIAL_S).as_trial()
+    out = replay.resolve_outage_start(trial, None)
+    return replay.blind(trial, out), out
+
+
+def _in_blocks(trial: Trial, outage_start_ns: int, edges_ns, config=None, finish=True):
+    """init on the leg, one step per block [edges[i], edges[i+1]), finish; the outputs of every block."""
+    state = method1.init(config, trial, outage_start_ns)
+    outs = []
+    for a, b in zip(edges_ns[:-1], edges_ns[1:]):
+        state, out = method1.step(state, method1.after(trial, int(a), int(b)))
+        outs.append((int(b), out))
+    trace = None
+    if finish:
+        out, trace = method1.finish(state)
+        outs.append((None, out))
+    return state, outs, trace
+
+
+def _edges(trial, outage_start_ns, every_s=None, rng=None):
+    end = int(trial.imu.t_ns[-1]) + 1
+    if every_s is not None:
+        inner = np.arange(outage_start_ns, end, int(every_s * 1e9), dtype=np.int64)[1:]
+    else:
+        inner = np.sort(rng.integers(outage_start_ns + 1, end, size=300))
+    return np.concatenate([[outage_start_ns], inner, [end]])
+
+
+def _joined(outs):
+    return {k: np.concatenate([o[k] for _, o in outs]) for k in ("t_ns",) + KEYS}
+
+
+def _assert_same_trace(a, b):
+    assert set(a.series) == set(b.series)
+    for name in a.series:
+        np.testing.assert_array_equal(a[name].t_ns, b[name].t_ns, err_msg=name)
+        np.testing.assert_allclose(a[name].values, b[name].values, rtol=RTOL, atol=1e-12, err_msg=name)
+    assert [(e.t_ns, e.kind, e.text) for e in sorted(a.events, key=lambda e: (e.t_ns, e.kind, e.text))] == \
+           [(e.t_ns, e.kind, e.text) for e in sorted(b.events, key=lambda e: (e.t_ns, e.kind, e.text))]
+    for k in ("initial_heading_deg", "initial_bias_deg_s", "slip_gain_s", "dzupt_updates", "dvl_rejected",
+              "ship_model_applied"):
+        assert a.summary[k] == pytest.approx(b.summary[k], rel=RTOL)
+
+
+@pytest.fixture(scope="module")
+def one_block(seen):
+    trial, out = seen
+    return _in_blocks(trial, out, _edges(trial, out, every_s=1e6))
+
+
+def test_run_is_init_one_step_finish(seen, one_block):
+    trial, out = seen
+    _assert_same_trace(method1.run(trial, out), one_block[2])
+    _, outs, trace = one_block
+    o = _joined(outs)
+    sel = np.searchsorted(o["t_ns"], trace["solution/lat_rad"].t_ns)
+    np.testing.assert_array_equal(o["t_ns"][sel], trace["solution/lat_rad"].t_ns)
+    np.testing.assert_allclose(o["lat_rad"][sel], trace["solution/lat_rad"].values, rtol=1e-12)
+    np.testing.assert_allclose(o["heading_rad"][sel], trace["solution/heading_rad"].values, rtol=1e-12)
+    assert len(o["t_ns"]) == int(np.sum(trial.imu.t_ns >= out))     # every outage sample, once
+
+
+@pytest.mark.parametrize("blocks", ["1s", "60s", "random"])
+def test_blocks_give_the_one_block_result(seen, one_block, blocks):
+    trial, out = seen
+    edges = _edges(trial, out, rng=np.random.default_rng(7)) if blocks == "random" else \
+        _edges(trial, out, every_s=float(blocks[:-1]))
+    _, outs, trace = _in_blocks(trial, out, edges)
+    _assert_same_trace(trace, one_block[2])
+    a, b = _joined(outs), _joined(one_block[1])
+    np.testing.assert_array_equal(a["t_ns"], b["t_ns"])
+    for k in KEYS:
+        np.testing.assert_allclose(a[k], b[k], rtol=RTOL, atol=1e-12, err_msg=k)
+
+
+@pytest.mark.parametrize("config", [{"crab_update": True}, {"current": "crab"}, {"drift": "dvl"},
+                                    {"dzupt_average": "window", "slip_lag_s": 0.0}])
+def test_blocks_give_the_one_block_result_in_other_modes(seen, config):
+    trial, out = seen
+    one = _in_blocks(trial, out, _edges(trial, out, every_s=1e6), config)
+    many = _in_blocks(trial, out, _edges(trial, out, rng=np.random.default_rng(11)), config)
+    _assert_same_trace(many[2], one[2])
+
+
+def _cut(trial: Trial, end_ns: int) -> Trial:
+    """The trial as it stood at ``end_ns``: IMU and DVL rows after it not yet recorded."""
+    streams = {n: (s.between(None, end_ns) if n in ("imu", "dvl") else s) for n, s in trial.streams.items()}
+    return Trial(streams=streams, info=trial.info, annotations=trial.annotations, config_toml=trial.config_toml,
+                 path=trial.path)
+
+
+@pytest.mark.parametrize("after_s", [0.5, 3.0, 200.0, 437.3])
+def test_a_block_does_not_look_past_its_end(seen, one_block, after_s):
+    """What a block gives out is final, reaches its end less the latency, and is what the data up to its end give."""
+    trial, out = seen
+    full = _joined(one_block[1])
+    end = out + int(after_s * 1e9)
+    edges = np.concatenate([_edges(trial, out, every_s=1.0), [end]])
+    edges = np.unique(edges[edges <= end])
+    state, outs, _ = _in_blocks(trial, out, edges, finish=False)
+    latency = method1.latency_ns(state)
+    assert latency <= 5.2e9                     # one 0.1 s step + the 5 s interpolation gap + 50 ms
+    got = _joined(outs)
+    # final: the same numbers as the whole run gives for those samples
+    n = len(got["t_ns"])
+    np.testing.assert_array_equal(got["t_ns"], full["t_ns"][:n])
+    for k in KEYS:
+        np.testing.assert_allclose(got[k], full[k][:n], rtol=RTOL, atol=1e-12, err_msg=k)
+    # and the outputs reach the end of the data less the latency (here the next 1 Hz ping: about 1 s)
+    if after_s > 2.0:
+        assert got["t_ns"][-1] >= end - latency
+        assert got["t_ns"][-1] >= end - 1.2e9
+    # the data after the block's end do not matter: the trial cut there, run to the end, agrees
+    cut = _cut(trial, end)
+    _, outs_cut, _ = _in_blocks(cut, out, [out, end], finish=True)
+    c = _joined(outs_cut)
+    m = int(np.sum(c["t_ns"] <= end - 1.2e9))     # within the latency bound: the 1 Hz ping, a step, 50 ms
+    if after_s > 2.0:
+        assert m > 0
+    np.testing.assert_array_equal(c["t_ns"][:m], full["t_ns"][:m])
+    for k in KEYS:
+        np.testing.assert_allclose(c[k][:m], full[k][:m], rtol=RTOL, atol=1e-12, err_msg=k)
+
+
+def test_a_block_must_follow_the_last(seen):
+    trial, out = seen
+    state = method1.init(None, trial, out)
+    state, _ = method1.step(state, method1.after(trial, out, out + 10_000_000_000))
+    with pytest.raises(ValueError, match="must follow"):
+        method1.step(state, method1.after(trial, out + 5_000_000_000, out + 20_000_000_000))
