@@ -170,14 +170,6 @@ def _checked(key: str, value, default):
     return value
 
 
-def _decimate(n: int, rate_in: float, rate_out: float) -> np.ndarray:
-    m = max(1, round(rate_in / rate_out))
-    idx = np.arange(0, n, m)
-    if n and idx[-1] != n - 1:
-        idx = np.append(idx, n - 1)
-    return idx
-
-
 def _step_fill(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray, before=np.nan) -> np.ndarray:
     """Value of a step series (held from each t_ns on) at the times at_ns."""
     i = np.searchsorted(t_ns, at_ns, "right") - 1
@@ -189,13 +181,18 @@ class _Grow:
     """A numpy array that grows at its end (capacity doubles): the state's record of the data and outputs so far."""
 
     def __init__(self, tail: tuple = (), dtype=float):
-        self._a = np.empty((256,) + tuple(tail), dtype)
+        self._a = np.empty((0,) + tuple(tail), dtype)
         self.n = 0
+        self.owned = False
 
     def extend(self, rows) -> None:
         rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
         m = len(rows)
-        if self.n + m > len(self._a):
+        if self.n == 0 and m:      # the first rows as they are (copied when more come)
+            self._a, self.n, self.owned = rows, m, False
+            return
+        if self.n + m > len(self._a) or not self.owned:
+            self.owned = True
             grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
             grown[: self.n] = self._a[: self.n]
             self._a = grown
@@ -346,6 +343,9 @@ class State:
     temp_change: np.ndarray | None = None
     dvl_t: np.ndarray | None = None
     v_ref_b: np.ndarray | None = None
+    out_sel: _Grow = field(default_factory=lambda: _Grow((), np.int64))   # the outputs' outage samples, lat, lon
+    out_lat: _Grow = field(default_factory=lambda: _Grow(()))
+    out_lon: _Grow = field(default_factory=lambda: _Grow(()))
 
     @property
     def imu_t(self) -> np.ndarray:
@@ -573,18 +573,24 @@ def _advance(r: State) -> dict:
 
 
 def _outputs(r: State, n0: int) -> dict:
-    """The outputs of the outage samples n0 on that the dead reckoning has reached."""
+    """The outputs at the trace epochs (every ``trace_rate_hz``-th of the outage samples, and the last one at
+    the end) among the outage samples n0 on that the dead reckoning has reached."""
     n1 = len(r.ned_g)
-    t = r.imu_t[r.i0 + n0: r.i0 + n1] if r.i0 is not None else np.zeros(0, np.int64)
-    ned = r.ned_g.a[n0:n1]
-    if len(t):
-        lat, lon, _ = ned_to_lla(ned, *r.origin)
-    else:
-        lat = lon = np.zeros(0)
-    v_ne = r.v_ne_g.a[n0:n1]
-    return {"t_ns": t, "lat_rad": np.asarray(lat), "lon_rad": np.asarray(lon), "ned_m": ned[:, :2],
-            "heading_rad": wrap_pi(r.psi_g.a[n0:n1]), "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]),
-            "speed_mps": r.speed_g.a[n0:n1], "bias_rad_s": r.hbias_g.a[n0:n1], "slip_rad": r.beta_g.a[n0:n1]}
+    m = max(1, round(r.imu_rate / float(r.cfg["trace_rate_hz"])))
+    sel = np.arange(-(-n0 // m) * m, n1, m, dtype=np.int64)
+    if r.finished and r.i0 is not None and n1 == len(r.imu_t_g) - r.i0 and n1 and (len(sel) or n0 < n1) \
+            and (not len(sel) or sel[-1] != n1 - 1) and (not len(r.out_sel) or r.out_sel.a[-1] != n1 - 1):
+        sel = np.append(sel, n1 - 1)
+    ned = r.ned_g.a[sel]
+    lat, lon, _ = ned_to_lla(ned, *r.origin) if len(sel) else (np.zeros(0), np.zeros(0), None)
+    r.out_sel.extend(sel)
+    r.out_lat.extend(lat)
+    r.out_lon.extend(lon)
+    v_ne = r.v_ne_g.a[sel]
+    return {"t_ns": r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64), "lat_rad": np.asarray(lat),
+            "lon_rad": np.asarray(lon), "ned_m": ned[:, :2], "heading_rad": (r.psi_g.a[sel] + np.pi) % (2 * np.pi) - np.pi,
+            "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": r.speed_g.a[sel],
+            "bias_rad_s": r.hbias_g.a[sel], "slip_rad": r.beta_g.a[sel]}
 
 
 def _steps(r: State) -> None:
@@ -611,18 +617,21 @@ def _steps(r: State) -> None:
 def _dvl_pings(r: State) -> None:
     """Bottom-lock changes (events) and each valid ping at the reference point, once the IMU covers its rate window."""
     t, lock, v = r.dvl_raw_t.a, r.dvl_raw_lock.a, r.dvl_raw_v.a
-    for i in range(r.n_dvl_raw_done, len(t)):
-        if r.lock_prev is None and not lock[i]:
-            r.trace.event(int(t[i]), "bottom-lock-lost", "DVL has no bottom lock", "warning")
-        elif r.lock_prev is not None and lock[i] != r.lock_prev:
+    i0 = r.n_dvl_raw_done
+    if i0 < len(t):
+        new = lock[i0:]
+        before = np.concatenate([[new[0] if r.lock_prev is None else r.lock_prev], new[:-1]])
+        if r.lock_prev is None and not new[0]:
+            r.trace.event(int(t[i0]), "bottom-lock-lost", "DVL has no bottom lock", "warning")
+        for i in np.flatnonzero(new != before) + i0:
             if lock[i]:
                 r.trace.event(int(t[i]), "bottom-lock-regained", "DVL bottom lock regained")
             else:
                 r.trace.event(int(t[i]), "bottom-lock-lost",
                               "DVL bottom lock lost: speed filter coasting on the accelerometers", "warning")
-        r.lock_prev = bool(lock[i])
-        if lock[i] and np.all(np.isfinite(v[i])):
-            r.dvl_pending.append(i)
+        r.lock_prev = bool(new[-1])
+        valid = np.flatnonzero(new & np.all(np.isfinite(v[i0:]), axis=1)) + i0
+        r.dvl_pending.extend(valid.tolist())
     r.n_dvl_raw_done = len(t)
     if not r.dvl_pending or not len(r.imu_t_g):
         return
@@ -1074,9 +1083,9 @@ def _direction_stage(r: State, imu_t: np.ndarray, omega_b: np.ndarray) -> None:
 def _write_trace(r: State) -> None:
     """Every intermediate into the trace (module docstring), the solution at ``trace_rate_hz``."""
     trace, d, s, h, t_out = r.trace, r.d, r.s, r.h, r.t_out
-    sel = _decimate(len(t_out), r.imu_rate, float(r.cfg["trace_rate_hz"]))
+    sel = r.out_sel.a                  # the trace epochs: the outputs' (_outputs)
     ts = t_out[sel]
-    lat, lon, _ = ned_to_lla(r.ned[sel], *r.origin)   # only at the trace epochs
+    lat, lon = r.out_lat.a, r.out_lon.a
     trace.add("solution/lat_rad", ts, lat, "rad")
     trace.add("solution/lon_rad", ts, lon, "rad")
     trace.add("solution/heading_rad", ts, h.heading_rad[sel], "rad")

@@ -77,12 +77,14 @@ def test_run_is_init_one_step_finish(seen, one_block):
     trial, out = seen
     _assert_same_trace(method1.run(trial, out), one_block[2])
     _, outs, trace = one_block
-    o = _joined(outs)
-    sel = np.searchsorted(o["t_ns"], trace["solution/lat_rad"].t_ns)
-    np.testing.assert_array_equal(o["t_ns"][sel], trace["solution/lat_rad"].t_ns)
-    np.testing.assert_allclose(o["lat_rad"][sel], trace["solution/lat_rad"].values, rtol=1e-12)
-    np.testing.assert_allclose(o["heading_rad"][sel], trace["solution/heading_rad"].values, rtol=1e-12)
-    assert len(o["t_ns"]) == int(np.sum(trial.imu.t_ns >= out))     # every outage sample, once
+    o = _joined(outs)          # the outputs are the solution at the trace epochs, every one once
+    np.testing.assert_array_equal(o["t_ns"], trace["solution/lat_rad"].t_ns)
+    for k in ("lat_rad", "lon_rad", "heading_rad", "course_rad", "speed_mps"):
+        np.testing.assert_array_equal(o[k], trace[f"solution/{k}"].values)
+    np.testing.assert_array_equal(o["ned_m"], trace["position/ned_m"].values)
+    t_out = trial.imu.t_ns[trial.imu.t_ns >= out]
+    assert o["t_ns"][0] == t_out[0] and o["t_ns"][-1] == t_out[-1]
+    assert np.all(np.diff(o["t_ns"])[:-1] == 100_000_000)      # 10 Hz (trace_rate_hz) from the 100 Hz IMU
 
 
 @pytest.mark.parametrize("blocks", ["1s", "60s", "random"])
