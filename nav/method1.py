@@ -188,7 +188,7 @@ class _Grow:
     def extend(self, rows) -> None:
         rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
         m = len(rows)
-        if self.n == 0 and m:      # the first rows as they are (copied when more come)
+        if self.n == 0 and m and not self.owned:      # the first rows as they are (copied when more come)
             self._a, self.n, self.owned = rows, m, False
             return
         if self.n + m > len(self._a) or not self.owned:
@@ -198,6 +198,23 @@ class _Grow:
             self._a = grown
         self._a[self.n: self.n + m] = rows
         self.n += m
+
+    def reserve(self, n: int) -> None:
+        """Room for ``n`` rows in all (a run that knows its length copies each row once)."""
+        if n > len(self._a):
+            grown = np.empty((n,) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a, self.owned = grown, True
+
+    def extend_cumsum(self, rows) -> None:
+        """Append the running sum of ``rows`` continued from the last row (the same numbers as one np.cumsum)."""
+        rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
+        m, n = len(rows), self.n
+        if n == 0:
+            self.extend(np.cumsum(rows, axis=0))
+            return
+        self.extend(rows)
+        np.cumsum(self._a[n - 1: n + m], axis=0, out=self._a[n - 1: n + m])
 
     @property
     def a(self) -> np.ndarray:
@@ -230,8 +247,7 @@ class State:
     calibrated: bool = False     # the leg's speed filter, alignment and ship-model verdict are done
     # the data so far
     imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
-    omega_g: _Grow = field(default_factory=lambda: _Grow((3,)))
-    f_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw z rate
     temp_g: _Grow = field(default_factory=lambda: _Grow(()))
     omega_corr_g: _Grow = field(default_factory=lambda: _Grow((3,)))     # z less the leg's bias
     cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums for the step means
@@ -353,7 +369,7 @@ class State:
 
     @property
     def wz(self) -> np.ndarray:
-        return self.omega_g.a[:, 2]
+        return self.wz_g.a
 
     @property
     def t_out(self) -> np.ndarray:
@@ -409,6 +425,9 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     r.lag = max(1, round(cfg["levelling_accel_s"] * r.step_rate)) if cfg["levelling_accel_s"] > 0 else 0
     r.lag_s = r.lag / r.step_rate if r.lag else 1.0
     r.smooth_w = _smoothing_window(imu_t, float(cfg["dzupt_smooth_s"]))
+    total = len(leg.imu)           # run() gives the whole trial: room for all of it, each row copied once
+    for g in (r.imu_t_g, r.wz_g, r.temp_g, r.omega_corr_g, r.cs_omega, r.cs_f):
+        g.reserve(total)
     _append(r, imu, dvl.between(None, outage_start_ns))
     r.n_pre = len(imu_t)
     # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
@@ -494,13 +513,11 @@ def _append(r: State, imu, dvl) -> None:
         corr[:, 2] = omega[:, 2] - r.bias0
         n0 = len(r.imu_t_g)
         r.imu_t_g.extend(imu.t_ns)
-        r.omega_g.extend(omega)
-        r.f_g.extend(f)
+        r.wz_g.extend(omega[:, 2])
         r.temp_g.extend(np.asarray(imu["temperature_c"], float))
         r.omega_corr_g.extend(corr)
-        for cs, v in ((r.cs_omega, corr), (r.cs_f, f)):
-            c0 = cs.a[-1] if len(cs) else np.zeros(3)
-            cs.extend(np.cumsum(np.concatenate([c0[None, :], v]), axis=0)[1:])
+        r.cs_omega.extend_cumsum(corr)
+        r.cs_f.extend_cumsum(f)
         if r.i0 is None:
             k = np.flatnonzero(np.asarray(imu.t_ns) >= r.outage_start_ns)
             if len(k):
@@ -736,12 +753,13 @@ def _speed(r: State) -> None:
     if k0 == k1:
         return
     cfg = r.cfg
-    t_all = r.imu_t[r.step_idx.a[:k1]]
-    t_blk = t_all[k0:]
+    steps = r.step_idx.a
+    t_first = r.imu_t[steps[0]]
+    t_blk = r.imu_t[steps[k0:k1]]
     pt, pv = r.dvl_t_g.a, r.v_ref_g.a
     j0 = r.n_dvl_kf
     if k0 == 0:
-        j0 = int(np.searchsorted(pt, t_all[0], "left"))       # pings before the first step are not used
+        j0 = int(np.searchsorted(pt, t_first, "left"))       # pings before the first step are not used
     j1 = int(np.searchsorted(pt, t_blk[-1], "right"))
     j1 = max(j1, j0)
     if r.kf_x is None:
@@ -749,8 +767,8 @@ def _speed(r: State) -> None:
         if j0 < len(pt):
             r.kf_x[:2] = pv[j0, :2]
         r.kf_P = np.diag([1.0, 1.0, 0.1, 0.1])
-    t_s = (t_blk - t_all[0]) * 1e-9
-    t_prev = (t_all[k0 - 1] - t_all[0]) * 1e-9 if k0 else 0.0
+    t_s = (t_blk - t_first) * 1e-9
+    t_prev = (r.imu_t[steps[k0 - 1]] - t_first) * 1e-9 if k0 else 0.0
     dvl_step = np.searchsorted(t_blk, pt[j0:j1], "left").astype(np.int64)
     xs, Ps, inno, S, used = speed_kf._speed_block(
         t_s, np.ascontiguousarray(r.a_k.a[k0:k1] - r.acc_offset), np.ascontiguousarray(r.w_k.a[k0:k1, 2]), dvl_step,
@@ -791,19 +809,18 @@ def _heading(r: State) -> None:
     t_ns = r.imu_t[k0:k1]
     t_s = (t_ns - r.imu_t[i0]) * 1e-9
     omega = np.ascontiguousarray(r.wz[k0:k1])
-    c0 = r.cs_wz.a[-1] if len(r.cs_wz) else 0.0
-    r.cs_wz.extend(np.cumsum(np.concatenate([[c0], omega]))[1:])
+    r.cs_wz.extend_cumsum(omega)
     if r.smooth_w < 0:
         smooth = omega
     else:   # trailing mean over dzupt_smooth_s (direction_kf.trailing_mean, carried over the blocks)
-        c = np.concatenate([[0.0], r.cs_wz.a])
+        cs = r.cs_wz.a                     # cs[i]: the sum of the outage's samples 0..i
         idx = np.arange(k0 - i0 + 1, k1 - i0 + 1)
         if r.smooth_w > 0:
             lo = np.maximum(idx - r.smooth_w, 0)
         else:
             t_all = (r.imu_t[i0:k1] - r.imu_t[i0]) * 1e-9
             lo = np.searchsorted(t_all, t_s - float(cfg["dzupt_smooth_s"]), "right")
-        smooth = (c[idx] - c[lo]) / (idx - lo)
+        smooth = (cs[idx - 1] - np.where(lo > 0, cs[np.maximum(lo - 1, 0)], 0.0)) / (idx - lo)
     psi, bias, rate, ws, we, wb, wp = dzupt._heading_loop(
         t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,
         float(cfg["dzupt_threshold_rad_s"]), float(cfg["dzupt_window_s"]), bool(cfg["dzupt_enabled"]),
@@ -889,8 +906,7 @@ def _current_add(r: State, idx: np.ndarray, psi: np.ndarray) -> None:
     c, s = np.cos(psi), np.sin(psi)
     c_n = np.column_stack([c * c_b[:, 0] - s * c_b[:, 1], s * c_b[:, 0] + c * c_b[:, 1]])
     n0 = len(r.cur_t)
-    c0 = r.cur_cs.a[-1] if n0 else np.zeros(2)
-    r.cur_cs.extend(np.cumsum(np.concatenate([c0[None, :], c_n]), axis=0)[1:])
+    r.cur_cs.extend_cumsum(c_n)
     r.cur_t.extend(t)
     tt, cs = r.cur_t.a, np.concatenate([np.zeros((1, 2)), r.cur_cs.a])
     idx_all = np.arange(n0 + 1, len(tt) + 1)
@@ -970,25 +986,32 @@ def _dead_reckoning(r: State) -> None:
     k0 = len(r.ned_g)
     n_h = len(r.psi_g)
     n_kf = len(r.kf_xs)
-    kf_t = r.kf_t
+    steps = r.step_idx.a
     t_out = r.t_out
-    k1 = n_h if r.finished and n_kf == len(r.step_idx) else min(n_h, int(np.searchsorted(t_out, kf_t[-1], "left")))
+    t_last = r.imu_t[steps[n_kf - 1]]
+    k1 = n_h if r.finished and n_kf == len(steps) else min(n_h, int(np.searchsorted(t_out, t_last, "left")))
     if k1 <= k0:
         return
     t0 = t_out[0]
     t_s = (t_out[k0:k1] - t0) * 1e-9
-    kf_t_s = (kf_t - t0) * 1e-9
+    j0 = int(r.dr_sti[0])                  # the loops' step: only the steps from it on are passed
+    kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
+    kf_x = r.kf_xs.a[j0:n_kf]
     heading = (r.psi_g.a[k0:k1] + np.pi) % (2 * np.pi) - np.pi    # as dzupt.integrate_heading wraps
     beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
     crab = _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1])
-    cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a
-    speed, v_ne, ned = _dead_reckon_block(t_s, kf_t_s, r.kf_xs.a, heading, beta, crab, r.mode, cur, r.dr_st, r.dr_sti)
-    r.speed_g.extend(speed)
-    r.v_ne_g.extend(v_ne)
-    r.ned_g.extend(ned)
+    cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
+    runs = [(r.mode, cur, r.dr_st, r.dr_sti)]
     if r.mode != 2:   # the plain baseline: the same heading, the DVL's own drift angle (no ship model)
-        ned = _dead_reckon_block(t_s, kf_t_s, r.kf_xs.a, heading, beta, crab, 2, np.zeros((1, 2)),
-                                 r.dr_plain_st, r.dr_plain_sti)[2]
+        runs.append((2, np.zeros((1, 2)), r.dr_plain_st, r.dr_plain_sti))
+    for i, (mode, c, st, sti) in enumerate(runs):
+        sti[0] -= j0
+        speed, v_ne, ned = _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, c, st, sti)
+        sti[0] += j0
+        if i == 0:
+            r.speed_g.extend(speed)
+            r.v_ne_g.extend(v_ne)
+            r.ned_g.extend(ned)
     r.ned_plain_g.extend(ned)
 
 
