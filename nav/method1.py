@@ -183,16 +183,15 @@ class _Grow:
     def __init__(self, tail: tuple = (), dtype=float):
         self._a = np.empty((0,) + tuple(tail), dtype)
         self.n = 0
-        self.owned = False
 
-    def extend(self, rows) -> None:
+    def extend(self, rows, fresh: bool = False) -> None:
+        """Append ``rows``; ``fresh``: an array just computed, nobody else's, taken without a copy if it is the first."""
         rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
         m = len(rows)
-        if self.n == 0 and m and not self.owned:      # the first rows as they are (copied when more come)
-            self._a, self.n, self.owned = rows, m, False
+        if fresh and self.n == 0 and m > len(self._a) and rows.flags.c_contiguous and rows.flags.writeable:
+            self._a, self.n = rows, m
             return
-        if self.n + m > len(self._a) or not self.owned:
-            self.owned = True
+        if self.n + m > len(self._a):
             grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
             grown[: self.n] = self._a[: self.n]
             self._a = grown
@@ -204,17 +203,15 @@ class _Grow:
         if n > len(self._a):
             grown = np.empty((n,) + self._a.shape[1:], self._a.dtype)
             grown[: self.n] = self._a[: self.n]
-            self._a, self.owned = grown, True
+            self._a = grown
 
     def extend_cumsum(self, rows) -> None:
         """Append the running sum of ``rows`` continued from the last row (the same numbers as one np.cumsum)."""
         rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
         m, n = len(rows), self.n
-        if n == 0:
-            self.extend(np.cumsum(rows, axis=0))
-            return
         self.extend(rows)
-        np.cumsum(self._a[n - 1: n + m], axis=0, out=self._a[n - 1: n + m])
+        lo = max(n - 1, 0)
+        np.cumsum(self._a[lo: n + m], axis=0, out=self._a[lo: n + m])
 
     @property
     def a(self) -> np.ndarray:
@@ -303,6 +300,7 @@ class State:
     dz_st: np.ndarray | None = None
     dz_sti: np.ndarray | None = None
     psi_g: _Grow = field(default_factory=lambda: _Grow(()))
+    heading_g: _Grow = field(default_factory=lambda: _Grow(()))       # psi wrapped to [-pi, pi)
     hbias_g: _Grow = field(default_factory=lambda: _Grow(()))
     hrate_g: _Grow = field(default_factory=lambda: _Grow(()))
     windows: list = field(default_factory=list)          # (start ns, end ns, bias, previous bias)
@@ -509,13 +507,13 @@ def _append(r: State, imu, dvl) -> None:
     if imu is not None and len(imu):
         omega = np.asarray(imu["omega_ib_b"], float)
         f = np.asarray(imu["f_ib_b"], float)
-        corr = omega.copy()
-        corr[:, 2] = omega[:, 2] - r.bias0
         n0 = len(r.imu_t_g)
         r.imu_t_g.extend(imu.t_ns)
         r.wz_g.extend(omega[:, 2])
         r.temp_g.extend(np.asarray(imu["temperature_c"], float))
-        r.omega_corr_g.extend(corr)
+        r.omega_corr_g.extend(omega)
+        corr = r.omega_corr_g.a[n0:]            # the state's copy
+        corr[:, 2] -= r.bias0
         r.cs_omega.extend_cumsum(corr)
         r.cs_f.extend_cumsum(f)
         if r.i0 is None:
@@ -600,12 +598,12 @@ def _outputs(r: State, n0: int) -> dict:
         sel = np.append(sel, n1 - 1)
     ned = r.ned_g.a[sel]
     lat, lon, _ = ned_to_lla(ned, *r.origin) if len(sel) else (np.zeros(0), np.zeros(0), None)
-    r.out_sel.extend(sel)
-    r.out_lat.extend(lat)
-    r.out_lon.extend(lon)
+    r.out_sel.extend(sel, fresh=True)
+    r.out_lat.extend(lat, fresh=True)
+    r.out_lon.extend(lon, fresh=True)
     v_ne = r.v_ne_g.a[sel]
     return {"t_ns": r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64), "lat_rad": np.asarray(lat),
-            "lon_rad": np.asarray(lon), "ned_m": ned[:, :2], "heading_rad": (r.psi_g.a[sel] + np.pi) % (2 * np.pi) - np.pi,
+            "lon_rad": np.asarray(lon), "ned_m": ned[:, :2], "heading_rad": r.heading_g.a[sel],
             "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": r.speed_g.a[sel],
             "bias_rad_s": r.hbias_g.a[sel], "slip_rad": r.beta_g.a[sel]}
 
@@ -627,7 +625,7 @@ def _steps(r: State) -> None:
     for cs, out in ((r.cs_omega, r.w_k), (r.cs_f, r.f_k)):
         c = cs.a
         lo = np.where((prev >= 0)[:, None], c[np.maximum(prev, 0)], 0.0)
-        out.extend((c[new] - lo) / cnt)
+        out.extend((c[new] - lo) / cnt, fresh=True)
     r.step_idx.extend(new)
 
 
@@ -660,7 +658,7 @@ def _dvl_pings(r: State) -> None:
     r.dvl_pending = r.dvl_pending[len(ready):]
     tp = t[ready]
     r.dvl_t_g.extend(tp)
-    r.v_ref_g.extend(dvl_velocity_at_reference(v[ready], rate_at(imu_t, r.omega_corr_g.a, tp), r.C_bd, r.r_dvl))
+    r.v_ref_g.extend(dvl_velocity_at_reference(v[ready], rate_at(imu_t, r.omega_corr_g.a, tp), r.C_bd, r.r_dvl), fresh=True)
 
 
 def _dvl_at_steps(r: State) -> None:
@@ -687,7 +685,7 @@ def _dvl_at_steps(r: State) -> None:
     jp = jq - 1
     hold = (jp >= 0) & ((jq >= len(pt)) | (pt[np.minimum(jq, len(pt) - 1)] - pt[np.maximum(jp, 0)] > gap_ns))
     v[hold, :2] = pv[jp[hold], :2]
-    r.v_k.extend(v)
+    r.v_k.extend(v, fresh=True)
 
 
 def _calibration_ready(r: State) -> bool:
@@ -733,7 +731,7 @@ def _front_end(r: State) -> None:
             rp = rp[1:]
         r.roll_pitch = rp[-1].copy()
         _add_gravity(a, rp, r.g)
-    r.a_k.extend(a)
+    r.a_k.extend(a, fresh=True)
 
 
 def _leg_offset(r: State) -> None:
@@ -775,12 +773,12 @@ def _speed(r: State) -> None:
         np.ascontiguousarray(pv[j0:j1, :2]), r.kf_x, r.kf_P, t_prev, k0 > 0,
         float(cfg["speed_kf_jerk_psd"]), float(cfg["dvl_sd_mps"]) ** 2, float(cfg["accel_sd_mps2"]) ** 2,
         float(cfg["dvl_gate_sigma"]), bool(cfg["accel_rotation_terms"]))
-    r.kf_xs.extend(xs)
-    r.kf_Ps.extend(Ps)
+    r.kf_xs.extend(xs, fresh=True)
+    r.kf_Ps.extend(Ps, fresh=True)
     r.kf_dvl_t.extend(pt[j0:j1])
-    r.kf_inno.extend(inno)
-    r.kf_S.extend(S)
-    r.kf_used.extend(used)
+    r.kf_inno.extend(inno, fresh=True)
+    r.kf_S.extend(S, fresh=True)
+    r.kf_used.extend(used, fresh=True)
     r.n_dvl_kf = j1
 
 
@@ -825,9 +823,10 @@ def _heading(r: State) -> None:
         t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,
         float(cfg["dzupt_threshold_rad_s"]), float(cfg["dzupt_window_s"]), bool(cfg["dzupt_enabled"]),
         dzupt.MAX_WINDOWS, cfg["dzupt_average"] == "leg")
-    r.psi_g.extend(psi)
-    r.hbias_g.extend(bias)
-    r.hrate_g.extend(rate)
+    r.psi_g.extend(psi, fresh=True)
+    r.heading_g.extend((psi + np.pi) % (2 * np.pi) - np.pi, fresh=True)    # as dzupt.integrate_heading wraps
+    r.hbias_g.extend(bias, fresh=True)
+    r.hrate_g.extend(rate, fresh=True)
     t_out = r.imu_t[i0:]
     for a, b, b_new, b_old in zip(t_out[ws], t_out[we], wb, wp):
         r.windows.append((int(a), int(b), float(b_new), float(b_old)))
@@ -840,7 +839,7 @@ def _slip_calibration(r: State) -> None:
     cfg, n = r.cfg, r.n_pre
     t_s = (r.imu_t[:n] - r.imu_t[0]) * 1e-9
     x = r.wz[:n] - r.bias_imu_pre
-    r.rate_lp_g.extend(slip.lowpass(t_s, x, float(cfg["slip_lag_s"])))
+    r.rate_lp_g.extend(slip.lowpass(t_s, x, float(cfg["slip_lag_s"])), fresh=True)
     r.ship = cfg["drift"] in ("auto", "model")          # the ship's drift model (slip, crab, current) is asked for
     r.use_slip = bool(cfg["slip"]) and r.ship
     if r.use_slip:
@@ -865,8 +864,8 @@ def _slip(r: State) -> None:
     t_s = (r.imu_t[k0 - 1:k1] - r.imu_t[0]) * 1e-9
     x = r.wz[k0:k1] - r.hbias_g.a[k0 - r.i0:]
     y = slip.lowpass_block(t_s[1:], np.ascontiguousarray(x), float(r.cfg["slip_lag_s"]), float(r.rate_lp_g.a[-1]), t_s[0])
-    r.rate_lp_g.extend(y)
-    r.beta_g.extend(slip.slip_angle(y, r.slip_gain, float(r.cfg["slip_sign"])) if r.use_slip else np.zeros(len(y)))
+    r.rate_lp_g.extend(y, fresh=True)
+    r.beta_g.extend(slip.slip_angle(y, r.slip_gain, float(r.cfg["slip_sign"])) if r.use_slip else np.zeros(len(y)), fresh=True)
 
 
 def _current_start(r: State) -> None:
@@ -911,7 +910,7 @@ def _current_add(r: State, idx: np.ndarray, psi: np.ndarray) -> None:
     tt, cs = r.cur_t.a, np.concatenate([np.zeros((1, 2)), r.cur_cs.a])
     idx_all = np.arange(n0 + 1, len(tt) + 1)
     lo = np.searchsorted(tt, tt[n0:] - int(float(r.cfg["current_window_s"]) * 1e9), "right")
-    r.cur_mean.extend((cs[idx_all] - cs[lo]) / (idx_all - lo)[:, None])
+    r.cur_mean.extend((cs[idx_all] - cs[lo]) / (idx_all - lo)[:, None], fresh=True)
 
 
 def _current(r: State) -> None:
@@ -932,7 +931,7 @@ def _current(r: State) -> None:
     k0 = len(r.current_g)
     if k0 < k1:
         j = np.searchsorted(r.cur_t.a, r.imu_t[r.step_idx.a[k0:k1]], "right") - 1
-        r.current_g.extend(r.cur_mean.a[np.clip(j, 0, len(r.cur_t) - 1)])
+        r.current_g.extend(r.cur_mean.a[np.clip(j, 0, len(r.cur_t) - 1)], fresh=True)
 
 
 def _choose(r: State) -> None:
@@ -997,7 +996,7 @@ def _dead_reckoning(r: State) -> None:
     j0 = int(r.dr_sti[0])                  # the loops' step: only the steps from it on are passed
     kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
     kf_x = r.kf_xs.a[j0:n_kf]
-    heading = (r.psi_g.a[k0:k1] + np.pi) % (2 * np.pi) - np.pi    # as dzupt.integrate_heading wraps
+    heading = r.heading_g.a[k0:k1]
     beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
     crab = _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1])
     cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
@@ -1009,10 +1008,10 @@ def _dead_reckoning(r: State) -> None:
         speed, v_ne, ned = _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, c, st, sti)
         sti[0] += j0
         if i == 0:
-            r.speed_g.extend(speed)
-            r.v_ne_g.extend(v_ne)
-            r.ned_g.extend(ned)
-    r.ned_plain_g.extend(ned)
+            r.speed_g.extend(speed, fresh=True)
+            r.v_ne_g.extend(v_ne, fresh=True)
+            r.ned_g.extend(ned, fresh=True)
+    r.ned_plain_g.extend(ned, fresh=True)
 
 
 def _temperature(r: State) -> None:
@@ -1022,7 +1021,7 @@ def _temperature(r: State) -> None:
     if b1 > b0:
         imu_t = r.imu_t
         r.temp_t_g.extend(imu_t[b0 * m: b1 * m: m] + (imu_t[m - 1] - imu_t[0]) // 2)
-        r.temp_1s_g.extend(r.temp_g.a[b0 * m: b1 * m].reshape(b1 - b0, m).mean(axis=1))
+        r.temp_1s_g.extend(r.temp_g.a[b0 * m: b1 * m].reshape(b1 - b0, m).mean(axis=1), fresh=True)
     t, temp = r.temp_t_g.a, r.temp_1s_g.a
     if not r.temp_ready:
         if not (r.finished or (len(t) and t[-1] >= r.outage_start_ns)):
@@ -1033,7 +1032,7 @@ def _temperature(r: State) -> None:
     if k0 >= len(t):
         return
     change = temp[k0:] - r.temp_ref
-    r.temp_change_g.extend(change)
+    r.temp_change_g.extend(change, fresh=True)
     if not np.isfinite(r.temp_ref):
         return
     range_c = float(r.cfg["temperature_range_c"])
@@ -1064,7 +1063,7 @@ def _assemble(r: State) -> None:
     ws = np.array([x[0] for x in w], np.int64)
     we = np.array([x[1] for x in w], np.int64)
     psi = r.psi_g.a
-    r.h = dzupt.HeadingResult(heading_rad=(psi + np.pi) % (2 * np.pi) - np.pi, heading_unwrapped_rad=psi, bias_rad_s=r.hbias_g.a,
+    r.h = dzupt.HeadingResult(heading_rad=r.heading_g.a, heading_unwrapped_rad=psi, bias_rad_s=r.hbias_g.a,
                               rate_rad_s=r.hrate_g.a, windows_start_ns=ws, windows_end_ns=we,
                               windows_bias_rad_s=np.array([x[2] for x in w]),
                               windows_prev_bias_rad_s=np.array([x[3] for x in w]))
