@@ -40,7 +40,8 @@ Choices (documented for the navigator):
 - DZUPT cannot tell a very slow steady turn (below 0.14 deg/s) from a bias:
   such a turn is absorbed into the bias, the known weakness of the method.
 
-Everything runs in one compiled loop (numba) over the IMU samples.
+Everything runs in one compiled loop (numba) over the IMU samples, resumable over blocks
+(:func:`new_state`: the state it carries in and out).
 """
 
 from __future__ import annotations

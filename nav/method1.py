@@ -4,6 +4,34 @@ Interface (used by :mod:`nav.replay`; keep it stable)::
 
     run(trial: nav.dataset.Trial, outage_start_ns: int, config: dict | None = None) -> nav.trace.Trace
 
+A state and a step (``run`` is ``init`` + one ``step`` over the outage + ``finish``)::
+
+    state = init(config, leg, outage_start_ns)    # leg: a Trial; its rows before the outage start are used
+    state, out = step(state, block)               # block: a Trial of the IMU and DVL rows after the last ones
+    out, trace = finish(state)                    # the data have ended: the last outputs and the whole trace
+
+``after(trial, start_ns, end_ns)`` cuts such a block. ``out`` is a dict of
+arrays, one row per trace epoch (``trace_rate_hz``) of the outage whose value
+became final with this block: ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m``,
+``heading_rad``, ``course_rad``, ``speed_mps``, ``bias_rad_s``, ``slip_rad``.
+Every stage keeps its loop state in ``state`` and resumes from it, so the
+blocks' outputs do not depend on where the blocks begin and end, and no
+output looks further ahead than the **latency** (:func:`latency_ns`): the DVL
+velocity at a speed-filter step is interpolated to the next valid ping (held
+when none comes within ``dvl_interp_max_gap_s``, 5 s), the body rate at a ping
+is the mean over +/- 50 ms, and a sample's speed is interpolated to the next
+speed-filter step (0.1 s). With a 1 Hz DVL the outputs lag the data by at
+most 1.15 s (5.15 s while bottom lock is lost). What the method takes from
+the GNSS leg as a whole (the yaw-rate bias, the x, y gyro biases and the
+accelerometer offset as leg means, the slip model's scale, the ship model's
+verdict, the alignment) ``init`` and the first step compute on the leg alone,
+as the paper does: they are applied causally to the outage. Against the batch
+code before the step (same figures to 8 um on the seed-1 hour): the levelling
+lag is ``levelling_accel_s`` at the GNSS leg's step rate (the batch counted
+the rate over the whole file), the DVL interpolation holds over gaps longer
+than ``dvl_interp_max_gap_s`` (the batch interpolated over any gap), and the
+rates and grids (IMU rate, smoothing windows) are read on the GNSS leg.
+
 ``trial`` holds GNSS only before ``outage_start_ns`` (the runner cuts it).
 Method 1 uses the IMU (z gyro for the heading; x, y accelerometers and the
 x, y gyros for the speed filter's accelerations; temperature), the DVL
