@@ -19,9 +19,10 @@ blocks' outputs do not depend on where the blocks begin and end, and no
 output looks further ahead than the **latency** (:func:`latency_ns`): the DVL
 velocity at a speed-filter step is interpolated to the next valid ping (held
 when none comes within ``dvl_interp_max_gap_s``, 5 s), the body rate at a ping
-is the mean over +/- 50 ms, and a sample's speed is interpolated to the next
-speed-filter step (0.1 s). With a 1 Hz DVL the outputs lag the data by at
-most 1.15 s (5.15 s while bottom lock is lost). What the method takes from
+is the mean over +/- 50 ms, a sample's speed is interpolated to the next
+speed-filter step (0.1 s), and the outputs are at the trace epochs (0.1 s).
+With a 1 Hz DVL the outputs lag the data by at most 1.25 s (5.25 s while
+bottom lock is lost). What the method takes from
 the GNSS leg as a whole (the yaw-rate bias, the x, y gyro biases and the
 accelerometer offset as leg means, the slip model's scale, the ship model's
 verdict, the alignment) ``init`` and the first step compute on the leg alone,
@@ -523,8 +524,10 @@ def after(trial: Trial, start_ns: int, end_ns: int | None = None) -> Trial:
 
 
 def latency_ns(state: State) -> int:
-    """How far the outputs can lag the data: one speed-filter step, the DVL interpolation gap, the DVL rate window."""
-    return int(1e9 / state.step_rate) + int(float(state.cfg["dvl_interp_max_gap_s"]) * 1e9) + _RATE_HALF_NS
+    """How far the outputs can lag the data, ns: the wait for the next DVL ping (at most ``dvl_interp_max_gap_s``)
+    and its rate window, one speed-filter step, one trace epoch (the outputs are at the trace epochs)."""
+    return (int(float(state.cfg["dvl_interp_max_gap_s"]) * 1e9) + _RATE_HALF_NS + int(1e9 / state.step_rate)
+            + int(1e9 / float(state.cfg["trace_rate_hz"])))
 
 
 _RATE_HALF_NS = 50_000_000     # the body rate at a DVL ping is the mean over +/- 50 ms (nav.dvl_mount.rate_at)

@@ -126,7 +126,7 @@ def test_a_block_does_not_look_past_its_end(seen, one_block, after_s):
     edges = np.unique(edges[edges <= end])
     state, outs, _ = _in_blocks(trial, out, edges, finish=False)
     latency = method1.latency_ns(state)
-    assert latency <= 5.2e9                     # one 0.1 s step + the 5 s interpolation gap + 50 ms
+    assert latency <= 5.25e9        # the 5 s interpolation gap + 50 ms, a 0.1 s step, a 0.1 s trace epoch
     got = _joined(outs)
     # final: the same numbers as the whole run gives for those samples
     n = len(got["t_ns"])
@@ -136,12 +136,12 @@ def test_a_block_does_not_look_past_its_end(seen, one_block, after_s):
     # and the outputs reach the end of the data less the latency (here the next 1 Hz ping: about 1 s)
     if after_s > 2.0:
         assert got["t_ns"][-1] >= end - latency
-        assert got["t_ns"][-1] >= end - 1.2e9
+        assert got["t_ns"][-1] >= end - 1.25e9
     # the data after the block's end do not matter: the trial cut there, run to the end, agrees
     cut = _cut(trial, end)
     _, outs_cut, _ = _in_blocks(cut, out, [out, end], finish=True)
     c = _joined(outs_cut)
-    m = int(np.sum(c["t_ns"] <= end - 1.2e9))     # within the latency bound: the 1 Hz ping, a step, 50 ms
+    m = int(np.sum(c["t_ns"] <= end - 1.25e9))    # within the latency bound: the 1 Hz ping, 50 ms, a step, an epoch
     if after_s > 2.0:
         assert m > 0
     np.testing.assert_array_equal(c["t_ns"][:m], full["t_ns"][:m])
@@ -155,3 +155,31 @@ def test_a_block_must_follow_the_last(seen):
     state, _ = method1.step(state, method1.after(trial, out, out + 10_000_000_000))
     with pytest.raises(ValueError, match="must follow"):
         method1.step(state, method1.after(trial, out + 5_000_000_000, out + 20_000_000_000))
+
+
+def test_bottom_lock_loss_in_blocks():
+    """A minute without bottom lock: the blocks still give the one-block result, and the outputs do not stall
+    for the minute (a step waits at most ``dvl_interp_max_gap_s`` for the next ping, then holds the last)."""
+    from tests.test_method1_analytic import T0, make_trial
+
+    trial = make_trial(duration_s=900.0, outage_s=600.0, dvl_noise=0.05, seed=2)
+    lock = trial.dvl["bottom_lock"]
+    t_s = (trial.dvl.t_ns - T0) * 1e-9
+    lock[(t_s > 700) & (t_s < 760)] = False
+    trial.dvl["v_d"][~lock] = 0.0
+    out, cfg = trial.outage_start_ns, {"slip": False}
+    end = int(trial.imu.t_ns[-1]) + 1
+    one = _in_blocks(trial, out, [out, end], cfg)
+    edges = np.concatenate([np.arange(out, end, 1_000_000_000), [end]])
+    state, outs, trace = _in_blocks(trial, out, edges, cfg)
+    _assert_same_trace(trace, one[2])
+    latency = method1.latency_ns(state)
+    last, lags = None, []
+    for b, o in outs[:-1]:
+        last = o["t_ns"][-1] if len(o["t_ns"]) else last
+        if b > out + 2_000_000_000:      # the outputs trail the data by no more than the latency, in the gap too
+            assert last >= b - latency
+            lags.append(b - last)
+    lags = np.array(lags) * 1e-9
+    assert np.sum(lags > 4.0) >= 1 and np.max(lags) <= 5.25       # the wait for a ping that does not come
+    assert np.median(lags) <= 1.25                                # else the next 1 Hz ping, a step, an epoch
