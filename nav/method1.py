@@ -470,12 +470,12 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
 def step(state: State, block: Trial) -> tuple[State, dict]:
     """Advance Method 1 over ``block`` (IMU and DVL rows after the ones seen so far); the outputs now final.
 
-    The outputs (a dict of arrays, one row per IMU sample of the outage):
-    ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m`` (north, east), ``heading_rad``,
-    ``course_rad``, ``speed_mps``, ``bias_rad_s``, ``slip_rad``; the samples
-    whose outputs are final after this block, which lag the block's end by at
-    most the latency of :func:`latency_ns` (the next DVL ping, the next speed
-    filter step).
+    The outputs (a dict of arrays, one row per trace epoch of the outage,
+    ``trace_rate_hz``): ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m`` (north,
+    east), ``heading_rad``, ``course_rad``, ``speed_mps``, ``bias_rad_s``,
+    ``slip_rad``; the epochs whose outputs became final with this block. They
+    lag the block's end by at most :func:`latency_ns` (the next DVL ping, the
+    next speed-filter step).
     """
     t_start = time.perf_counter()
     imu = block.imu if "imu" in block.streams else None
