@@ -236,11 +236,14 @@ class _Grow:
 
     def extend_cumsum(self, rows) -> None:
         """Append the running sum of ``rows`` continued from the last row (the same numbers as one np.cumsum)."""
-        rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
-        m, n = len(rows), self.n
+        n = self.n
         self.extend(rows)
+        self.cumsum_from(n)
+
+    def cumsum_from(self, n: int) -> None:
+        """Rows n on (just appended) become the running sum continued from row n - 1, in place."""
         lo = max(n - 1, 0)
-        np.cumsum(self._a[lo: n + m], axis=0, out=self._a[lo: n + m])
+        np.cumsum(self._a[lo: self.n], axis=0, out=self._a[lo: self.n])
 
     @property
     def a(self) -> np.ndarray:
@@ -274,9 +277,8 @@ class State:
     # the data so far
     imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw z rate
-    temp_g: _Grow = field(default_factory=lambda: _Grow(()))
-    omega_corr_g: _Grow = field(default_factory=lambda: _Grow((3,)))     # z less the leg's bias
-    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums for the step means
+    temp_part: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the temperatures of the second begun
+    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums (z less the leg's bias)
     cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
     dvl_raw_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     dvl_raw_lock: _Grow = field(default_factory=lambda: _Grow((), bool))
@@ -453,7 +455,7 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     r.lag_s = r.lag / r.step_rate if r.lag else 1.0
     r.smooth_w = _smoothing_window(imu_t, float(cfg["dzupt_smooth_s"]))
     total = len(leg.imu)           # run() gives the whole trial: room for all of it, each row copied once
-    for g in (r.imu_t_g, r.wz_g, r.temp_g, r.omega_corr_g, r.cs_omega, r.cs_f):
+    for g in (r.imu_t_g, r.wz_g, r.cs_omega, r.cs_f):
         g.reserve(total)
     _append(r, imu, dvl.between(None, outage_start_ns))
     r.n_pre = len(imu_t)
@@ -541,11 +543,10 @@ def _append(r: State, imu, dvl) -> None:
         n0 = len(r.imu_t_g)
         r.imu_t_g.extend(imu.t_ns)
         r.wz_g.extend(omega[:, 2])
-        r.temp_g.extend(np.asarray(imu["temperature_c"], float))
-        r.omega_corr_g.extend(omega)
-        corr = r.omega_corr_g.a[n0:]            # the state's copy
-        corr[:, 2] -= r.bias0
-        r.cs_omega.extend_cumsum(corr)
+        _temperature_means(r, np.asarray(imu["temperature_c"], float))
+        r.cs_omega.extend(omega)
+        r.cs_omega.a[n0:, 2] -= r.bias0            # the state's copy: the z rate less the leg's bias
+        r.cs_omega.cumsum_from(n0)
         r.cs_f.extend_cumsum(f)
         if r.i0 is None:
             k = np.flatnonzero(np.asarray(imu.t_ns) >= r.outage_start_ns)
@@ -689,7 +690,22 @@ def _dvl_pings(r: State) -> None:
     r.dvl_pending = r.dvl_pending[len(ready):]
     tp = t[ready]
     r.dvl_t_g.extend(tp)
-    r.v_ref_g.extend(dvl_velocity_at_reference(v[ready], rate_at(imu_t, r.omega_corr_g.a, tp), r.C_bd, r.r_dvl), fresh=True)
+    r.v_ref_g.extend(dvl_velocity_at_reference(v[ready], _rate_at(r, tp), r.C_bd, r.r_dvl), fresh=True)
+
+
+def _rate_at(r: State, t_ns: np.ndarray) -> np.ndarray:
+    """The bias-corrected body rate at times ``t_ns``: the mean over +/- 50 ms (the nearest sample if none there),
+    from the running sums (:func:`nav.dvl_mount.rate_at` on the samples)."""
+    imu_t, cs = r.imu_t, r.cs_omega.a
+    lo = np.searchsorted(imu_t, t_ns - _RATE_HALF_NS, "left")
+    hi = np.searchsorted(imu_t, t_ns + _RATE_HALF_NS, "right")
+    near = np.clip(np.searchsorted(imu_t, t_ns), 0, len(imu_t) - 1)
+
+    def below(i):      # the sum of the samples before i
+        return np.where((i > 0)[:, None], cs[np.maximum(i - 1, 0)], 0.0)
+    cnt = hi - lo
+    inside = (cs[np.maximum(hi - 1, 0)] - below(lo)) / np.maximum(cnt, 1)[:, None]
+    return np.where((cnt > 0)[:, None], inside, cs[near] - below(near))
 
 
 def _dvl_at_steps(r: State) -> None:
@@ -1045,14 +1061,23 @@ def _dead_reckoning(r: State) -> None:
     r.ned_plain_g.extend(ned, fresh=True)
 
 
+def _temperature_means(r: State, temp: np.ndarray) -> None:
+    """The 1 s means (``temp_m`` samples each, from the first sample) of the IMU temperature as the seconds end."""
+    m = r.temp_m
+    temp = np.concatenate([r.temp_part, temp]) if len(r.temp_part) else temp
+    nb = len(temp) // m
+    if nb:
+        r.temp_1s_g.extend(temp[: nb * m].reshape(nb, m).mean(axis=1), fresh=True)
+    r.temp_part = temp[nb * m:].copy()
+
+
 def _temperature(r: State) -> None:
     """7. The IMU temperature on 1 s means: the reference before the outage, then the change and its crossings."""
-    m, n = r.temp_m, len(r.imu_t_g)
-    b0, b1 = len(r.temp_t_g), n // m
+    m = r.temp_m
+    b0, b1 = len(r.temp_t_g), len(r.temp_1s_g)
     if b1 > b0:
         imu_t = r.imu_t
         r.temp_t_g.extend(imu_t[b0 * m: b1 * m: m] + (imu_t[m - 1] - imu_t[0]) // 2)
-        r.temp_1s_g.extend(r.temp_g.a[b0 * m: b1 * m].reshape(b1 - b0, m).mean(axis=1), fresh=True)
     t, temp = r.temp_t_g.a, r.temp_1s_g.a
     if not r.temp_ready:
         if not (r.finished or (len(t) and t[-1] >= r.outage_start_ns)):
