@@ -1045,7 +1045,8 @@ def _dead_reckoning(r: State) -> None:
     kf_x = r.kf_xs.a[j0:n_kf]
     heading = r.heading_g.a[k0:k1]
     beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
-    crab = _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1])
+    crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
+            else _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1]))
     cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
     runs = [(r.mode, cur, r.dr_st, r.dr_sti)]
     if r.mode != 2:   # the plain baseline: the same heading, the DVL's own drift angle (no ship model)
