@@ -227,6 +227,15 @@ class _Grow:
         self._a[self.n: self.n + m] = rows
         self.n += m
 
+    def claim(self, m: int) -> np.ndarray:
+        """The next ``m`` rows, appended uninitialized, for a kernel to write in place."""
+        if self.n + m > len(self._a):
+            grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+        self.n += m
+        return self._a[self.n - m: self.n]
+
     def reserve(self, n: int) -> None:
         """Room for ``n`` rows in all (a run that knows its length copies each row once)."""
         if n > len(self._a):
@@ -360,8 +369,8 @@ class State:
     dr_plain_sti: np.ndarray | None = None
     speed_g: _Grow = field(default_factory=lambda: _Grow(()))
     v_ne_g: _Grow = field(default_factory=lambda: _Grow((2,)))
-    ned_g: _Grow = field(default_factory=lambda: _Grow((3,)))
-    ned_plain_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    ned_g: _Grow = field(default_factory=lambda: _Grow((2,)))          # north, east
+    ned_plain_g: _Grow = field(default_factory=lambda: _Grow((2,)))
     origin: tuple[float, float, float] | None = None
     # 7. temperature: 1 s means, the reference, the change over the outage
     temp_m: int = 1
@@ -457,6 +466,8 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     total = len(leg.imu)           # run() gives the whole trial: room for all of it, each row copied once
     for g in (r.imu_t_g, r.wz_g, r.cs_omega, r.cs_f):
         g.reserve(total)
+    for g in (r.speed_g, r.v_ne_g, r.ned_g, r.ned_plain_g):
+        g.reserve(total - len(imu) + 1)
     _append(r, imu, dvl.between(None, outage_start_ns))
     r.n_pre = len(imu_t)
     # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
@@ -629,15 +640,20 @@ def _outputs(r: State, n0: int) -> dict:
             and (not len(sel) or sel[-1] != n1 - 1) and (not len(r.out_sel) or r.out_sel.a[-1] != n1 - 1):
         sel = np.append(sel, n1 - 1)
     ned = r.ned_g.a[sel]
-    lat, lon, _ = ned_to_lla(ned, *r.origin) if len(sel) else (np.zeros(0), np.zeros(0), None)
+    lat, lon, _ = ned_to_lla(_down0(ned), *r.origin) if len(sel) else (np.zeros(0), np.zeros(0), None)
     r.out_sel.extend(sel, fresh=True)
     r.out_lat.extend(lat, fresh=True)
     r.out_lon.extend(lon, fresh=True)
     v_ne = r.v_ne_g.a[sel]
     return {"t_ns": r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64), "lat_rad": np.asarray(lat),
-            "lon_rad": np.asarray(lon), "ned_m": ned[:, :2], "heading_rad": r.heading_g.a[sel],
+            "lon_rad": np.asarray(lon), "ned_m": ned, "heading_rad": r.heading_g.a[sel],
             "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": r.speed_g.a[sel],
             "bias_rad_s": r.hbias_g.a[sel], "slip_rad": r.beta_g.a[sel]}
+
+
+def _down0(ne: np.ndarray) -> np.ndarray:
+    """(N, 3) north, east, down from (N, 2) north, east (the plane: down 0)."""
+    return np.column_stack([ne, np.zeros(len(ne))])
 
 
 def _steps(r: State) -> None:
@@ -1002,6 +1018,8 @@ def _choose(r: State) -> None:
         if not r.ship_applied:
             mode = 2
     r.mode = mode
+    if mode == 2:
+        r.ned_plain_g = r.ned_g            # the baseline is the solution
     crab0 = r.drift0 - (r.beta_g.a[0] if len(r.beta_g) else 0.0)
     r.crab_t, r.crab_v = [r.outage_start_ns], [crab0]
     r.dr_st, r.dr_sti = np.zeros(3), np.zeros(2, np.int64)
@@ -1048,18 +1066,16 @@ def _dead_reckoning(r: State) -> None:
     crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
             else _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1]))
     cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
-    runs = [(r.mode, cur, r.dr_st, r.dr_sti)]
+    m = k1 - k0
+    r.dr_sti[0] -= j0
+    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, r.mode, cur, r.dr_st, r.dr_sti,
+                       r.speed_g.claim(m), r.v_ne_g.claim(m), r.ned_g.claim(m))
+    r.dr_sti[0] += j0
     if r.mode != 2:   # the plain baseline: the same heading, the DVL's own drift angle (no ship model)
-        runs.append((2, np.zeros((1, 2)), r.dr_plain_st, r.dr_plain_sti))
-    for i, (mode, c, st, sti) in enumerate(runs):
-        sti[0] -= j0
-        speed, v_ne, ned = _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, c, st, sti)
-        sti[0] += j0
-        if i == 0:
-            r.speed_g.extend(speed, fresh=True)
-            r.v_ne_g.extend(v_ne, fresh=True)
-            r.ned_g.extend(ned, fresh=True)
-    r.ned_plain_g.extend(ned, fresh=True)
+        r.dr_plain_sti[0] -= j0
+        _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, 2, np.zeros((1, 2)), r.dr_plain_st, r.dr_plain_sti,
+                           np.empty(m), np.empty((m, 2)), r.ned_plain_g.claim(m))
+        r.dr_plain_sti[0] += j0
 
 
 def _temperature_means(r: State, temp: np.ndarray) -> None:
@@ -1171,7 +1187,7 @@ def _write_trace(r: State) -> None:
     trace.add("solution/course_rad", ts, np.arctan2(r.v_ne[sel, 1], r.v_ne[sel, 0]), "rad")
     trace.add("solution/speed_mps", ts, r.speed[sel], "m/s")
     trace.add("position/ned_m", ts, r.ned[sel, :2], "m", ("north", "east"))
-    lat_b, lon_b, _ = ned_to_lla(r.ned_plain[sel], *r.origin)
+    lat_b, lon_b, _ = ned_to_lla(_down0(r.ned_plain[sel]), *r.origin)
     trace.add("baseline/lat_rad", ts, lat_b, "rad")
     trace.add("baseline/lon_rad", ts, lon_b, "rad")
     g = np.isfinite(d.x[:, 0])
@@ -1383,7 +1399,7 @@ def _ship_model_fit(r: State, beta_leg: np.ndarray, mode: int) -> dict | None:
 
 
 @njit(cache=True)
-def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, st, sti):
+def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, st, sti, speed, v_ne, ned):
     """Eq. 18-19 at the IMU rate: speed, velocity over ground (north, east) and the plane north/east.
 
     The speed filter's (Vx, Vy) is interpolated linearly to each IMU sample;
@@ -1396,12 +1412,10 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
 
     Resumable over blocks of samples: ``st`` [north, east, last sample time] and ``sti`` [speed-filter step,
     samples so far] are carried in and out in place. A sample needs the speed filter's step after it
-    (all steps up to the last sample at the end).
+    (all steps up to the last sample at the end). The outputs are written into ``speed`` (N,),
+    ``v_ne`` (N, 2), ``ned`` (N, 2) (north, east).
     """
     n = t_s.shape[0]
-    speed = np.empty(n)
-    v_ne = np.empty((n, 2))
-    ned = np.zeros((n, 3))
     j = sti[0]
     seen = sti[1]
     m = kf_t_s.shape[0]
@@ -1455,8 +1469,11 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
 @njit(cache=True)
 def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
     """:func:`_dead_reckon_block` over all the samples at once."""
-    return _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, np.zeros(3),
-                              np.zeros(2, np.int64))
+    n = t_s.shape[0]
+    speed, v_ne, ned = np.empty(n), np.empty((n, 2)), np.zeros((n, 3))
+    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, np.zeros(3), np.zeros(2, np.int64),
+                       speed, v_ne, ned[:, :2])
+    return speed, v_ne, ned
 
 
 def _stage(stages: dict, stage: tuple, name):
