@@ -493,9 +493,9 @@ def step(state: State, block: Trial) -> tuple[State, dict]:
     t_start = time.perf_counter()
     imu = block.imu if "imu" in block.streams else None
     dvl = block.dvl if "dvl" in block.streams else None
-    last = int(state.imu_t[-1]) if len(state.imu_t_g) else None
-    if imu is not None and len(imu) and last is not None and int(imu.t_ns[0]) <= last:
-        raise ValueError("method1: a block must follow the data already seen")
+    for rows, seen in ((imu, state.imu_t_g), (dvl, state.dvl_raw_t)):
+        if rows is not None and len(rows) and len(seen) and int(rows.t_ns[0]) <= int(seen.a[-1]):
+            raise ValueError("method1: a block must follow the data already seen")
     _append(state, imu, dvl)
     out = _advance(state)
     state.runtime_s += time.perf_counter() - t_start
@@ -878,9 +878,11 @@ def _heading(r: State) -> None:
         idx = np.arange(k0 - i0 + 1, k1 - i0 + 1)
         if r.smooth_w > 0:
             lo = np.maximum(idx - r.smooth_w, 0)
-        else:
-            t_all = (r.imu_t[i0:k1] - r.imu_t[i0]) * 1e-9
-            lo = np.searchsorted(t_all, t_s - float(cfg["dzupt_smooth_s"]), "right")
+        else:   # by time: searched among the samples of the last window only
+            window_s = float(cfg["dzupt_smooth_s"])
+            base = max(i0, int(np.searchsorted(r.imu_t, r.imu_t[k0] - int(window_s * 1e9) - 1_000_000, "left")))
+            t_rel = (r.imu_t[base:k1] - r.imu_t[i0]) * 1e-9
+            lo = base - i0 + np.searchsorted(t_rel, t_s - window_s, "right")
         smooth = (cs[idx - 1] - np.where(lo > 0, cs[np.maximum(lo - 1, 0)], 0.0)) / (idx - lo)
     psi, bias, rate, ws, we, wb, wp = dzupt._heading_loop(
         t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nav import method1, replay
+from nav import dzupt, method1, replay, speed_kf
 from nav.dataset import Trial
 
 RTOL = 1e-9
@@ -85,6 +85,15 @@ def test_run_is_init_one_step_finish(seen, one_block):
     t_out = trial.imu.t_ns[trial.imu.t_ns >= out]
     assert o["t_ns"][0] == t_out[0] and o["t_ns"][-1] == t_out[-1]
     assert np.all(np.diff(o["t_ns"])[:-1] == 100_000_000)      # 10 Hz (trace_rate_hz) from the 100 Hz IMU
+    # the resumed loops are the batch functions' (DZUPT, the speed filter), to the bit
+    st = one_block[0]
+    h = dzupt.integrate_heading(st.t_out, st.wz[st.i0:], st.heading0, st.bias0, st.cfg)
+    np.testing.assert_array_equal(st.psi_g.a, h.heading_unwrapped_rad)
+    s = speed_kf.run_speed_kf_steps(st.kf_t, st.a_k.a - st.acc_offset, st.w_k.a[:, 2], st.dvl_t_g.a,
+                                    st.v_ref_g.a[:, :2], st.cfg)
+    np.testing.assert_array_equal(st.kf_xs.a, s.x)
+    np.testing.assert_array_equal(st.kf_Ps.a, s.P)
+    np.testing.assert_array_equal(st.kf_inno.a, s.dvl_innovation)
 
 
 @pytest.mark.parametrize("blocks", ["1s", "60s", "random"])
@@ -183,3 +192,25 @@ def test_bottom_lock_loss_in_blocks():
     lags = np.array(lags) * 1e-9
     assert np.sum(lags > 4.0) >= 1 and np.max(lags) <= 5.25       # the wait for a ping that does not come
     assert np.median(lags) <= 1.25                                # else the next 1 Hz ping, a step, an epoch
+
+
+def test_blocks_on_an_irregular_imu(seen):
+    """IMU times with jitter (the smoothing windows then go by time, not by sample count): blocks = one block."""
+    trial, out = seen
+    rng = np.random.default_rng(3)
+    imu = dict(trial.imu.items())
+    imu["t_ns"] = imu["t_ns"] + rng.integers(-2_000_000, 2_000_000, len(imu["t_ns"]))    # +/- 2 ms on 10 ms
+    streams = {**trial.streams, "imu": type(trial.imu)(imu)}
+    jittered = Trial(streams=streams, info=trial.info, annotations=trial.annotations, config_toml=trial.config_toml,
+                     path=trial.path)
+    state = method1.init(None, jittered, out)
+    assert state.smooth_w == 0                       # judged irregular: DZUPT smooths over 10 s of time
+    one = _in_blocks(jittered, out, _edges(jittered, out, every_s=1e6))
+    many = _in_blocks(jittered, out, _edges(jittered, out, rng=np.random.default_rng(5)))
+    _assert_same_trace(many[2], one[2])
+    assert one[2].summary["dzupt_updates"] > 0
+    # the resumed DZUPT loop and its time-window smoothing are the batch integration's (dzupt.integrate_heading)
+    st = one[0]
+    h = dzupt.integrate_heading(st.t_out, st.wz[st.i0:], st.heading0, st.bias0, st.cfg)
+    np.testing.assert_array_equal(st.psi_g.a, h.heading_unwrapped_rad)
+    np.testing.assert_array_equal(st.hrate_g.a, h.rate_rad_s)
