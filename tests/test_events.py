@@ -96,7 +96,7 @@ def test_write_is_idempotent_and_keeps_other_annotations(tmp_path, capsys):
 
 def test_simulated_turns_and_dvl_jumps(sim_trial):
     """Seed 3 (the thresholds were set on seeds 1 and 2): every turn with its angle; most DVL jumps, few false ones."""
-    path = sim_trial("tokyo-bay", seed=3, duration_s=1500.0, overrides={"dvl.jumps.rate_per_h": 60.0, "dvl.jumps.min_mps": 0.6})
+    path = sim_trial("tokyo-bay-clean", seed=3, duration_s=1500.0, overrides={"dvl.jumps.rate_per_h": 60.0, "dvl.jumps.min_mps": 0.6})
     trial = load(path, ("dvl", "gnss_fix", "heading", "truth_dvl_error"))
     ev = find_events(trial)
     truth = [a for a in trial.annotations if a.label == "turn"]
