@@ -113,6 +113,25 @@ class Protocol:
     topics: tuple[str, ...] = ()
 
 
+class Decoder:
+    """What most decoders share: nothing held back for a partner, and counters in ``self._counts``.
+
+    A subclass sets ``self._counts = dict.fromkeys(COUNT_KEYS, 0)`` (plus keys of
+    its own) and overrides ``has_pending``/``flush`` only when it holds messages back.
+    """
+
+    _counts: dict[str, int]
+
+    def has_pending(self) -> bool:
+        return False
+
+    def flush(self) -> list:
+        return []
+
+    def counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+
 _REGISTRY: dict[str, Protocol] = {}
 _loaded = False
 

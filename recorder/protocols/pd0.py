@@ -60,7 +60,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 
-from recorder.protocols import COUNT_KEYS, Context, Protocol, register
+from recorder.protocols import COUNT_KEYS, Context, Decoder, Protocol, register
 from schemas.messages import Dvl, FixQuality, GnssFix, GnssVelocity
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D, DVL_VELOCITY_FRAME_NED, DVL_VELOCITY_FRAME_SHIP
 
@@ -345,7 +345,7 @@ def _solve(vel, fixed: Fixed) -> tuple[float, float, float, float]:
 # --------------------------------------------------------------------------- decoder
 
 
-class Pd0Decoder:
+class Pd0Decoder(Decoder):
     """One PD0 device: bytes in, ``/dvl`` (and ``/gnss/fix`` from a navigation block) out."""
 
     #: a vendor's file has no receive time: ensembles are timed by their own clock
@@ -413,14 +413,6 @@ class Pd0Decoder:
         counts["messages"] += len(out)
         return out
 
-    def has_pending(self) -> bool:
-        return False
-
-    def flush(self) -> list:
-        return []
-
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
 
     def import_notes(self) -> dict:
         """What an import should tell: how far the ensembles' times are from their GPS fixes' UTC (median, s).

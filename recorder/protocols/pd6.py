@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-from recorder.protocols import COUNT_KEYS, Context, Protocol, register
+from recorder.protocols import COUNT_KEYS, Context, Decoder, Protocol, register
 from schemas.messages import Dvl
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D, DVL_VELOCITY_FRAME_NED, DVL_VELOCITY_FRAME_SHIP
 
@@ -87,7 +87,7 @@ def _clock_ns(text: bytes) -> int:
     return (t - _dt.datetime(1970, 1, 1)) // _dt.timedelta(seconds=1) * 10**9 + cs * 10**7
 
 
-class Pd6Decoder:
+class Pd6Decoder(Decoder):
     """One PD6 device: lines in, one ``/dvl`` message per ping out."""
 
     import_options = {"time": "rtc"}
@@ -133,9 +133,6 @@ class Pd6Decoder:
         self._finish(out)
         self._counts["messages"] += len(out)
         return out
-
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
 
     # ---- internals
 

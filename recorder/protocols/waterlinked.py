@@ -32,14 +32,14 @@ from __future__ import annotations
 import json
 import math
 
-from recorder.protocols import COUNT_KEYS, Context, Protocol, register
+from recorder.protocols import COUNT_KEYS, Context, Decoder, Protocol, register
 from schemas.messages import Dvl, DvlPosition
 from schemas.sensors_pb2 import DVL_VELOCITY_FRAME_D
 
 MAX_LINE = 1 << 16
 
 
-class WaterLinkedDecoder:
+class WaterLinkedDecoder(Decoder):
     """One Water Linked DVL's TCP stream: ``/dvl`` and ``/dvl/position`` out."""
 
     def __init__(self, context: Context):
@@ -69,14 +69,6 @@ class WaterLinkedDecoder:
         self._counts["messages"] += len(out)
         return out
 
-    def has_pending(self) -> bool:
-        return False
-
-    def flush(self) -> list:
-        return []
-
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
 
     # ---- internals
 

@@ -39,7 +39,7 @@ import datetime as _dt
 import math
 import struct
 
-from recorder.protocols import COUNT_KEYS, Context, Protocol, register
+from recorder.protocols import COUNT_KEYS, Context, Decoder, Protocol, register
 from schemas.imu_frame import utc_ns_to_gps
 from schemas.messages import Imu
 
@@ -129,7 +129,7 @@ def _utc_ns(u) -> int | None:
     return ((t - _EPOCH) // _dt.timedelta(seconds=1) + (second - min(second, 59))) * 10**9 + ns
 
 
-class XsensDecoder:
+class XsensDecoder(Decoder):
     """One Xsens MTi: Xbus bytes in, ``/imu`` out (one message per MTData2 with inertial data)."""
 
     def __init__(self, context: Context):
@@ -188,14 +188,6 @@ class XsensDecoder:
         counts["messages"] += len(out)
         return out
 
-    def has_pending(self) -> bool:
-        return False
-
-    def flush(self) -> list:
-        return []
-
-    def counts(self) -> dict[str, int]:
-        return dict(self._counts)
 
     # ---- internals
 
