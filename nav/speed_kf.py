@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from nav.kalman import joseph_update_scalar
+
 DEFAULTS = {
     "dvl_sd_mps": 0.11,
     "accel_sd_mps2": 0.06,
@@ -90,22 +92,8 @@ def _axis_predict(st, P, ax, dt, q):
 
 @njit(cache=True)
 def _axis_update(st, P, ax, which, y, r):
-    """Scalar Joseph-form update of one axis block, observing V (which=0) or a (which=1)."""
-    i, j = (ax, ax + 2) if which == 0 else (ax + 2, ax)
-    pii, pij, pjj = P[i, i], P[i, j], P[j, j]
-    s = pii + r
-    if not (s > 0.0):
-        return False
-    ki, kj = pii / s, pij / s
-    st[i] += ki * y
-    st[j] += kj * y
-    # Joseph form: P = (I - K H) P (I - K H)' + K r K' with H = e_i
-    a = 1.0 - ki
-    nii = a * a * pii + ki * ki * r
-    nij = a * (pij - kj * pii) + ki * kj * r
-    njj = pjj - 2.0 * kj * pij + kj * kj * pii + kj * kj * r
-    P[i, i], P[i, j], P[j, i], P[j, j] = nii, nij, nij, njj
-    return True
+    """Scalar Joseph-form update of one axis, observing V (which=0) or a (which=1): nav.kalman's one scalar update."""
+    return joseph_update_scalar(st, P, ax if which == 0 else ax + 2, y, r)
 
 
 @njit(cache=True)
