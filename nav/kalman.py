@@ -155,23 +155,6 @@ def innovation_stats(P, nu, H, R):
 
 
 @njit(cache=True)
-def joseph_update(x, P, nu, H, R, L):
-    """Measurement update in Joseph form with a precomputed Cholesky factor of S.
-
-    ``K = P H^T S^-1`` from two triangular solves; ``x + K nu``;
-    ``P = (I - K H) P (I - K H)^T + K R K^T`` (Groves Eq. 3.58 family,
-    Bucy and Joseph), symmetrized. Returns ``(x, P, K)``.
-    """
-    n = P.shape[0]
-    PHt = P @ H.T  # (n, m)
-    K = cho_solve(L, PHt.T).T  # S K^T = H P  ->  K = P H^T S^-1
-    x_new = x + K @ nu
-    A = np.eye(n) - K @ H
-    P_new = A @ P @ A.T + K @ R @ K.T
-    return x_new, symmetrize(P_new), K
-
-
-@njit(cache=True)
 def correct(x, P, z_minus_hx, H, R, gate=np.inf):
     """One gated Kalman update: the ``correct(x, P, z, H, R)`` step.
 
@@ -193,8 +176,10 @@ def correct(x, P, z_minus_hx, H, R, gate=np.inf):
     _S, L, nis = innovation_stats(P, z_minus_hx, H, R)
     if np.isnan(nis) or nis > gate:
         return x.copy(), P.copy(), nis, False
-    x_new, P_new, _ = joseph_update(x, P, z_minus_hx, H, R, L)
-    return x_new, P_new, nis, True
+    P_new = P.copy()
+    dx = np.zeros(x.shape[0])
+    joseph_update_lowrank(P_new, z_minus_hx, H, R, L, dx)
+    return x + dx, P_new, nis, True
 
 
 @njit(cache=True)
@@ -274,8 +259,9 @@ def nees(error, P):
 def joseph_update_lowrank(P, nu, H, R, L, dx):
     """Joseph-form update in place, exploiting ``I - K H`` = identity minus a rank-m term.
 
-    The same products as :func:`joseph_update`, ``P <- A P A^T + K R K^T``
-    with ``A = I - K H``, evaluated as ``AP = P - K (H P)`` and
+    The one vector Joseph update (Groves Eq. 3.58 family, Bucy and Joseph):
+    ``K = P H^T S^-1`` from the Cholesky factor ``L`` of S (two triangular
+    solves), ``P <- A P A^T + K R K^T`` with ``A = I - K H``, evaluated as ``AP = P - K (H P)`` and
     ``A P A^T = AP - (AP H^T) K^T``: about ``3 n^2 m`` operations instead of
     three dense n x n products, no allocation of n x n temporaries beyond one.
     Writes ``K nu`` into ``dx`` (n,); returns K (n, m). P is symmetrized.

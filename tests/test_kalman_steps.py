@@ -53,7 +53,11 @@ def test_lowrank_joseph_equals_dense_joseph():
     R = np.diag([0.01, 0.02])
     nu = rng.normal(size=2)
     _S, L, _nis = kalman.innovation_stats(P, nu, H, R)
-    x_ref, P_ref, K_ref = kalman.joseph_update(np.zeros(n), P, nu, H, R, L)
+    S = H @ P @ H.T + R  # the dense textbook form, as the reference
+    K_ref = P @ H.T @ np.linalg.inv(S)
+    x_ref = K_ref @ nu
+    A = np.eye(n) - K_ref @ H
+    P_ref = A @ P @ A.T + K_ref @ R @ K_ref.T
     P2 = P.copy()
     dx = np.zeros(n)
     K = kalman.joseph_update_lowrank(P2, nu, H, R, L, dx)
@@ -160,8 +164,10 @@ def test_scalar_joseph_equals_dense_joseph_and_refuses_a_non_positive_s():
         H[0, i] = 1.0
         R = np.array([[0.3]])
         nu = np.array([0.7])
-        _S, L, _nis = kalman.innovation_stats(P, nu, H, R)
-        x_d, P_d, _ = kalman.joseph_update(x, P, nu, H, R, L)
+        K = P @ H.T / (P[i, i] + 0.3)  # the dense textbook form, as the reference
+        x_d = x + K @ nu
+        Ad = np.eye(5) - K @ H
+        P_d = Ad @ P @ Ad.T + K @ R @ K.T
         x_s, P_s = x.copy(), P.copy()
         assert kalman.joseph_update_scalar(x_s, P_s, i, 0.7, 0.3)
         np.testing.assert_allclose(x_s, x_d, rtol=1e-12)
