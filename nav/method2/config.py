@@ -5,8 +5,9 @@ SI units and radians inside; ``*_deg`` fields are degrees for a person.
 
 from __future__ import annotations
 
+import pathlib
 import tomllib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -39,6 +40,14 @@ class Method2Config:
     # Gauss-Markov correlation times (Table 2's role), s
     gyro_bias_tau_s: tuple = (600.0, 600.0, 600.0)
     accel_bias_tau_s: tuple = (600.0, 600.0, 600.0)
+    #: rate random walk (bias random walk): white noise driving the bias besides its Gauss-Markov part,
+    #: deg/h/sqrt(h) and m/s^2/sqrt(h); zero for the paper's IMU
+    gyro_rate_random_walk_deg_h_rth: tuple = (0.0, 0.0, 0.0)
+    accel_rate_random_walk_mps2_rth: tuple = (0.0, 0.0, 0.0)
+    #: a named IMU grade (a file of nav/imu_grades/: "consumer-mems", "industrial-mems", "tactical",
+    #: "navigation-fog") whose noise replaces the IMU fields above that this configuration leaves at their
+    #: defaults; None: the dataset's ``imu_grade`` metadata when it gives one, else the fields above
+    imu_grade: str | None = None
     #: GM steady-state sd = factor x bias instability. A single Gauss-Markov
     #: process stands in for flicker noise; 3x on the accelerometers brings the
     #: 15-state NEES of the simulated trial from ~6x to ~2.5x its dof without
@@ -107,6 +116,12 @@ class Method2Config:
             raise ValueError(f"dvl_gate_reopen_s must be >= 0 (0 disables), got {self.dvl_gate_reopen_s}")
         if not (self.propagation_hz > 0 and self.output_hz > 0):
             raise ValueError("propagation_hz and output_hz must be positive")
+        if self.imu_grade is not None and grade_key(self.imu_grade) not in imu_grades():
+            raise ValueError(f"imu_grade must be one of {', '.join(imu_grades())}, got {self.imu_grade!r}")
+        for name in ("gyro_rate_random_walk_deg_h_rth", "accel_rate_random_walk_mps2_rth"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(v >= 0):
+                raise ValueError(f"{name} must be three numbers >= 0, got {getattr(self, name)!r}")
         for name in ("gyro_arw_deg_rth", "accel_vrw_mps_rth", "gyro_bias_instability_deg_h",
                      "accel_bias_instability_mps2", "gyro_bias_tau_s", "accel_bias_tau_s", "dvl_sd_mps"):
             v = np.asarray(getattr(self, name), dtype=float)
@@ -157,6 +172,8 @@ def _imu_table_to_fields(imu: dict) -> dict:
     """The ``[imu]`` table of ``seatrial allan``'s snippet, mapped onto config fields."""
     out = {}
     mapping = {
+        ("gyro", "rate_random_walk_deg_h_rth"): "gyro_rate_random_walk_deg_h_rth",
+        ("accel", "rate_random_walk_mps2_rth"): "accel_rate_random_walk_mps2_rth",
         ("gyro", "random_walk_deg_rth"): "gyro_arw_deg_rth",
         ("gyro", "bias_instability_deg_h"): "gyro_bias_instability_deg_h",
         ("gyro", "static_bias_deg_s"): "gyro_static_bias_deg_s",
@@ -175,6 +192,76 @@ def _imu_table_to_fields(imu: dict) -> dict:
                 v = np.maximum(v, 1e-3)
             out[name] = tuple(float(x) for x in v)
     return out
+
+
+GRADES_DIR = pathlib.Path(__file__).resolve().parents[1] / "imu_grades"
+#: the IMU noise fields a grade sets
+IMU_FIELDS = ("gyro_arw_deg_rth", "accel_vrw_mps_rth", "gyro_bias_instability_deg_h", "accel_bias_instability_mps2",
+              "gyro_static_bias_deg_s", "accel_static_bias_mps2", "gyro_bias_tau_s", "accel_bias_tau_s",
+              "gyro_rate_random_walk_deg_h_rth", "accel_rate_random_walk_mps2_rth")
+
+
+def imu_grades() -> list[str]:
+    """The names of the IMU grades in nav/imu_grades/ (file stems)."""
+    return sorted(p.stem for p in GRADES_DIR.glob("*.toml"))
+
+
+def grade_key(name: str) -> str:
+    """A grade's file stem from how a person writes it ("navigation FOG" -> "navigation-fog")."""
+    return str(name).strip().lower().replace(" ", "-").replace("_", "-")
+
+
+def load_imu_grade(name: str) -> dict:
+    """The IMU noise fields of a named grade (nav/imu_grades/NAME.toml, an ``[imu]`` table as ``seatrial allan``'s)."""
+    path = GRADES_DIR / f"{grade_key(name)}.toml"
+    if not path.is_file():
+        raise ValueError(f"unknown IMU grade {name!r} (known: {', '.join(imu_grades())})")
+    with open(path, "rb") as fh:
+        imu = tomllib.load(fh)["imu"]
+    out = {}
+    for group, names in (("gyro", ("random_walk_deg_rth", "bias_instability_deg_h", "bias_tau_s", "static_bias_deg_s",
+                                   "rate_random_walk_deg_h_rth")),
+                         ("accel", ("random_walk_mps_rth", "bias_instability_mps2", "bias_tau_s", "static_bias_mps2",
+                                    "rate_random_walk_mps2_rth"))):
+        for k in names:
+            out[_GRADE_KEYS[group, k]] = tuple(float(x) for x in imu[group][k])
+    return out
+
+
+_GRADE_KEYS = {("gyro", "random_walk_deg_rth"): "gyro_arw_deg_rth", ("gyro", "bias_instability_deg_h"): "gyro_bias_instability_deg_h",
+               ("gyro", "bias_tau_s"): "gyro_bias_tau_s", ("gyro", "static_bias_deg_s"): "gyro_static_bias_deg_s",
+               ("gyro", "rate_random_walk_deg_h_rth"): "gyro_rate_random_walk_deg_h_rth",
+               ("accel", "random_walk_mps_rth"): "accel_vrw_mps_rth", ("accel", "bias_instability_mps2"): "accel_bias_instability_mps2",
+               ("accel", "bias_tau_s"): "accel_bias_tau_s", ("accel", "static_bias_mps2"): "accel_static_bias_mps2",
+               ("accel", "rate_random_walk_mps2_rth"): "accel_rate_random_walk_mps2_rth"}
+
+
+def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict]:
+    """The configuration with its IMU noise settled, and what was used (``imu_noise`` summary).
+
+    The grade is the configuration's ``imu_grade``, else the dataset's
+    ``imu_grade`` metadata (e.g. an import mapping's ``[metadata]``). Its
+    figures replace only the IMU fields the configuration leaves at their
+    defaults: a field set explicitly (or by ``seatrial allan``'s table) wins.
+    """
+    grade = config.imu_grade
+    source = "configuration"
+    if grade is None:
+        given = (getattr(trial, "info", None) or {}).get("imu_grade")
+        if given:
+            grade, source = str(given), "dataset metadata"
+    default = Method2Config()
+    changed = [f for f in IMU_FIELDS if tuple(getattr(config, f)) != tuple(getattr(default, f))]
+    used = {"grade": None, "source": "defaults (the paper's Table 1)" if not changed else "configuration"}
+    if grade is not None:
+        try:
+            values = load_imu_grade(grade)
+        except ValueError as exc:
+            raise Method2Error(f"{getattr(trial, 'path', None) or 'trial'}: {exc}") from None
+        config = replace(config, **{k: v for k, v in values.items() if k not in changed})
+        used = {"grade": grade, "source": source + (f", with {', '.join(changed)} from the configuration" if changed else "")}
+    used.update({f: list(getattr(config, f)) for f in IMU_FIELDS})
+    return config, used
 
 
 def _device_mounting(trial, device: str) -> tuple[np.ndarray, np.ndarray]:

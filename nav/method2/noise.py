@@ -38,8 +38,11 @@ def process_noise(config: Method2Config) -> Noise:
     qdiag = np.zeros(15)
     qdiag[0:3] = arw**2
     qdiag[3:6] = vrw**2
-    qdiag[6:9] = gauss_markov_psd(bi_g, tau_g)
-    qdiag[9:12] = gauss_markov_psd(bi_a, tau_a)
+    # the bias: Gauss-Markov (bias instability, tau) plus a rate random walk driving the same state
+    rrw_g = np.asarray(config.gyro_rate_random_walk_deg_h_rth, float) * DEG / 3600.0 / RTH
+    rrw_a = np.asarray(config.accel_rate_random_walk_mps2_rth, float) / RTH
+    qdiag[6:9] = gauss_markov_psd(bi_g, tau_g) + rrw_g**2
+    qdiag[9:12] = gauss_markov_psd(bi_a, tau_a) + rrw_a**2
     if use_gc:
         qdiag[12] = gauss_markov_psd(config.gyrocompass_bias_sd_deg * DEG, config.gyrocompass_bias_tau_s)
     if config.estimate_dvl_scale:

@@ -21,7 +21,7 @@ from nav.kalman import chi2_gate
 from nav.measurements.dvl import misalignment_dcm
 from nav.method2 import events as events_table
 from nav.method2.alignment import Alignment, Inputs, _rel, align, read_inputs
-from nav.method2.config import Method2Config, Method2Error
+from nav.method2.config import Method2Config, Method2Error, resolve_imu_noise
 from nav.method2.kernel import FilterState, ImuBlock, Noise, Outputs, Schedule, run_block
 from nav.method2.models import (
     ATTITUDE,
@@ -62,6 +62,7 @@ class Method2State:
     block_events: list = field(default_factory=list)
     loop_s: float = 0.0
     t_wall: float = 0.0
+    imu_noise: dict = field(default_factory=dict)   # the IMU noise used and where it came from
 
 
 def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -86,7 +87,7 @@ def _config(config) -> Method2Config:
 def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
     """Align on the trial's GNSS and set the filter up; the state is at the alignment sample."""
     t_wall = time.perf_counter()
-    config = _config(config)
+    config, imu_noise = resolve_imu_noise(_config(config), trial)
     if outage_start_ns is None:
         outage_start_ns = trial.outage_start_ns
     cut_ns = outage_start_ns
@@ -150,7 +151,7 @@ def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
                        np.array([0.0, inp.imu_t[al.i0]]), np.array([0, 1], np.int64), np.zeros(N_KINDS, np.int64))
     return Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
                         Schedule(al.i0, n_prop, n_outstep, bool(config.smooth)), filt, cf, hd_t, at_t, reopen_n,
-                        al.i0 + 1, t_wall=t_wall)
+                        al.i0 + 1, t_wall=t_wall, imu_noise=imu_noise)
 
 
 def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outputs:

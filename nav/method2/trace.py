@@ -229,6 +229,13 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
     k_out = min(max(np.searchsorted(T, after_ns), 0), len(T) - 1) if outage is not None else len(T) - 1
     n_dvl_out = int(np.sum(used & in_out))
     summary["dvl_updates_after_outage"] = n_dvl_out
+    summary["imu_noise"] = state.imu_noise
+    n = state.imu_noise
+    if n:
+        tr.event(int(inp.t0 + round(al.t_start * 1e9)), "imu-noise",
+                 f"IMU noise: {('grade ' + n['grade'] + ' (' + n['source'] + ')') if n['grade'] else n['source']}: "
+                 f"gyro ARW {n['gyro_arw_deg_rth']} deg/sqrt(h), bias instability {n['gyro_bias_instability_deg_h']} deg/h, "
+                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)")
     summary["dvl_gate_reopened"] = int(np.sum(status == REOPENED))
     if outage is not None and n_dvl_out == 0:
         if not state.trial.streams.get("dvl"):
