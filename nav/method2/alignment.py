@@ -3,8 +3,10 @@
 :func:`read_inputs` takes the IMU (non-finite samples dropped), GNSS fixes
 and velocities before the cut, the DVL and the mountings; times are seconds
 from the first IMU sample ``t0``. :func:`align` finds the initial state at
-the first GNSS epoch with a velocity: roll and pitch from the mean specific
-force, heading from the course minus the DVL's sideslip (or the
+the first steady GNSS epoch (moving, turning at most 2 deg/s: in a fast turn
+the course and the DVL's sideslip belong to different headings, and the
+levelling sees the centripetal acceleration): roll and pitch from the mean
+specific force, heading from the course minus the DVL's sideslip (or the
 gyrocompass when the vessel is not moving), position moved from the antenna
 to the IMU.
 """
@@ -58,6 +60,9 @@ class Alignment:
     yaw0: float
     kp0: int                # the GNSS fix the position came from
     h_ref: float            # the sea surface's height (mean GNSS height of the leg, at the IMU)
+    waited_s: float = 0.0   # how long after the first GNSS epoch the alignment waited for a steady one
+    yaw_rate_deg_s: float = 0.0   # the vertical turn rate around the alignment epoch
+    sideslip_deg: float = 0.0     # the sideslip the DVL showed there (heading = course - sideslip)
 
 
 def _rel(t_ns: np.ndarray, t0: int) -> np.ndarray:
@@ -119,10 +124,49 @@ def read_inputs(trial, cut_ns: int | None, config: Method2Config) -> Inputs:
                   dv_t, dv_v, dv_ok, r_dvl, mis_dvl, r_ant)
 
 
-def align(inp: Inputs, heading) -> Alignment:
-    """The initial state at the first GNSS epoch with a velocity; ``heading`` the trial's /heading stream or None."""
+def _turn_rate(inp: Inputs, a: float, b: float) -> float:
+    """Mean absolute turn rate about the vertical (rad/s) over [a, b] s: the gyro along the gravity direction."""
+    lo, hi = np.searchsorted(inp.imu_t, [a, b])
+    if hi - lo < 2:
+        return 0.0
+    f = inp.imu_f[lo:hi].mean(axis=0)
+    down = -f / max(float(np.linalg.norm(f)), 1e-9)
+    return float(np.mean(np.abs(inp.imu_w[lo:hi] @ down)))
+
+
+def _steady_epoch(inp: Inputs, t_first: float, max_rate_rad_s: float, max_wait_s: float) -> float:
+    """The first GNSS velocity epoch from ``t_first`` at which course and sideslip can be taken together.
+
+    Usable: moving (over 0.5 m/s) and turning at most ``max_rate_rad_s`` from a
+    second before the epoch to a second after the DVL ping it pairs with; a
+    fast turn makes the course and the ping's sideslip belong to different
+    headings. Waits at most ``max_wait_s`` (then the steadiest epoch seen); a
+    vessel not moving is left to the heading reference.
+    """
+    best, best_rate = t_first, np.inf
+    for k in range(int(np.searchsorted(inp.gv_t, t_first)), len(inp.gv_t)):
+        t = float(inp.gv_t[k])
+        if t > t_first + max_wait_s:
+            break
+        if float(np.hypot(*inp.gv_v[k, :2])) <= 0.5:
+            if k == int(np.searchsorted(inp.gv_t, t_first)):
+                return t_first     # not moving at the start: the heading reference aligns
+            continue
+        kd = int(np.searchsorted(inp.dv_t, t))
+        t_ping = float(inp.dv_t[kd]) if kd < len(inp.dv_t) else t
+        rate = _turn_rate(inp, t - 1.0, t_ping + 1.0)
+        if rate <= max_rate_rad_s:
+            return t
+        if rate < best_rate:
+            best, best_rate = t, rate
+    return best
+
+
+def align(inp: Inputs, heading, max_turn_rate_deg_s: float = 2.0, max_wait_s: float = 60.0) -> Alignment:
+    """The initial state at the first steady GNSS epoch (:func:`_steady_epoch`); ``heading`` the /heading stream or None."""
     imu_t = inp.imu_t
-    t_start = max(inp.gp_t[0], inp.gv_t[0], imu_t[0] + 1.0)
+    t_first = max(inp.gp_t[0], inp.gv_t[0], imu_t[0] + 1.0)
+    t_start = max(t_first, _steady_epoch(inp, t_first, np.radians(max_turn_rate_deg_s), max_wait_s))
     i0 = int(np.searchsorted(imu_t, t_start))
     if i0 >= len(imu_t) - 10:
         raise Method2Error("no IMU data after the first GNSS epoch: cannot align")
@@ -132,6 +176,7 @@ def align(inp: Inputs, heading) -> Alignment:
     roll0, pitch0 = _level(inp.imu_f[lo:i0 + 1] if i0 - lo >= 10 else inp.imu_f[i0:i0 + n_lev])
     kv0 = min(int(np.searchsorted(inp.gv_t, t_start)), len(inp.gv_t) - 1)
     v0 = inp.gv_v[kv0].copy()
+    slip = 0.0
     if float(np.hypot(v0[0], v0[1])) > 0.5:
         yaw0 = float(np.arctan2(v0[1], v0[0]))
         kd0 = int(np.searchsorted(inp.dv_t, t_start))
@@ -139,7 +184,8 @@ def align(inp: Inputs, heading) -> Alignment:
             if inp.dv_ok[k]:
                 C_bd, _ = misalignment_dcm(*inp.mis_dvl)
                 v_b = C_bd @ inp.dv_v[k]
-                yaw0 -= float(np.arctan2(v_b[1], v_b[0]))  # course minus sideslip
+                slip = float(np.arctan2(v_b[1], v_b[0]))
+                yaw0 -= slip  # course minus sideslip
                 break
     elif heading:
         kh0 = min(int(np.searchsorted(heading.t_ns, inp.t0 + int(t_start * 1e9))), len(heading) - 1)
@@ -157,4 +203,6 @@ def align(inp: Inputs, heading) -> Alignment:
     lon0 = lon0 - la[1] / ((R_E + h0) * np.cos(lat0))
     h0 = h0 + la[2]
     h_ref = float(np.median(inp.gp_llh[:, 2]) + np.median(la[2])) if len(inp.gp_llh) else h0
-    return Alignment(i0, float(t_start), q0, v0, float(lat0), float(lon0), float(h0), yaw0, kp0, h_ref)
+    rate = _turn_rate(inp, t_start - 1.0, t_start + 1.0)
+    return Alignment(i0, float(t_start), q0, v0, float(lat0), float(lon0), float(h0), yaw0, kp0, h_ref,
+                     float(t_start - t_first), float(np.degrees(rate)), float(np.degrees(slip)))

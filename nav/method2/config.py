@@ -91,6 +91,9 @@ class Method2Config:
     surface_constraint: bool = True
     surface_height_sd_m: float = 1.0
     surface_vertical_velocity_sd_mps: float = 0.3
+    # alignment: wait (at most alignment_max_wait_s) for a GNSS epoch turning at most this fast
+    alignment_max_turn_rate_deg_s: float = 2.0
+    alignment_max_wait_s: float = 60.0
     # alignment check: warn at the outage start when the GNSS leg was shorter than this or the
     # filter's own heading sd is above this
     min_alignment_s: float = 120.0

@@ -87,7 +87,9 @@ def build(state, ev, out) -> Trace:
     if state.outage_start_ns is not None:
         tr.event(int(state.outage_start_ns), "outage-start", "GNSS outage starts: INS/DVL from here on")
     tr.event(int(ns(al.t_start)), "aligned",
-             f"Method 2 starts: INS/GNSS alignment (heading {np.degrees(al.yaw0) % 360:.1f} deg)")
+             f"Method 2 starts: INS/GNSS alignment (heading {np.degrees(al.yaw0) % 360:.1f} deg = course minus "
+             f"sideslip {al.sideslip_deg:.1f} deg, turning {al.yaw_rate_deg_s:.1f} deg/s"
+             + (f"; waited {al.waited_s:.1f} s for a steady epoch)" if al.waited_s > 0 else ")"))
     _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed)
     tr.summary.update(summary)
     return tr
