@@ -84,11 +84,18 @@ def test_gate_reopens_after_divergence(trial, normal_run):
     rejecting every ping for good (284 km and 1483 rejections before; about 2 km now, heading 0.6 deg sd)."""
     seen = blind(trial, trial.outage_start_ns)
     seen.info = {k: v for k, v in seen.info.items() if k != "mounting"}
-    stuck = method2.run(seen, trial.outage_start_ns, {"dvl_gate_reopen_s": 0.0})
+    # neither the gate reopening nor the innovation monitor (nav/method2/monitor.py)
+    stuck = method2.run(seen, trial.outage_start_ns, {"dvl_gate_reopen_s": 0.0, "nis_monitor": False})
     _, err_stuck = _horizontal_error(stuck, trial, trial.outage_start_ns)
     assert err_stuck[-1] > 50e3 and stuck.summary["dvl_rejected"] > 1000  # the divergence is real
+    # the monitor alone finds it from the innovations (the filter's own sd said nothing) and holds the filter
+    caught = method2.run(seen, trial.outage_start_ns, {"dvl_gate_reopen_s": 0.0})
+    _, err_caught = _horizontal_error(caught, trial, trial.outage_start_ns)
+    assert err_caught.max() < 4000.0 and caught.summary["nis_alarms"] > 0
+    assert len(_warnings(caught, "inconsistent")) == 1
 
-    out = method2.run(seen, trial.outage_start_ns)
+    # the gate reopening by itself (with the monitor too, fewer pings are rejected: "caught" above, and below)
+    out = method2.run(seen, trial.outage_start_ns, {"nis_monitor": False})
     _, err = _horizontal_error(out, trial, trial.outage_start_ns)
     assert err.max() < 4000.0
     assert out.summary["dvl_gate_reopened"] > 0
@@ -96,6 +103,9 @@ def test_gate_reopens_after_divergence(trial, normal_run):
     assert len(w) == out.summary["dvl_gate_reopened"]
     assert w[0].text.startswith("DVL gate reopened after 10 rejections: filter had diverged")
     assert _warnings(out, "dvl-rejected-many")
+    both = method2.run(seen, trial.outage_start_ns)
+    _, err_both = _horizontal_error(both, trial, trial.outage_start_ns)
+    assert err_both.max() < 4000.0 and both.summary["dvl_rejected"] < out.summary["dvl_rejected"]
     # on the normal trial the DVL jumps stay rejected: the reopening never fires (see also
     # test_method2_sim.test_dvl_jumps_rejected_by_the_gate, which runs with it on)
     assert normal_run.summary["dvl_gate_reopened"] == 0

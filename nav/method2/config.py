@@ -98,6 +98,15 @@ class Method2Config:
     # filter's own heading sd is above this
     min_alignment_s: float = 120.0
     alignment_heading_sd_warn_deg: float = 1.0
+    # innovation consistency monitor (nav/method2/monitor.py): each kind's NIS summed over windows of
+    # nis_window_s against the chi-square bound at nis_probability; above it the covariance of the navigation
+    # states and IMU biases, or the kind's R, is scaled by the mean NIS per dof (at most nis_max_inflation),
+    # when that is at least nis_act_ratio; under it the window is only said
+    nis_monitor: bool = True
+    nis_window_s: float = 30.0
+    nis_probability: float = 0.9999
+    nis_max_inflation: float = 100.0
+    nis_act_ratio: float = 3.0
     # initial uncertainty
     init_tilt_sd_deg: float = 2.0
     init_heading_sd_deg: float = 5.0

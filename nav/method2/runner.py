@@ -35,6 +35,7 @@ from nav.method2.models import (
     SURFACE,
     Aids,
 )
+from nav.method2.monitor import Monitor
 from nav.method2.noise import DEG, initial_covariance, process_noise
 
 
@@ -63,6 +64,8 @@ class Method2State:
     loop_s: float = 0.0
     t_wall: float = 0.0
     imu_noise: dict = field(default_factory=dict)   # the IMU noise used and where it came from
+    monitor: Monitor | None = None                  # the innovation consistency monitor (None: off)
+    window_open_until: float | None = None          # a monitor window boundary the last block ended before
 
 
 def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -151,7 +154,10 @@ def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
                        np.array([0.0, inp.imu_t[al.i0]]), np.array([0, 1], np.int64), np.zeros(N_KINDS, np.int64))
     return Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
                         Schedule(al.i0, n_prop, n_outstep, bool(config.smooth)), filt, cf, hd_t, at_t, reopen_n,
-                        al.i0 + 1, t_wall=t_wall, imu_noise=imu_noise)
+                        al.i0 + 1, t_wall=t_wall, imu_noise=imu_noise,
+                        monitor=Monitor(config.nis_window_s, config.nis_probability, config.nis_max_inflation,
+                                        config.nis_act_ratio, gate)
+                        if config.nis_monitor else None)
 
 
 def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outputs:
@@ -168,22 +174,71 @@ def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outpu
                    np.zeros((n_s, 6)), np.zeros((n_s, 9)), np.zeros(3, np.int64))
 
 
-def step(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> tuple[Method2State, Outputs]:
-    """Run the filter over ``imu`` (the samples after the last step's) and the events they close."""
-    if imu.i_first != state.next_sample:
-        raise ValueError(f"step: the block starts at IMU sample {imu.i_first}, the filter is at {state.next_sample}")
+def _run_kernel(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> Outputs:
     out = _allocate(len(imu.t), ev, state.sched)
     t = time.perf_counter()
     run_block(imu, state.filt, state.sched, state.noise, state.aids, ev, out)
     state.loop_s += time.perf_counter() - t
     n_out, n_snap, n_s = (int(c) for c in out.counts)
-    out = out._replace(t=out.t[:n_out], nav=out.nav[:n_out], xe=out.xe[:n_out], pd=out.pd[:n_out],
-                       c_nav=out.c_nav[:n_snap], c_q=out.c_q[:n_snap], c_P=out.c_P[:n_snap],
-                       **{f: getattr(out, f)[:n_s] for f in ("s_t", "s_Pm", "s_Pp", "s_Phi", "s_dx", "s_q", "s_nav", "s_xe")})
+    return out._replace(t=out.t[:n_out], nav=out.nav[:n_out], xe=out.xe[:n_out], pd=out.pd[:n_out],
+                        c_nav=out.c_nav[:n_snap], c_q=out.c_q[:n_snap], c_P=out.c_P[:n_snap],
+                        **{f: getattr(out, f)[:n_s] for f in ("s_t", "s_Pm", "s_Pp", "s_Phi", "s_dx", "s_q", "s_nav", "s_xe")})
+
+
+def _window_cuts(state: Method2State, imu: ImuBlock) -> list[int]:
+    """Offsets in ``imu`` after which a monitor window closes (the last sample before each multiple of window_s)."""
+    mon = state.monitor
+    if mon is None or len(imu.t) == 0:
+        return []
+    w = mon.window_s
+    k = np.floor(imu.t / w).astype(np.int64)
+    return [int(j) for j in np.nonzero(k[1:] != k[:-1])[0]]
+
+
+def step(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> tuple[Method2State, Outputs]:
+    """Run the filter over ``imu`` (the samples after the last step's) and the events they close.
+
+    With the consistency monitor on (:mod:`.monitor`) the block is run in
+    pieces ending at the monitor's window boundaries, where the window's NIS
+    is checked (and the covariance inflated on an alarm): the same pieces
+    whatever the block length.
+    """
+    if imu.i_first != state.next_sample:
+        raise ValueError(f"step: the block starts at IMU sample {imu.i_first}, the filter is at {state.next_sample}")
+    cuts = _window_cuts(state, imu)
+    # the first window closes only at a boundary the previous step left open: a cut at the end of the
+    # previous block is taken at the start of this one (the sample before imu.t[0])
+    pending = state.window_open_until is not None and imu.t[0] >= state.window_open_until
+    if pending:
+        state.aids = state.monitor.close_window(state.window_open_until, state.filt.P, state.aids)
+        state.window_open_until = None
+    outs, evs = [], []
+    a = 0
+    for c in cuts + [len(imu.t) - 1]:
+        b = c + 1
+        if b <= a:
+            continue
+        sub = ImuBlock(imu.t[a:b], imu.w[a:b], imu.f[a:b], imu.i_first + a, imu.final and b == len(imu.t))
+        sev = events_table.between(ev, sub.i_first, sub.i_first + b - a - 1)
+        out = _run_kernel(state, sub, sev)
+        outs.append(out)
+        evs.append(sev)
+        if state.monitor is not None:
+            state.monitor.add(sev, out, state.aids)
+            if c in cuts:
+                t_end = float((np.floor(imu.t[c] / state.monitor.window_s) + 1) * state.monitor.window_s)
+                state.aids = state.monitor.close_window(t_end, state.filt.P, state.aids)
+        a = b
+    if state.monitor is not None and not imu.final:
+        # a window boundary between this block's last sample and the next block's first closes there
+        state.window_open_until = float((np.floor(imu.t[-1] / state.monitor.window_s) + 1) * state.monitor.window_s)
     state.next_sample = imu.i_first + len(imu.t)
-    state.outputs.append(out)
-    state.block_events.append(ev)
-    return state, out
+    state.outputs.extend(outs)
+    state.block_events.extend(evs)
+    if len(outs) == 1:
+        return state, outs[0]
+    return state, Outputs(*(np.concatenate([getattr(o, f) for o in outs]) if f != "counts" else sum(o.counts for o in outs)
+                            for f in Outputs._fields))
 
 
 def blocks(state: Method2State, block_s: float | None = None):
@@ -206,5 +261,6 @@ def finish(state: Method2State):
         return build(state, state.block_events[0], state.outputs[0])
     ev = events_table.Events(*(np.concatenate([getattr(e, f) for e in state.block_events])
                                for f in events_table.Events._fields))
-    out = Outputs(*(np.concatenate([getattr(o, f) for o in state.outputs]) for f in Outputs._fields))
+    out = Outputs(*(np.concatenate([getattr(o, f) for o in state.outputs]) if f != "counts"
+                    else sum(o.counts for o in state.outputs) for f in Outputs._fields))
     return build(state, ev, out)

@@ -232,6 +232,27 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
     n_dvl_out = int(np.sum(used & in_out))
     summary["dvl_updates_after_outage"] = n_dvl_out
     summary["imu_noise"] = state.imu_noise
+    mon = state.monitor
+    if mon is not None:
+        summary.update(mon.summary())
+        acted = [x for x in mon.alarms if x[5] != "-"]
+        mild = [x for x in mon.alarms if x[5] == "-"]
+        if acted:
+            t_s, kind, mean, bound, factor, what = acted[0]
+            done = (f"{kind.replace('_', ' ')} measurement noise (sd) scaled x{np.sqrt(factor):.2f} from here on"
+                    if what == "R" else
+                    f"covariance of attitude, velocity, position and IMU biases inflated x{factor:.1f}")
+            more = len(acted) - 1
+            tr.event(int(inp.t0 + round(t_s * 1e9)), "inconsistent",
+                     f"the filter's {kind.replace('_', ' ')} innovations over {mon.window_s:g} s: mean NIS {mean:.1f} "
+                     f"per degree of freedom against a bound of {bound:.2f}: its model is wrong; {done}"
+                     + (f" ({more} more such window(s) in this run, summary nis_alarms)" if more else ""), "warning")
+        if mild:
+            t_s, kind, mean, bound, _, _ = mild[0]
+            tr.event(int(inp.t0 + round(t_s * 1e9)), "nis-high",
+                     f"{len(mild)} window(s) of {mon.window_s:g} s with innovations over their chi-square bound, "
+                     f"under {mon.act_ratio:g} x their dof (not acted on); the first: {kind.replace('_', ' ')}, "
+                     f"mean NIS {mean:.2f} per dof against {bound:.2f}")
     n = state.imu_noise
     if n:
         tr.event(int(inp.t0 + round(al.t_start * 1e9)), "imu-noise",
