@@ -232,6 +232,9 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
     n_dvl_out = int(np.sum(used & in_out))
     summary["dvl_updates_after_outage"] = n_dvl_out
     summary["imu_noise"] = state.imu_noise
+    if state.imu_noise:
+        summary["imu_noise_used"] = (f"{state.imu_noise['grade']} ({state.imu_noise['source']})"
+                                     if state.imu_noise["grade"] else state.imu_noise["source"])
     mon = state.monitor
     if mon is not None:
         summary.update(mon.summary())

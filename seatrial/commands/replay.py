@@ -177,6 +177,8 @@ ROWS = [
     ("dzupt_updates", "DZUPT bias updates", "", "{:d}"),
     ("initial_bias_deg_s", "yaw-rate bias at the outage", "deg/s", "{:+.4f}"),
     ("dvl_rejected", "DVL pings rejected", "", "{:d}"),
+    ("nis_alarms", "innovation windows over bound", "", "{:d}"),
+    ("imu_noise_used", "IMU noise model", "", "{}"),
     ("nees_mean", "mean NEES", "", "{:.2f}"),
     ("runtime_s", "runtime after loading", "s", "{:.3f}"),
 ]
