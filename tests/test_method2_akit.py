@@ -1,7 +1,8 @@
 """Method 2 on real data: A-KIT AUV sections (../shared/data/akit), 200 s aligned on the reference, 200 s outage.
 
 The import mapping (docs/examples/akit.toml) names the IMU's grade
-("navigation FOG"); Method 2 takes its error model from it. Before, with the
+("navigation FOG") and the DVL's sd the authors state (0.02 m/s); Method 2
+takes its error model from them. Before, with the
 paper's MEMS figures, sections 4 and 6 diverged (228 m and 99 m, the z-gyro
 bias estimated at -2600 deg/h on a FOG). Sections 2, 4 and 6: two that
 diverged and one that did not.
@@ -30,9 +31,10 @@ def test_method2_holds_on_an_akit_section(tmp_path, n, capsys):
     m = summary["methods"]["method2"]
     assert m["imu_noise"]["grade"] == "navigation FOG" and m["imu_noise"]["source"] == "dataset metadata"
     assert m["imu_noise"]["gyro_bias_instability_deg_h"] == [0.01] * 3
-    # no divergence: the final and the largest horizontal error over the 200 s outage stay within metres
-    assert m["final_horizontal_error_m"] < 10.0
-    assert m["max_horizontal_error_m"] < 12.0
+    assert m["imu_noise"]["dvl_sd_mps"] == [0.02] * 3 and m["imu_noise"]["dvl_sd_source"] == "dataset metadata"
+    # no divergence: the largest horizontal error over the 200 s outage within the issue's worst final bar (8 m)
+    assert m["final_horizontal_error_m"] < 8.0
+    assert m["max_horizontal_error_m"] < 8.0
     assert m["max_heading_error_deg"] < 4.0
     assert abs(m["gyro_bias_z_at_outage_deg_h"]) < 5.0   # a FOG: not the -2600 deg/h of the MEMS model
     assert any(e.kind == "imu-noise" for e in traces["method2"].events)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from nav.dataset import Trial
-from nav.method2.config import Method2Config, Method2Error, imu_grades, load_imu_grade, resolve_imu_noise
+from nav.method2.config import (Method2Config, Method2Error, imu_grades, load_imu_grade, resolve_dvl_noise,
+                                resolve_imu_noise)
 from nav.method2.noise import process_noise
 
 GRADES = ("consumer-mems", "industrial-mems", "tactical", "navigation-fog")
@@ -62,3 +63,15 @@ def test_rate_random_walk_drives_the_bias_state():
     # 36 deg/h/sqrt(h) = 36 * pi/180 / 3600 / 60 rad/s/sqrt(s)
     assert q2[8] - q[8] == pytest.approx((36.0 * math.pi / 180 / 3600 / 60) ** 2, rel=1e-12)
     assert np.array_equal(q2[:8], q[:8]) and np.array_equal(q2[9:], q[9:])
+
+
+def test_the_dvl_sd_from_the_dataset_unless_configured():
+    trial = Trial(streams={}, info={"dvl_sd_mps": 0.02}, path="x.mcap")
+    cfg, used = resolve_dvl_noise(Method2Config(), trial)
+    assert cfg.dvl_sd_mps == (0.02, 0.02, 0.02) and used["source"] == "dataset metadata"
+    cfg, used = resolve_dvl_noise(Method2Config(dvl_sd_mps=(0.05, 0.05, 0.03)), trial)
+    assert cfg.dvl_sd_mps == (0.05, 0.05, 0.03) and used["source"] == "configuration"
+    cfg, used = resolve_dvl_noise(Method2Config(), Trial(streams={}))
+    assert cfg.dvl_sd_mps == Method2Config().dvl_sd_mps and used["source"] == "default"
+    with pytest.raises(Method2Error, match="dvl_sd_mps"):
+        resolve_dvl_noise(Method2Config(), Trial(streams={}, info={"dvl_sd_mps": [-1.0]}, path="x.mcap"))

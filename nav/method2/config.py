@@ -276,6 +276,22 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
     return config, used
 
 
+def resolve_dvl_noise(config: Method2Config, trial) -> tuple[Method2Config, dict]:
+    """The DVL's sd: the configuration's where it differs from the default, else the dataset's ``dvl_sd_mps``
+    metadata (e.g. an import mapping's ``[metadata]``: what the data's authors state), else the default."""
+    default = Method2Config().dvl_sd_mps
+    given = (getattr(trial, "info", None) or {}).get("dvl_sd_mps")
+    if tuple(config.dvl_sd_mps) != tuple(default) or given is None:
+        src = "configuration" if tuple(config.dvl_sd_mps) != tuple(default) else "default"
+        return config, {"sd_mps": list(config.dvl_sd_mps), "source": src}
+    sd = np.atleast_1d(np.asarray(given, dtype=float))
+    sd = np.resize(sd, 3) if sd.size in (1, 3) else None
+    if sd is None or not np.all(np.isfinite(sd)) or not np.all(sd > 0):
+        raise Method2Error(f"{getattr(trial, 'path', None) or 'trial'}: metadata dvl_sd_mps must be one or three "
+                           f"positive numbers (m/s), got {given!r}")
+    return replace(config, dvl_sd_mps=tuple(float(x) for x in sd)), {"sd_mps": sd.tolist(), "source": "dataset metadata"}
+
+
 def _device_mounting(trial, device: str) -> tuple[np.ndarray, np.ndarray]:
     """(lever_arm_m (3,), misalignment_rad (3,) roll/pitch/yaw of the device from b) from the trial metadata.
 
