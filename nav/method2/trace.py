@@ -87,7 +87,9 @@ def build(state, ev, out) -> Trace:
     if state.outage_start_ns is not None:
         tr.event(int(state.outage_start_ns), "outage-start", "GNSS outage starts: INS/DVL from here on")
     tr.event(int(ns(al.t_start)), "aligned",
-             f"Method 2 starts: INS/GNSS alignment (heading {np.degrees(al.yaw0) % 360:.1f} deg)")
+             f"Method 2 starts: INS/GNSS alignment (heading {np.degrees(al.yaw0) % 360:.1f} deg = course minus "
+             f"sideslip {al.sideslip_deg:.1f} deg, turning {al.yaw_rate_deg_s:.1f} deg/s"
+             + (f"; waited {al.waited_s:.1f} s for a steady epoch)" if al.waited_s > 0 else ")"))
     _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed)
     tr.summary.update(summary)
     return tr
@@ -229,6 +231,37 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
     k_out = min(max(np.searchsorted(T, after_ns), 0), len(T) - 1) if outage is not None else len(T) - 1
     n_dvl_out = int(np.sum(used & in_out))
     summary["dvl_updates_after_outage"] = n_dvl_out
+    summary["imu_noise"] = state.imu_noise
+    if state.imu_noise:
+        summary["imu_noise_used"] = (f"{state.imu_noise['grade']} ({state.imu_noise['source']})"
+                                     if state.imu_noise["grade"] else state.imu_noise["source"])
+    mon = state.monitor
+    if mon is not None:
+        summary.update(mon.summary())
+        acted = [x for x in mon.alarms if x[5] != "-"]
+        mild = [x for x in mon.alarms if x[5] == "-"]
+        if acted:
+            t_s, kind, mean, bound, factor, what = acted[0]
+            done = (f"{kind.replace('_', ' ')} measurement noise (sd) scaled x{np.sqrt(factor):.2f} from here on"
+                    if what == "R" else
+                    f"covariance of attitude, velocity, position and IMU biases inflated x{factor:.1f}")
+            more = len(acted) - 1
+            tr.event(int(inp.t0 + round(t_s * 1e9)), "inconsistent",
+                     f"the filter's {kind.replace('_', ' ')} innovations over {mon.window_s:g} s: mean NIS {mean:.1f} "
+                     f"per degree of freedom against a bound of {bound:.2f}: its model is wrong; {done}"
+                     + (f" ({more} more such window(s) in this run, summary nis_alarms)" if more else ""), "warning")
+        if mild:
+            t_s, kind, mean, bound, _, _ = mild[0]
+            tr.event(int(inp.t0 + round(t_s * 1e9)), "nis-high",
+                     f"{len(mild)} window(s) of {mon.window_s:g} s with innovations over their chi-square bound, "
+                     f"under {mon.act_ratio:g} x their dof (not acted on); the first: {kind.replace('_', ' ')}, "
+                     f"mean NIS {mean:.2f} per dof against {bound:.2f}")
+    n = state.imu_noise
+    if n:
+        tr.event(int(inp.t0 + round(al.t_start * 1e9)), "imu-noise",
+                 f"IMU noise: {('grade ' + n['grade'] + ' (' + n['source'] + ')') if n['grade'] else n['source']}: "
+                 f"gyro ARW {n['gyro_arw_deg_rth']} deg/sqrt(h), bias instability {n['gyro_bias_instability_deg_h']} deg/h, "
+                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)")
     summary["dvl_gate_reopened"] = int(np.sum(status == REOPENED))
     if outage is not None and n_dvl_out == 0:
         if not state.trial.streams.get("dvl"):
