@@ -81,8 +81,11 @@ class Trial:
     config_toml : str or None
         The trial config attachment, if any.
     path : str
+        The file, or for a set (schemas/dataset_set.py) the name it was given by.
     card : dict
         The dataset card (``seatrial.card``, schemas/card.py), {} when there is none.
+    members : list of str
+        For a set: its files in time order; [] for one file.
     """
 
     streams: dict[str, Stream]
@@ -91,6 +94,7 @@ class Trial:
     config_toml: str | None = None
     path: str = ""
     card: dict[str, Any] = field(default_factory=dict)
+    members: list[str] = field(default_factory=list)
 
     def __getattr__(self, name: str) -> Stream:
         streams = self.__dict__.get("streams", {})
@@ -250,12 +254,15 @@ def _parse(cls, data: bytes, path: str, topic: str):
     return msg
 
 
-def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, decoder: str = "wire") -> Trial:
-    """Read a dataset into a :class:`Trial`.
+def load(path, streams: tuple[str, ...] | None = None, *, decoder: str = "wire") -> Trial:
+    """Read a dataset, or a rotated set of them as one trial, into a :class:`Trial`.
 
     Parameters
     ----------
-    path : the MCAP file
+    path : the MCAP file; or a set (schemas/dataset_set.py): a list of
+        files, a glob, a folder; its members are checked for continuity
+        (same trial, no overlap; a gap is said as a DatasetWarning) and
+        read in time order into one Trial
     streams : group names to load (default all of ``STREAMS``)
     decoder : ``"wire"`` (default): each chunk's messages decoded together by
         a compiled wire-format loop (schemas.wire), protobuf for any message
@@ -269,6 +276,54 @@ def load(path: str | os.PathLike, streams: tuple[str, ...] | None = None, *, dec
     """
     if decoder not in ("wire", "protobuf"):
         raise ValueError(f"decoder must be 'wire' or 'protobuf', not {decoder!r}")
+    from schemas import dataset_set
+
+    path = dataset_set.single(path)
+    if dataset_set.is_set(path):
+        return _load_set(dataset_set.DatasetSet.open(path), streams, decoder)
+    return _load_one(path, streams, decoder)
+
+
+def _load_set(ds, streams, decoder: str) -> Trial:
+    """Each member loaded in turn, its streams kept; then per group one array, in time order.
+
+    Beside the arrays this holds one member's loading at a time, and at the
+    end one stream group's columns twice (while they are joined).
+    """
+    trials = []
+    per_group: dict[str, list[Stream]] = {}
+    annotations: list[Annotation] = []
+    seen_ann: set[tuple] = set()
+    for path in ds.paths:
+        t = _load_one(path, streams, decoder)
+        for g, s in t.streams.items():
+            per_group.setdefault(g, []).append(s)
+        for a in t.annotations:
+            key = (a.start_ns, a.end_ns, a.label, a.text)
+            if key not in seen_ann:
+                seen_ann.add(key)
+                annotations.append(a)
+        t.streams = {}
+        trials.append(t)
+    out: dict[str, Stream] = {}
+    for g in list(per_group):
+        given = per_group.pop(g)
+        parts = [s for s in given if len(s)] or given[:1]
+        del given
+        if len(parts) == 1:
+            out[g] = parts[0]
+        else:
+            out[g] = _sorted(Stream({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}))
+        del parts
+    first = trials[0]
+    annotations.sort(key=lambda a: a.start_ns)
+    config = next((t.config_toml for t in trials if t.config_toml is not None), None)
+    card = next((t.card for t in trials if t.card), {})
+    return Trial(streams=out, info=first.info, annotations=annotations, config_toml=config, path=ds.name, card=card,
+                 members=ds.paths)
+
+
+def _load_one(path, streams, decoder: str) -> Trial:
     wanted = set(STREAMS if streams is None else streams)
     reader = DatasetReader(path)
     annotations: list[Annotation] = []

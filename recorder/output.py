@@ -122,6 +122,12 @@ class _SafeFile:
             self.fd = -1
 
 
+def rotated_name(base: str | os.PathLike, index: int) -> str:
+    """File ``index`` of a rotated recording: ``<stem>-000.mcap``, ``<stem>-001.mcap``, ... beside ``base``."""
+    base = pathlib.Path(base)
+    return str(base.with_name(f"{base.stem}-{index:03d}{base.suffix or '.mcap'}"))
+
+
 class Output:
     """The recording's file(s).
 
@@ -172,8 +178,7 @@ class Output:
     def _name(self, index: int) -> str:
         if not self.rotating:
             return str(self.base)
-        suffix = self.base.suffix or ".mcap"
-        return str(self.base.with_name(f"{self.base.stem}-{index:03d}{suffix}"))
+        return rotated_name(self.base, index)
 
     def _open_next(self) -> None:
         self.index += 1

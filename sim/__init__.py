@@ -19,7 +19,7 @@ from __future__ import annotations
 from sim.errors import ScenarioError, SimError
 from sim.scenario import Scenario, load_scenario
 from sim.simulate import SimResult, simulate
-from sim.writer import write_trial
+from sim.writer import write_trial, write_trial_set
 
 
 def trial_wire(result):
@@ -29,4 +29,4 @@ def trial_wire(result):
     return _tw(result)
 
 
-__all__ = ["Scenario", "ScenarioError", "SimError", "SimResult", "load_scenario", "simulate", "trial_wire", "write_trial"]
+__all__ = ["Scenario", "ScenarioError", "SimError", "SimResult", "load_scenario", "simulate", "trial_wire", "write_trial", "write_trial_set"]

@@ -41,7 +41,35 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
     be written.
     """
     report = progress or (lambda stage, frac: None)
-    # (topic, message class, serializer of a row slice, stream columns)
+    streams = _streams(result)
+    first = min((int(s["t_ns"][0]) for *_, s in streams), default=result.start_ns)
+    last = max((int(s["t_ns"].max()) for *_, s in streams), default=result.start_ns)
+    windows = list(range(first, last + 1, WINDOW_NS))
+    gc_was_on = gc.isenabled()
+    with DatasetWriter(path) as w:
+        _start_file(w, result, streams)
+        gc.disable()  # millions of short-lived bytes objects: the cyclic collector only costs time here
+        try:
+            for w0 in windows:
+                _write_window(w, streams, w0, w0 + WINDOW_NS)
+                report("writing", min(1.0, (w0 + WINDOW_NS - first) / (last + 1 - first)))
+        finally:
+            if gc_was_on:
+                gc.enable()
+        report("writing", 1.0)
+        return dict(w.counts)
+
+
+def _start_file(w: DatasetWriter, result: SimResult, streams) -> None:
+    """What every file of a trial begins with: its channels, the seatrial.dataset metadata, the scenario."""
+    for topic, cls, _, _ in streams:
+        w.channel(topic, cls)
+    w.set_dataset_info(result.info)
+    w.attach("config.toml", result.scenario.text.encode("utf-8"), time_ns=result.start_ns)
+
+
+def _streams(result: SimResult) -> list:
+    """(topic, message class, serializer of a row slice, stream columns) of every stream the trial writes."""
     streams: list[tuple[str, type, Callable, dict]] = []
     for spec in STREAMS:
         s = result.streams.get(spec.group)
@@ -57,24 +85,49 @@ def write_trial(result: SimResult, path: str | os.PathLike, *,
         cols = {"t_ns": np.array([a.start_ns for a in result.annotations], dtype=np.int64),
                 "row": np.arange(len(ann))}
         streams.append(("/annotations", Annotation, lambda s: [ann[i] for i in s["row"].tolist()], cols))
+    return streams
+
+
+def write_trial_set(result: SimResult, name_of: Callable[[int], str | os.PathLike], rotate_s: float, *,
+                    progress: Callable[[str, float], None] | None = None) -> tuple[list[str], dict[str, int]]:
+    """Write a simulated trial as a rotated set, the way the recorder rotates (recorder/output.py).
+
+    File ``k`` is ``name_of(k)`` (the command names them with
+    ``recorder.output.rotated_name``); each is a complete dataset (channels,
+    ``seatrial.dataset`` metadata, config) holding ``rotate_s`` of data,
+    rounded up to whole writing windows (:data:`WINDOW_NS`), the last file
+    the rest; every message is in exactly one file. Returns the files and
+    the message counts per topic over the set.
+    """
+    if not rotate_s > 0:
+        raise ValueError(f"the rotation duration must be positive, got {rotate_s}")
+    report = progress or (lambda stage, frac: None)
+    streams = _streams(result)
     first = min((int(s["t_ns"][0]) for *_, s in streams), default=result.start_ns)
     last = max((int(s["t_ns"].max()) for *_, s in streams), default=result.start_ns)
+    per_file = max(1, -(-int(round(rotate_s * 1e9)) // WINDOW_NS))
+    windows = list(range(first, last + 1, WINDOW_NS))
+    groups = [windows[i:i + per_file] for i in range(0, len(windows), per_file)]
+    files: list[str] = []
+    counts: dict[str, int] = {}
     gc_was_on = gc.isenabled()
-    with DatasetWriter(path) as w:
-        for topic, cls, _, _ in streams:
-            w.channel(topic, cls)
-        w.set_dataset_info(result.info)
-        w.attach("config.toml", result.scenario.text.encode("utf-8"), time_ns=result.start_ns)
-        gc.disable()  # millions of short-lived bytes objects: the cyclic collector only costs time here
-        try:
-            for w0 in range(first, last + 1, WINDOW_NS):
-                _write_window(w, streams, w0, w0 + WINDOW_NS)
-                report("writing", min(1.0, (w0 + WINDOW_NS - first) / (last + 1 - first)))
-        finally:
-            if gc_was_on:
-                gc.enable()
-        report("writing", 1.0)
-        return dict(w.counts)
+    gc.disable()
+    try:
+        for k, group in enumerate(groups):
+            path = os.fspath(name_of(k))
+            files.append(path)
+            with DatasetWriter(path) as w:
+                _start_file(w, result, streams)
+                for w0 in group:
+                    _write_window(w, streams, w0, w0 + WINDOW_NS)
+                    report("writing", min(1.0, (w0 + WINDOW_NS - first) / (last + 1 - first)))
+                for topic, n in w.counts.items():
+                    counts[topic] = counts.get(topic, 0) + n
+    finally:
+        if gc_was_on:
+            gc.enable()
+    report("writing", 1.0)
+    return files, counts
 
 
 def _decoded_streams(device: str, protocol: str, wire, latency_s: float, topic: str, cls) -> list:

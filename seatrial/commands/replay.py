@@ -55,7 +55,8 @@ def _annotate(path, traces) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="the trial (MCAP)")
+    parser.add_argument("path", nargs="+", help="the trial (MCAP), or a rotated set as one trial: its files, a glob "
+                                                "or its folder (schemas/dataset_set.py)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
     add_replay_options(parser, default_method="1")
@@ -66,8 +67,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from nav.replay import method_names, replay
+    from nav.replay import ReplayError, method_names, replay
+    from schemas.dataset_set import is_set, single
 
+    args.path = single(args.path)
+    if args.annotate and is_set(args.path):
+        raise ReplayError("--annotate writes into one file: give one file of the set, or `seatrial merge` the set first")
     names = method_names(args.method)
     config = method_configs(args, names)
     if args.rrd:

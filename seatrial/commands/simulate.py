@@ -28,7 +28,11 @@ def add_arguments(parser) -> None:
                         help="change one scenario parameter, VALUE in TOML syntax "
                              "(e.g. --set dvl.noise_mps=[0.05,0.05,0.02] --set route.speed_kn=8); repeatable")
     parser.add_argument("-o", "--output", metavar="trial.mcap", help="the dataset to write")
-    add_overwrite(parser, what="an existing dataset")
+    parser.add_argument("--rotate-duration", type=float, default=0.0, metavar="S",
+                        help="write the trial as a rotated set, a new file every S seconds of data (rounded up to "
+                             "whole minutes), named as the recorder names them: trial-000.mcap, trial-001.mcap, ...")
+    add_overwrite(parser, what="an existing dataset (with --rotate-duration: the set's files, and any later "
+                               "file of an earlier, longer set of that name)")
     parser.add_argument("--print-scenario", action="store_true",
                         help="print the scenario's TOML (overrides applied) instead of simulating, to copy and change")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
@@ -63,6 +67,10 @@ def run(args) -> int:
     from sim import load_scenario
 
     load_scenario(args.scenario).with_overrides(parse_sets(args.set))  # a bad scenario or --set first, then the output
+    if args.rotate_duration < 0 or args.rotate_duration != args.rotate_duration:
+        raise ValueError(f"--rotate-duration must be positive, got {args.rotate_duration}")
+    if args.rotate_duration:
+        return _run_rotated(args, out)
     refuse_file(out, args.overwrite)
     tmp = out.with_name(out.name + ".part")
     overrides = parse_sets(args.set)
@@ -100,6 +108,44 @@ def run(args) -> int:
             result, counts = work(sim_cb, write_cb)
     if not args.quiet:
         print(summary(result, counts, out))
+    return 0
+
+
+def _run_rotated(args, out) -> int:
+    """The trial as a set: each file written as ``<name>.part``, all renamed once every one is complete."""
+    import os
+    import pathlib
+
+    from recorder.output import rotated_name
+    from sim import simulate, write_trial_set
+
+    refuse_file(rotated_name(out, 0), args.overwrite)
+    result = simulate(args.scenario, args.seed, args.duration, ideal=args.ideal, overrides=parse_sets(args.set))
+    parts: list[str] = []
+    try:
+        parts, counts = write_trial_set(result, lambda k: rotated_name(out, k) + ".part", args.rotate_duration)
+        finals = [p[:-len(".part")] for p in parts]
+        for f in finals:
+            refuse_file(f, args.overwrite)
+        for p, f in zip(parts, finals):
+            os.replace(p, f)
+    except OSError as exc:
+        for p in parts:
+            pathlib.Path(p).unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror or str(exc), str(out)) from None
+    except BaseException:
+        for p in parts:
+            pathlib.Path(p).unlink(missing_ok=True)
+        raise
+    k = len(finals)
+    while args.overwrite and pathlib.Path(rotated_name(out, k)).exists():  # an earlier, longer set's tail
+        pathlib.Path(rotated_name(out, k)).unlink()
+        k += 1
+    if not args.quiet:
+        size = sum(os.path.getsize(f) for f in finals)
+        print(f"wrote {len(finals)} files {finals[0]} .. {pathlib.Path(finals[-1]).name} ({size / 1e6:.1f} MB): "
+              f"scenario {result.scenario.name}, seed {result.seed}, {result.duration_s / 60:.1f} min, "
+              f"{sum(counts.values())} messages")
     return 0
 
 
