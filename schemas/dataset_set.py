@@ -326,3 +326,49 @@ def merge(spec, dst: str | os.PathLike, *, chunk_seconds: float = 1.0, chunk_byt
             pass
         raise
     return result
+
+
+def summary(ds: DatasetSet):
+    """One :class:`schemas.dataset.DatasetSummary` of the whole set (what ``info`` reports on).
+
+    Per topic: counts summed, times joined (so a gap at a boundary shows as
+    the channel's gap), first and last over the set; metadata the first
+    member's, attachments and annotations once, chunks summed, each
+    member's warnings prefixed with its file.
+    """
+    from array import array
+
+    from schemas.dataset import ChannelSummary, DatasetSummary
+
+    out: DatasetSummary | None = None
+    seen_att: set[tuple] = set()
+    seen_ann: set[tuple] = set()
+    for m in ds.members:
+        s = DatasetReader(m.path).summary()
+        if out is None:
+            out = DatasetSummary(path=ds.name, size_bytes=0, channels={}, metadata=dict(s.metadata), attachments=[],
+                                 chunks=0, library=s.library, profile=s.profile)
+        out.size_bytes += s.size_bytes
+        out.chunks += s.chunks
+        out.truncated = out.truncated or s.truncated
+        out.warnings.extend(f"{m.path}: {w}" for w in s.warnings)
+        for name, values in s.metadata.items():
+            out.metadata.setdefault(name, values)
+        for a in s.attachments:
+            if a not in seen_att:
+                seen_att.add(a)
+                out.attachments.append(a)
+        for a in s.annotations:
+            if a not in seen_ann:
+                seen_ann.add(a)
+                out.annotations.append(a)
+        for topic, c in s.channels.items():
+            acc = out.channels.get(topic)
+            if acc is None:
+                acc = out.channels[topic] = ChannelSummary(c.topic, c.schema, c.encoding, 0, None, None, array("q"))
+            acc.count += c.count
+            if c.first_ns is not None:
+                acc.first_ns = c.first_ns if acc.first_ns is None else min(acc.first_ns, c.first_ns)
+                acc.last_ns = c.last_ns if acc.last_ns is None else max(acc.last_ns, c.last_ns)
+            acc.times.extend(c.times)
+    return out

@@ -469,48 +469,66 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
     out = pathlib.Path(out_dir)
     if out.exists() and not out.is_dir():
         raise TableError(str(out), "exists and is not a directory")
-    reader = DatasetReader(path)
-    sinks: dict[int, _Sink] = {}
+    from schemas import dataset_set
+
+    path = dataset_set.single(path)
+    if dataset_set.is_set(path):  # a rotated set: its members in time order, into the same tables
+        ds = dataset_set.DatasetSet.open(path)
+        paths, source = ds.paths, ds.name
+    else:
+        paths, source = [path], None
+    sinks: dict[Any, _Sink] = {}
     used_files: set[str] = {DATASET_JSON}
     metadata: dict[str, dict[str, Any]] = {}
     attachments: list[Any] = []
+    attachments_seen: set[tuple[str, bytes]] = set()
     topics_seen: set[str] = set()
     from mcap.records import Attachment, Message, Metadata
 
     n = 0
-    for record in reader.records():
-        if isinstance(record, Message):
-            sink = sinks.get(record.channel_id)
-            if sink is None:
-                channel = reader.channels.get(record.channel_id)
-                if channel is None:
-                    raise DatasetError(reader.path, f"message on unknown channel {record.channel_id}")
-                cls = reader.message_class(channel)
-                stem = file_stem(channel.topic)
-                name, k = f"{stem}.{fmt}", 2
-                while name in used_files:
-                    name, k = f"{stem}_{k}.{fmt}", k + 1
-                used_files.add(name)
-                sink = sinks[record.channel_id] = _Sink(
-                    name, channel.topic, cls, layout(cls), cls.DESCRIPTOR.full_name, dict(channel.metadata))
-                topics_seen.add(channel.topic)
-            msg = sink.message_class()
-            try:
-                msg.ParseFromString(record.data)
-            except Exception:
-                raise DatasetError(reader.path, f"a message on {sink.topic} does not decode as {sink.schema}") from None
-            t = msg.time_ns if sink.layout.has_time_field else record.publish_time
-            sink.times.append(t)
-            sink.log_times.append(record.log_time)
-            sink.publish_times.append(record.publish_time)
-            sink.add(message_row(sink.layout, msg))
-            n += 1
-            if progress is not None and n % 10000 == 0:
-                progress(n)
-        elif isinstance(record, Metadata):
-            metadata[record.name] = decode_metadata_values(dict(record.metadata), round_trip=True) if record.name == DATASET_METADATA else dict(record.metadata)
-        elif isinstance(record, Attachment):
-            attachments.append(record)
+    for member in paths:
+        reader = DatasetReader(member)
+        by_id: dict[int, _Sink] = {}
+        for record in reader.records():
+            if isinstance(record, Message):
+                sink = by_id.get(record.channel_id)
+                if sink is None:
+                    channel = reader.channels.get(record.channel_id)
+                    if channel is None:
+                        raise DatasetError(reader.path, f"message on unknown channel {record.channel_id}")
+                    cls = reader.message_class(channel)
+                    key = (channel.topic, cls.DESCRIPTOR.full_name, json.dumps(dict(channel.metadata), sort_keys=True))
+                    sink = by_id[record.channel_id] = sinks.get(key)
+                if sink is None:
+                    stem = file_stem(channel.topic)
+                    name, k = f"{stem}.{fmt}", 2
+                    while name in used_files:
+                        name, k = f"{stem}_{k}.{fmt}", k + 1
+                    used_files.add(name)
+                    sink = sinks[key] = by_id[record.channel_id] = _Sink(
+                        name, channel.topic, cls, layout(cls), cls.DESCRIPTOR.full_name, dict(channel.metadata))
+                    topics_seen.add(channel.topic)
+                msg = sink.message_class()
+                try:
+                    msg.ParseFromString(record.data)
+                except Exception:
+                    raise DatasetError(reader.path, f"a message on {sink.topic} does not decode as {sink.schema}") from None
+                t = msg.time_ns if sink.layout.has_time_field else record.publish_time
+                sink.times.append(t)
+                sink.log_times.append(record.log_time)
+                sink.publish_times.append(record.publish_time)
+                sink.add(message_row(sink.layout, msg))
+                n += 1
+                if progress is not None and n % 10000 == 0:
+                    progress(n)
+            elif isinstance(record, Metadata):
+                if record.name in metadata:  # a later member of a set repeats it: the first member's
+                    continue
+                metadata[record.name] = decode_metadata_values(dict(record.metadata), round_trip=True) if record.name == DATASET_METADATA else dict(record.metadata)
+            elif isinstance(record, Attachment):
+                if (record.name, bytes(record.data)) not in attachments_seen:
+                    attachments_seen.add((record.name, bytes(record.data)))
+                    attachments.append(record)
 
     skip_location = FIX_TOPIC in topics_seen
     out.mkdir(parents=True, exist_ok=True)
@@ -536,7 +554,7 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
         att_entries.append({"name": a.name, "file": name, "media_type": a.media_type,
                             "log_time_ns": a.log_time, "create_time_ns": a.create_time})
     info = {
-        "format": fmt, "source": os.path.basename(reader.path), "metadata": metadata,
+        "format": fmt, "source": os.path.basename(reader.path) if source is None else source, "metadata": metadata,
         "channels": channels, "attachments": att_entries,
     }
     (out / DATASET_JSON).write_text(json.dumps(info, indent=2, sort_keys=False, allow_nan=True) + "\n")

@@ -16,7 +16,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("dataset", nargs="+", help="the MCAP file, or a rotated set as one trial: its files, a glob or its folder")
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the tables (created)")
     parser.add_argument("--format", choices=("csv", "parquet", "ros2"), default="csv",
                         help="table format (default csv; parquet needs pyarrow), or ros2: a ROS 2 bag (-o x.mcap: one MCAP "
@@ -30,6 +30,9 @@ def run(args) -> int:
 
     from schemas.tabular import TableError, export_dataset
 
+    from schemas.dataset_set import single
+
+    args.dataset = single(args.dataset)
     out = pathlib.Path(args.output)
     if args.format == "ros2":
         from seatrial.commands._ros2 import export_ros2

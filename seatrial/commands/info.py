@@ -30,7 +30,8 @@ EVENT_TOPICS = ("/annotations", "/annotations/log")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("dataset", nargs="+", help="the MCAP file, or a rotated set as one trial: its files, a glob or "
+                                                   "its folder (then also its members and the gaps between them)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     parser.add_argument("--gap-factor", type=float, default=GAP_FACTOR, metavar="K",
                         help=f"report intervals longer than K median periods as gaps (default {GAP_FACTOR:g})")
@@ -42,7 +43,9 @@ def run(args) -> int:
 
     if not args.gap_factor > 1:
         raise ValueError("--gap-factor must be greater than 1")
-    report = build_report(args.dataset, gap_factor=args.gap_factor)
+    from schemas.dataset_set import single
+
+    report = build_report(single(args.dataset), gap_factor=args.gap_factor)
     if args.json:
         json.dump(_strict_json(report), sys.stdout, indent=2, allow_nan=False, default=str)
         sys.stdout.write("\n")
@@ -79,10 +82,17 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
     import warnings
 
     from schemas.dataset import DatasetWarning
+    from schemas import dataset_set
 
+    members = None
     with warnings.catch_warnings():  # said in the report instead
         warnings.simplefilter("ignore", DatasetWarning)
-        s = DatasetReader(path).summary()
+        if dataset_set.is_set(path):
+            ds = dataset_set.DatasetSet.open(path, say_gaps=False)
+            members = dataset_set.describe(ds)
+            s = dataset_set.summary(ds)
+        else:
+            s = DatasetReader(path).summary()
     channels: dict[str, dict] = {}
     gaps: dict[str, list] = {}
     for topic, c in sorted(s.channels.items()):
@@ -137,6 +147,7 @@ def build_report(path, *, gap_factor: float = GAP_FACTOR) -> dict:
         "annotations": [{"start_ns": a, "end_ns": b, "label": label, "text": text} for a, b, label, text in s.annotations],
         "warnings": list(s.warnings),
         "card": card,
+        **({} if members is None else {"set": members}),
     }
 
 
@@ -204,6 +215,16 @@ def _sections(report: dict):
         span = None if c["first_ns"] is None else (c["last_ns"] - c["first_ns"]) * 1e-9
         ch_rows.append([topic, c["schema"].removeprefix("seatrial.v1."), str(c["count"]), _rate(c["rate_hz"]), duration(span), str(c["gap_count"])])
     yield "Channels", ["topic", "schema", "messages", "Hz", "span", "gaps"], ch_rows
+    if report.get("set"):
+        import os
+
+        rows = [[os.path.basename(m["path"]), "-" if m["start_ns"] is None else utc(m["start_ns"]),
+                 "-" if m["end_ns"] is None else utc(m["end_ns"]), str(m["messages"])] for m in report["set"]["members"]]
+        yield "Files of the set (in time order)", ["file", "first message", "last message", "messages"], rows
+        if report["set"]["gaps"]:
+            rows = [[os.path.basename(g["after"]), os.path.basename(g["before"]), utc(g["start_ns"]), utc(g["end_ns"]),
+                     duration(g["duration_s"])] for g in report["set"]["gaps"]]
+            yield "Gaps between files", ["after", "before", "from", "to", "duration"], rows
     gap_rows = []
     for topic, gs in report["gaps"].items():
         for g in gs[:20]:
