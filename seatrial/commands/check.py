@@ -16,7 +16,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", help="the trial (MCAP)")
+    parser.add_argument("path", nargs="+", help="the trial (MCAP); or a rotated set as one trial: its files, a glob or its folder")
     parser.add_argument("--json", action="store_true", help='print {"findings": [...], "summary": {...}} as JSON')
     parser.add_argument("--apply", action="store_true", help="write the corrections as calibration metadata (needs -o)")
     parser.add_argument("-o", "--output", metavar="FILE", default=None, help="with --apply: the dataset to write")
@@ -32,6 +32,11 @@ def run(args) -> int:
     from nav.dataset import load
     from schemas.dataset import DatasetError
 
+    from schemas.dataset_set import is_set, single
+
+    args.path = single(args.path)
+    if args.apply and is_set(args.path):
+        raise ValueError("--apply writes one corrected file: `seatrial merge` the set first, then check --apply the merge")
     if args.apply and not args.output:
         raise ValueError("--apply needs -o FILE (the corrected dataset; the input is never changed)")
     if args.output and not args.apply:

@@ -17,7 +17,7 @@ DESCRIPTION = (
 def add_arguments(parser) -> None:
     from seatrial.replay_options import add_replay_options
 
-    parser.add_argument("path", help="the trial (MCAP)")
+    parser.add_argument("path", nargs="+", help="the trial (MCAP), or a rotated set as one trial: its files, a glob or its folder")
     parser.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the report (created)")
     add_replay_options(parser, default_method="both")
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write the Rerun recording")
@@ -25,9 +25,11 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from schemas.dataset_set import single
     from seatrial.commands.view import replay_available, say_missing
     from viz.report import check_report_dir, write_report
 
+    args.path = single(args.path)
     check_report_dir(args.output)  # before the replay, not after it
     refuse_folder(args.output, args.overwrite)
     if args.rrd:

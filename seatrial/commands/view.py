@@ -29,7 +29,7 @@ DESCRIPTION = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="the trial (MCAP), or a recording (.rrd) to open as it is")
+    parser.add_argument("path", nargs="+", help="the trial (MCAP), or a recording (.rrd) to open as it is; or a rotated set as one trial: its files, a glob or its folder")
     add_replay_options(parser, default_method="both")
     parser.add_argument("--rrd", metavar="PATH", default=None,
                         help="where to write the recording (default: <trial>.rrd in the system's temp folder, "
@@ -106,8 +106,11 @@ def default_rrd_path(trial_path: str) -> Path:
 
 
 def run(args) -> int:
-    path = Path(args.path)
-    if path.suffix == ".rrd":
+    from schemas.dataset_set import is_set, single
+
+    args.path = single(args.path)
+    path = Path(args.path if not isinstance(args.path, list) else args.path[0])
+    if path.suffix == ".rrd" and not is_set(args.path):
         if not path.is_file():
             raise FileNotFoundError(2, "No such file or directory", str(path))
         rrd = path
@@ -119,7 +122,7 @@ def run(args) -> int:
             refuse_file(args.rrd, args.overwrite)
         trial, traces, summary, missing = replay_available(args.path, args.method, args.outage_start, args)
         say_missing(missing)
-        rrd = Path(args.rrd) if args.rrd else default_rrd_path(args.path)
+        rrd = Path(args.rrd) if args.rrd else default_rrd_path(str(path))
         write_rrd(trial, traces, summary, rrd, outage_start_ns=summary["outage_start_ns"])
         print(f"recording: {rrd}")
     if args.no_spawn:

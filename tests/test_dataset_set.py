@@ -1,0 +1,169 @@
+"""A rotated set as one trial (schemas/dataset_set.py): load, replay, info, export, merge, simulate --rotate-duration.
+
+The trial is the short tokyo-bay-clean trial (GNSS leg of 600 s, then 15 min
+of outage), written once as one file and once as a set rotated every 420 s
+(files of 7 minutes: the outage at 600 s starts inside the second file and
+spans two rotations).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from seatrial.cli import main
+from tests.conftest import SHORT_TRIAL_S
+
+ROTATE_S = 420.0
+#: wall times in a replay's summary, besides the ``*runtime*`` keys
+TIMINGS = ("stage_times_s", "filter_loop_s", "compile_s")
+
+
+@pytest.fixture(scope="module")
+def one_and_set(sim_result, sim_trial, tmp_path_factory):
+    import sim
+    from recorder.output import rotated_name
+
+    one = sim_trial("tokyo-bay-clean", seed=1, duration_s=SHORT_TRIAL_S)
+    folder = tmp_path_factory.mktemp("rotated")
+    result = sim_result("tokyo-bay-clean", seed=1, duration_s=SHORT_TRIAL_S)
+    files, _ = sim.write_trial_set(result, lambda k: rotated_name(folder / "trial.mcap", k), ROTATE_S)
+    return one, folder, [str(f) for f in files]
+
+
+def _metrics(summary):
+    """The methods' figures, without the wall times (which differ run to run)."""
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items() if "runtime" not in k and k not in TIMINGS}
+        return x
+    return clean(summary["methods"])
+
+
+def test_set_is_named_as_the_recorder_names_it(one_and_set):
+    _, folder, files = one_and_set
+    assert [p.split("/")[-1] for p in files] == ["trial-000.mcap", "trial-001.mcap", "trial-002.mcap", "trial-003.mcap"]
+
+
+def test_set_loads_to_the_one_file_arrays(one_and_set):
+    from nav.dataset import load
+
+    one, folder, files = one_and_set
+    a = load(one)
+    for spec in (folder, files[::-1], str(folder / "trial-*.mcap")):  # a folder; files given out of order; a glob
+        b = load(spec)
+        assert b.members == files  # in time order, whatever order they were given in
+        for g, s in a.streams.items():
+            assert set(s) == set(b.streams[g]), g
+            for k in s:
+                np.testing.assert_array_equal(s[k], b.streams[g][k], err_msg=f"{g}.{k}")
+        assert [(x.start_ns, x.label) for x in a.annotations] == [(x.start_ns, x.label) for x in b.annotations]
+        assert a.info == b.info and a.config_toml == b.config_toml
+
+
+def test_replay_of_the_set_equals_the_one_file(one_and_set, capsys):
+    one, folder, files = one_and_set
+    assert main(["replay", str(one), "--method", "both", "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["replay", *files, "--method", "both", "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    outage = b["outage_start_ns"]
+    # the outage starts inside the second file and runs over two rotations
+    first_ns = json.loads(_info(folder, capsys))["set"]["members"]
+    assert first_ns[1]["start_ns"] < outage < first_ns[1]["end_ns"] < first_ns[3]["start_ns"]
+    assert a["outage_start_ns"] == outage and a["outage_s"] == b["outage_s"] > 800
+    assert _metrics(a) == _metrics(b)
+    assert b["methods"]["method1"]["final_horizontal_error_m"] == a["methods"]["method1"]["final_horizontal_error_m"]
+    assert b["methods"]["method2"]["max_horizontal_error_m"] == a["methods"]["method2"]["max_horizontal_error_m"]
+
+
+def _info(spec, capsys) -> str:
+    assert main(["info", str(spec), "--json"]) == 0
+    return capsys.readouterr().out
+
+
+def test_info_of_the_set_counts_as_the_one_file(one_and_set, capsys):
+    one, folder, files = one_and_set
+    a, b = json.loads(_info(one, capsys)), json.loads(_info(folder, capsys))
+    assert {t: c["count"] for t, c in a["channels"].items()} == {t: c["count"] for t, c in b["channels"].items()}
+    assert a["start_ns"] == b["start_ns"] and a["end_ns"] == b["end_ns"]
+    assert b["gaps"] == {} and b["set"]["gaps"] == []
+    assert len(b["attachments"]) == len(a["attachments"]) == 1  # the config, once
+    assert [m["path"] for m in b["set"]["members"]] == files
+
+
+def test_export_of_the_set_equals_the_one_file(one_and_set, tmp_path):
+    one, folder, _ = one_and_set
+    assert main(["export", str(one), "-o", str(tmp_path / "a")]) == 0
+    assert main(["export", str(folder), "-o", str(tmp_path / "b")]) == 0
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "b").iterdir())
+    for n in names:
+        if n != "dataset.json":  # its "source" names the input
+            assert (tmp_path / "a" / n).read_bytes() == (tmp_path / "b" / n).read_bytes(), n
+
+
+def test_merge_carries_every_record_once(one_and_set, tmp_path):
+    from nav.dataset import load
+    from schemas.dataset import DatasetReader
+
+    one, folder, _ = one_and_set
+    out = tmp_path / "merged.mcap"
+    assert main(["merge", str(folder), "-o", str(out)]) == 0
+    a, b = DatasetReader(one).summary(), DatasetReader(out).summary()
+    assert {t: c.count for t, c in a.channels.items()} == {t: c.count for t, c in b.channels.items()}
+    assert a.metadata == b.metadata and a.attachments == b.attachments and a.annotations == b.annotations
+    ta, tb = load(one), load(out)
+    for g, s in ta.streams.items():
+        for k in s:
+            np.testing.assert_array_equal(s[k], tb.streams[g][k], err_msg=f"{g}.{k}")
+    assert main(["merge", str(folder), "-o", str(out)]) == 1  # exists
+
+
+def test_a_gap_between_members_is_said(one_and_set, tmp_path, capsys):
+    from nav.dataset import load
+    from schemas.dataset import DatasetWarning
+
+    _, folder, files = one_and_set
+    for f in (files[0], files[2], files[3]):  # the second file is missing
+        shutil.copy(f, tmp_path)
+    with pytest.warns(DatasetWarning, match=r"trial-002\.mcap: a gap of 4[12]\d\.\d s after trial-000\.mcap"):
+        t = load(tmp_path)
+    assert len(t.members) == 3
+    gaps = json.loads(_info(tmp_path, capsys))["set"]["gaps"]
+    assert len(gaps) == 1 and gaps[0]["before"].endswith("trial-002.mcap") and 410 < gaps[0]["duration_s"] < 430
+    assert main(["info", str(tmp_path)]) == 0
+    assert "Gaps between files" in capsys.readouterr().out
+
+
+def test_a_foreign_or_overlapping_member_is_one_error_naming_it(one_and_set, sim_trial, tmp_path, capsys):
+    one, folder, files = one_and_set
+    assert main(["replay", *files, str(one), "--method", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("seatrial: ") and "overlaps" in err[0]
+    other = sim_trial("tokyo-bay-clean", seed=2, duration_s=60.0)  # another trial
+    assert main(["info", *files, str(other)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"seatrial: {other}: not the same trial as {files[0]}: "
+                                               "its seatrial.dataset metadata differ (") and "seed" in err[0]
+    assert main(["replay", str(tmp_path / "none-*.mcap")]) == 1
+    assert "no file matches" in capsys.readouterr().err
+
+
+def test_simulate_rotate_duration_writes_the_set(tmp_path, capsys):
+    from nav.dataset import load
+
+    out = tmp_path / "trial.mcap"
+    assert main(["simulate", "--scenario", "tokyo-bay-clean", "--duration", "150", "--rotate-duration", "60",
+                 "-o", str(out), "--quiet"]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["trial-000.mcap", "trial-001.mcap", "trial-002.mcap"]
+    t = load(tmp_path)
+    imu = t.imu.t_ns
+    assert len(imu) == 15000 and np.all(np.diff(imu) > 0)
+    assert main(["simulate", "--scenario", "tokyo-bay-clean", "--duration", "150", "--rotate-duration", "60",
+                 "-o", str(out), "--quiet"]) == 1  # refuses the existing set
+    assert "trial-000.mcap" in capsys.readouterr().err
