@@ -56,7 +56,7 @@ def members(spec) -> list[str]:
         if p.is_dir():
             found = sorted(str(q) for q in p.glob("*.mcap") if q.is_file())
             if not found:
-                raise DatasetError(text, "folder holds no .mcap file")
+                raise DatasetError(text, "is a directory holding no .mcap file (a set is read from its folder)")
             out.extend(found)
         elif not p.exists() and _is_glob(text):
             found = sorted(glob.glob(text))
