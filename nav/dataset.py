@@ -287,8 +287,8 @@ def load(path, streams: tuple[str, ...] | None = None, *, decoder: str = "wire")
 def _load_set(ds, streams, decoder: str) -> Trial:
     """Each member loaded in turn, its streams kept; then per group one array, in time order.
 
-    Beside the arrays this holds one member's loading at a time, and at the
-    end one stream group's columns twice (while they are joined).
+    Beside the arrays this holds one member's loading at a time (its batch
+    of message bytes), and at the end one column twice (while it is joined).
     """
     trials = []
     per_group: dict[str, list[Stream]] = {}
@@ -312,8 +312,11 @@ def _load_set(ds, streams, decoder: str) -> Trial:
         del given
         if len(parts) == 1:
             out[g] = parts[0]
-        else:
-            out[g] = _sorted(Stream({k: np.concatenate([p[k] for p in parts]) for k in parts[0]}))
+        else:  # column by column, each member's column let go once joined: one column's copy at a time
+            joined = Stream()
+            for k in list(parts[0]):
+                joined[k] = np.concatenate([p.pop(k) for p in parts])
+            out[g] = _sorted(joined)
         del parts
     first = trials[0]
     annotations.sort(key=lambda a: a.start_ns)
