@@ -167,3 +167,23 @@ def test_simulate_rotate_duration_writes_the_set(tmp_path, capsys):
     assert main(["simulate", "--scenario", "tokyo-bay-clean", "--duration", "150", "--rotate-duration", "60",
                  "-o", str(out), "--quiet"]) == 1  # refuses the existing set
     assert "trial-000.mcap" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["events", "--json"], ["check", "--json"]])
+def test_events_and_check_of_the_set_equal_the_one_file(one_and_set, command, capsys):
+    one, folder, _ = one_and_set
+    assert main([command[0], str(one), *command[1:]]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main([command[0], str(folder), *command[1:]]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert a == b and a  # the same findings, and some
+
+
+def test_commands_that_write_into_the_trial_refuse_a_set(one_and_set, tmp_path, capsys):
+    _, folder, _ = one_and_set
+    for argv in (["replay", str(folder), "--annotate"], ["events", str(folder), "--write"],
+                 ["check", str(folder), "--apply", "-o", str(tmp_path / "x.mcap")]):
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "merge" in err[0], err
+    assert not (tmp_path / "x.mcap").exists()

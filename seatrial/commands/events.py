@@ -27,8 +27,11 @@ def _clock(path) -> dict:
 
     from schemas.dataset import DatasetReader
 
+    from schemas.dataset_set import DatasetSet, is_set
+
+    paths = DatasetSet.open(path, say_gaps=False).paths if is_set(path) else [path]  # a set: each member's, in time order
     rows = [(m.time_ns or raw.log_time, m.reference_monotonic_ns, m.offset_ns, m.drift_ppb, m.source)
-            for _, m, raw in DatasetReader(path).decoded(["/recorder/clock"])]
+            for p in paths for _, m, raw in DatasetReader(p).decoded(["/recorder/clock"])]
     cols = list(zip(*rows)) if rows else [[], [], [], [], []]
     return {"t_ns": np.array(cols[0], np.int64), "reference_monotonic_ns": np.array(cols[1], np.int64),
             "offset_ns": np.array(cols[2], np.int64), "drift_ppb": np.array(cols[3], np.float64),
@@ -36,7 +39,8 @@ def _clock(path) -> dict:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("dataset", nargs="+", help="the MCAP file, or a rotated set as one trial: its files, a glob or "
+                                                   "its folder (--write needs one file)")
     parser.add_argument("--write", action="store_true", help="store the events as annotations in the dataset")
     parser.add_argument("--json", action="store_true", help="print the events as a JSON list")
     parser.add_argument("--gap-factor", type=float, default=5.0, metavar="K",
@@ -55,7 +59,11 @@ def run(args) -> int:
 
     if not args.gap_factor > 1:
         raise ValueError("--gap-factor must be greater than 1")
-    path = args.dataset
+    from schemas.dataset_set import is_set, single
+
+    path = single(args.dataset)
+    if args.write and is_set(path):
+        raise ValueError("--write stores annotations in one file: give one file of the set, or `seatrial merge` it first")
     trial = load(path, ("dvl", "gnss_fix", "heading"))
     if not (trial.streams.get("heading") and len(trial.streams["heading"]) > 10):
         trial = load(path, ("dvl", "gnss_fix", "heading", "imu"))
