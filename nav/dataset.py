@@ -368,7 +368,7 @@ def _load_one(path, streams, decoder: str) -> Trial:
             s = Stream({"t_ns": got[0][1]["t_ns"], **{k: v for k, v in got[0][1].items() if k != "t_ns"}})
         else:  # several batches, or a topic split over channels: back into file order
             index = np.concatenate([r for r, _ in got])
-            cols = {k: np.concatenate([c[k] for _, c in got]) for k in ("t_ns", *spec.loaded)}
+            cols = {k: np.concatenate([c.pop(k) for _, c in got]) for k in ("t_ns", *spec.loaded)}  # each batch's column let go once joined
             if np.any(np.diff(index) < 0):
                 order = np.argsort(index, kind="stable")
                 cols = {k: v[order] for k, v in cols.items()}
