@@ -187,3 +187,18 @@ def test_commands_that_write_into_the_trial_refuse_a_set(one_and_set, tmp_path, 
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "merge" in err[0], err
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_cut_of_a_set_equals_the_cut_of_the_one_file(one_and_set, tmp_path):
+    from schemas.dataset import DatasetReader
+
+    one, folder, files = one_and_set
+    span = ["--from", "300", "--to", "900"]  # over the first rotation (420 s)
+    assert main(["cut", str(one), *span, "-o", str(tmp_path / "a.mcap")]) == 0
+    assert main(["cut", str(folder), *span, "-o", str(tmp_path / "b.mcap")]) == 0
+    a, b = DatasetReader(tmp_path / "a.mcap").summary(), DatasetReader(tmp_path / "b.mcap").summary()
+    assert {t: c.count for t, c in a.channels.items()} == {t: c.count for t, c in b.channels.items()}
+    assert {t: c.count for t, c in a.channels.items()}["/imu"] == 60001
+    assert a.annotations == b.annotations and a.attachments == b.attachments
+    assert json.loads(b.metadata["seatrial.cut"]["source"]) == [f.split("/")[-1] for f in files]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "b.mcap"]  # the merge let go

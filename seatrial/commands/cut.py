@@ -26,7 +26,8 @@ CUT_METADATA = "seatrial.cut"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("dataset", nargs="+", help="the MCAP file, or a rotated set as one trial: its files, a glob or its "
+                                                   "folder (merged into a temporary file beside the output first)")
     parser.add_argument("--from", dest="start", metavar="T", default=None, help="start of the span (default: the trial start)")
     parser.add_argument("--to", dest="end", metavar="T", default=None, help="end of the span (default: the trial end)")
     parser.add_argument("--drop-topics", action="append", default=[], metavar="PATTERN",
@@ -44,7 +45,25 @@ def run(args) -> int:
     from schemas.dataset import DatasetError, DatasetReader
     from schemas.rewrite import rewrite, topics_matching
 
-    src, dst = args.dataset, args.output
+    from schemas.dataset_set import is_set, single
+
+    src, dst = single(args.dataset), args.output
+    if is_set(src):  # the set as one file beside the output, cut, then let go
+        import tempfile
+
+        from schemas.dataset_set import DatasetSet, merge
+
+        if os.path.exists(dst) and not args.force:
+            raise DatasetError(dst, "exists (use --force to replace it)")
+        fd, merged = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(dst)), prefix=".merge-", suffix=".mcap")
+        os.close(fd)
+        try:
+            merge(src, merged)
+            args.dataset, args.cut_source = merged, [os.path.basename(m) for m in DatasetSet.open(src, say_gaps=False).paths]
+            return run(args)
+        finally:
+            if os.path.exists(merged):
+                os.unlink(merged)
     summary = DatasetReader(src).summary()
     data = [c for t, c in summary.channels.items() if not t.startswith("/annotations") and c.first_ns is not None]
     if not data:
@@ -80,7 +99,7 @@ def run(args) -> int:
             del replace[A.LOG_TOPIC]
     else:
         dropped.add(A.LOG_TOPIC)
-    provenance = {"source": os.path.basename(src), "from_ns": lo, "to_ns": hi, "dropped_topics": sorted(dropped)}
+    provenance = {"source": getattr(args, "cut_source", None) or os.path.basename(src), "from_ns": lo, "to_ns": hi, "dropped_topics": sorted(dropped)}
     result = rewrite(src, dst, replace=replace, keep=keep, drop_unused_channels=True,
                      metadata={CUT_METADATA: provenance})
     print(f"wrote {result.messages} messages on {result.channels} channels ({A.utc(lo)} to {A.utc(hi)}) to {dst}",
