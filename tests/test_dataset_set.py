@@ -202,3 +202,13 @@ def test_cut_of_a_set_equals_the_cut_of_the_one_file(one_and_set, tmp_path):
     assert a.annotations == b.annotations and a.attachments == b.attachments
     assert json.loads(b.metadata["seatrial.cut"]["source"]) == [f.split("/")[-1] for f in files]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "b.mcap"]  # the merge let go
+
+
+def test_view_and_report_take_a_set(one_and_set, tmp_path, capsys):
+    _, folder, files = one_and_set
+    rrd = tmp_path / "set.rrd"
+    assert main(["view", *files, "--method", "1", "--no-spawn", "--rrd", str(rrd)]) == 0
+    assert rrd.stat().st_size > 100_000
+    assert main(["report", str(folder), "-o", str(tmp_path / "rep"), "--method", "1"]) == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert f"**Dataset** `{folder}`" in text  # the set, by the name it was given
