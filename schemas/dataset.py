@@ -1337,25 +1337,38 @@ class DatasetReader:
 
     def _track_block(self, channel: np.ndarray, sequence: np.ndarray, log_time: np.ndarray,
                      ids: np.ndarray) -> np.ndarray | None:
-        """:meth:`_is_duplicate` over a block; a mask of the messages to keep, or None for all of them."""
+        """:meth:`_is_duplicate` over a block; a mask of the messages to keep, or None for all of them.
+
+        The messages are grouped by channel once (a stable sort keeps each
+        channel's file order); a channel whose sequence numbers go on counting
+        up by one from where its track left off is taken in bulk, any other
+        message by message through its track.
+        """
+        order = np.argsort(channel, kind="stable")
+        ch, seq, t = channel[order], sequence[order], log_time[order]
+        n = ch.shape[0]
+        starts = np.flatnonzero(np.concatenate(([True], ch[1:] != ch[:-1])))
+        ends = np.append(starts[1:], n)
+        step_ok = np.concatenate((np.diff(seq) == 1, [True]))  # seq[k + 1] == seq[k] + 1
+        step_ok[ends - 1] = True                               # a channel's last message ends its run
+        runs = np.minimum.reduceat(step_ok, starts) if n else step_ok
         keep = None
-        for cid in ids.tolist():
-            sel = np.flatnonzero(channel == cid)
-            seq, t = sequence[sel], log_time[sel]
+        for g, (lo, hi) in enumerate(zip(starts.tolist(), ends.tolist())):
+            cid = int(ch[lo])
             tr = self._track.get(cid)
             if tr is None:
                 tr = self._track[cid] = _ChannelTrack()
-            if (tr.checked and not tr.overflowed and tr.runs_hi and tr.runs_hi[-1] == tr.last_seq
-                    and int(seq[0]) == tr.last_seq + 1 and (seq.shape[0] == 1 or bool(np.all(np.diff(seq) == 1)))):
-                tr.runs_hi[-1] = tr.last_seq = int(seq[-1])  # one run goes on: nothing repeats, nothing goes back
-                tr.last_time = int(t[-1])
-                tr.count += int(seq.shape[0])
+            if (runs[g] and tr.checked and not tr.overflowed and tr.runs_hi and tr.runs_hi[-1] == tr.last_seq
+                    and int(seq[lo]) == tr.last_seq + 1):
+                tr.runs_hi[-1] = tr.last_seq = int(seq[hi - 1])  # one run goes on: nothing repeats, nothing goes back
+                tr.last_time = int(t[hi - 1])
+                tr.count += hi - lo
                 continue
-            for j, q, tt in zip(sel.tolist(), seq.tolist(), t.tolist()):
-                if tr.seen(q, tt):
+            for k in range(lo, hi):
+                if tr.seen(int(seq[k]), int(t[k])):
                     if keep is None:
-                        keep = np.ones(channel.shape[0], bool)
-                    keep[j] = False
+                        keep = np.ones(n, bool)
+                    keep[int(order[k])] = False
         return keep
 
     def _chunk_records(self, chunk: Chunk, offset: int, salvage: bool = False) -> Iterator[Any]:
