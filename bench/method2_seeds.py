@@ -2,7 +2,7 @@
 
     python bench/method2_seeds.py [--seeds 1-20] [--heading-aid none|gyrocompass|both] [-o docs/method2]
 
-For each seed: simulate the 70-minute tokyo-bay trial in memory, replay it
+For each seed: simulate the 70-minute trial (--scenario, default tokyo-bay-clean) in memory, replay it
 through nav.replay (GNSS blinded at the outage start, truth removed), and
 evaluate over the 60-minute outage. Prints one line per seed and the summary
 over seeds; writes ``seeds.png`` (p95 and max horizontal error per seed, with
@@ -31,6 +31,9 @@ def _seeds(text: str) -> list[int]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", default="1-20")
+    p.add_argument("--scenario", default="tokyo-bay-clean",
+                   help="the simulated trial (default tokyo-bay-clean, the trial docs/method2.md's table is on; "
+                        "tokyo-bay is the paper's conditions)")
     p.add_argument("--heading-aid", default="both", choices=["none", "gyrocompass", "both"])
     p.add_argument("-o", "--output", default=None, help="folder for seeds.png and seeds.json")
     args = p.parse_args()
@@ -46,7 +49,7 @@ def main() -> int:
             "max_roll_error_deg", "max_pitch_error_deg", "dvl_rejected", "nees_mean", "nees_nav_mean", "runtime_s")
     for seed in _seeds(args.seeds):
         t = time.perf_counter()
-        trial = sim.simulate("tokyo-bay", seed).as_trial()
+        trial = sim.simulate(args.scenario, seed).as_trial()
         for aid in aids:
             _, _, summary = replay(trial, "2", config={"method2": {"heading_aid": aid}})
             m = summary["methods"]["method2"]
