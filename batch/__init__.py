@@ -1,0 +1,92 @@
+"""The batch room: many replays at once, on a local process pool or on Dask (``seatrial batch``).
+
+    run_batch(tasks, out=None, engine=None, force=False, progress=None) -> (rows, skipped)
+
+Tasks (:mod:`batch.tasks`: a dataset path or a simulated trial, a preset and
+parameters) go to an :class:`batch.engine.Engine`; each worker reads its
+dataset itself and returns one row of metrics. With ``out``, the rows are
+kept in ``out/results.parquet`` (rewritten every few seconds while the batch
+runs and at the end, so an interrupted batch keeps what it finished), and a
+rerun takes a task's row from it when its key (the input's content hash,
+the resolved config, the methods and the seatrial version) is there without
+an error; ``force`` reruns everything. Only :mod:`batch.engine` imports Dask.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import time
+from collections.abc import Callable
+
+from batch.engine import Engine, EngineError
+from batch.tasks import base_row, content_hash, run_task, task_key
+
+CHECKPOINT_S = 10.0
+
+
+def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine | None = None,
+              force: bool = False, progress: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
+    """Run the tasks (skipping those already in ``out``), return (rows in task order, how many were skipped).
+
+    ``progress(row)`` is called as each task finishes (a skipped one too).
+    """
+    from batch import output
+
+    tasks = [dict(t) for t in tasks]
+    contents: dict[str, str] = {}
+    for t in tasks:
+        ident = t.get("path") or f"{t.get('scenario')}|{t.get('seed')}|{t.get('duration_s')}|{t.get('sim_overrides')}"
+        if ident not in contents:
+            try:
+                contents[ident] = content_hash(t)
+            except OSError as exc:
+                contents[ident] = f"unreadable:{exc}"
+        t["key"] = task_key(t, contents[ident])
+    kept = output.read_rows(out) if out is not None else []
+    done = {} if force else {r["task_key"]: r for r in kept if not r.get("error")}
+    rows: list[dict | None] = [None] * len(tasks)
+    todo = []
+    for i, t in enumerate(tasks):
+        if t["key"] in done:
+            rows[i] = done[t["key"]]
+            if progress:
+                progress(rows[i])
+        else:
+            todo.append(i)
+    skipped = len(tasks) - len(todo)
+    keys = {t["key"] for t in tasks}
+    others = [r for r in kept if r["task_key"] not in keys]  # rows of other grids in the same folder stay
+
+    def save():
+        if out is not None:
+            output.write_rows(out, others + [r for r in rows if r is not None])
+
+    last = time.monotonic()
+    own = engine is None
+    engine = engine or Engine(workers=1)
+    try:
+        if own:
+            engine.__enter__()
+        for j, result in engine.imap_unordered(run_task, [tasks[i] for i in todo]):
+            i = todo[j]
+            if isinstance(result, BaseException):  # the worker itself failed (crashed, lost)
+                from seatrial.cli import describe_error
+
+                row = base_row(tasks[i])
+                row["error"] = f"{tasks[i]['input']}: worker failed: {describe_error(result)}"
+                result = row
+            result["task_key"] = tasks[i]["key"]
+            rows[i] = result
+            if progress:
+                progress(result)
+            if time.monotonic() - last > CHECKPOINT_S:
+                save()
+                last = time.monotonic()
+    finally:
+        if own:
+            engine.__exit__(None, None, None)
+        save()
+    return [r for r in rows if r is not None], skipped
+
+
+__all__ = ["Engine", "EngineError", "run_batch"]
