@@ -16,14 +16,14 @@ which holds the slip and drift angles besides the heading error; the
 paper's 15 deg for Method 1 is that figure, while its 11.1 deg for Method 2
 is against the gyrocompass, i.e. a heading error).
 
-Seeds run in a process pool when ``workers > 1``; each seed is computed
+Seeds run on the batch room's engine (:mod:`batch.engine`: a process pool,
+or Dask) when ``workers > 1`` or an ``imap`` is given; each seed is computed
 alone from its own seed, and the rows are sorted by seed, preset and method,
 so the numbers do not depend on the worker count.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
@@ -122,48 +122,43 @@ def run_seed(scenario: str, seed: int, presets: Sequence[str], duration_s: float
     return rows
 
 
-#: one thread per worker: the pool is the parallelism (BLAS threads would fight over the cores)
-_WORKER_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+def _seed_job(job: tuple) -> list[dict]:
+    """:func:`run_seed` of one ``(scenario, seed, presets, duration_s, overrides)``: a task for an engine."""
+    return run_seed(*job)
 
 
 def run_seeds(scenario: str, seeds: Iterable[int], presets: Sequence[str], workers: int = 1,
               duration_s: float | None = None, overrides: dict | None = None,
-              progress: Callable[[int], None] | None = None) -> list[dict]:
-    """Every seed through :func:`run_seed`, in ``workers`` processes; rows sorted by seed, preset, method.
+              progress: Callable[[int], None] | None = None,
+              imap: Callable[[Callable, list], Iterable[tuple[int, object]]] | None = None) -> list[dict]:
+    """Every seed through :func:`run_seed`; rows sorted by seed, preset, method.
 
-    ``progress(seed)`` is called as each seed finishes.
+    ``imap(fn, items)`` runs the seeds' tasks and yields ``(index, result or
+    exception)`` as each finishes (:meth:`batch.engine.Engine.imap_unordered`,
+    the batch room's engine: a process pool or Dask); without it, with
+    ``workers > 1``, a local pool of the batch engine; else one after the
+    other here. ``progress(seed)`` is called as each seed finishes.
     """
     seeds = list(seeds)
     presets = list(presets)
+    jobs = [(scenario, s, presets, duration_s, overrides) for s in seeds]
     rows: list[dict] = []
-    if workers <= 1 or len(seeds) <= 1:
-        for s in seeds:
-            rows.extend(run_seed(scenario, s, presets, duration_s, overrides))
-            if progress:
-                progress(s)
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    if imap is None and workers > 1 and len(seeds) > 1:
+        from batch.engine import Engine
 
-        ctx = multiprocessing.get_context("spawn")  # no fork of a process holding numba/threads
-        # the workers read the thread limits from the environment when they start (before numpy loads);
-        # the parent's own libraries are loaded already, and its environment is put back afterwards
-        saved = {v: os.environ.get(v) for v in _WORKER_ENV}
-        for v in _WORKER_ENV:
-            os.environ.setdefault(v, "1")
-        try:
-            with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx) as pool:
-                futures = {pool.submit(run_seed, scenario, s, presets, duration_s, overrides): s for s in seeds}
-                for fut in as_completed(futures):
-                    rows.extend(fut.result())
-                    if progress:
-                        progress(futures[fut])
-        finally:
-            for v, old in saved.items():
-                if old is None:
-                    os.environ.pop(v, None)
-                else:
-                    os.environ[v] = old
+        with Engine(workers=min(workers, len(seeds))) as engine:
+            return run_seeds(scenario, seeds, presets, workers, duration_s, overrides, progress,
+                             imap=engine.imap_unordered)
+    if imap is None:
+        results = ((i, _seed_job(job)) for i, job in enumerate(jobs))
+    else:
+        results = imap(_seed_job, jobs)
+    for i, result in results:
+        if isinstance(result, BaseException):
+            raise result
+        rows.extend(result)
+        if progress:
+            progress(seeds[i])
     order = {p: i for i, p in enumerate(presets)}
     rows.sort(key=lambda r: (r["seed"], order[r["preset"]], r["method"]))
     return rows

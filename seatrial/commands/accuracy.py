@@ -9,7 +9,8 @@ and 95th-percentile horizontal error and of the max heading error, beside
 the paper's figures. ``--json`` prints one object (:func:`nav.accuracy.summarize`);
 ``-o DIR`` also writes ``DIR/accuracy.parquet`` (one row per seed, preset and
 method), ``DIR/accuracy.json`` and ``DIR/accuracy.png`` (the distribution over
-seeds). Seeds run in parallel (``--workers``, default all cores); the numbers
+seeds). Seeds run in parallel on the batch engine (``--workers``, default all cores;
+``--cluster local:N`` or ``--scheduler ADDRESS`` for Dask, as ``seatrial batch``); the numbers
 do not depend on the worker count.
 """
 
@@ -53,6 +54,10 @@ def add_arguments(parser) -> None:
                         help="also write DIR/accuracy.parquet (per seed), accuracy.json and accuracy.png")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="worker processes (default: all cores); the numbers do not depend on it")
+    parser.add_argument("--cluster", default=None, metavar="local:N",
+                        help="run the seeds on a Dask LocalCluster of N workers (as seatrial batch)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run the seeds on a running Dask cluster (as seatrial batch)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulate only the first S seconds of each trial (default: the whole scenario)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -86,7 +91,7 @@ def _check_output(path: str):
 def run(args) -> int:
     import sys
 
-    from nav.accuracy import parse_seeds, run_seeds, summarize
+    from nav.accuracy import parse_seeds, summarize
     from seatrial.commands.simulate import parse_sets
     from sim import load_scenario
 
@@ -99,22 +104,17 @@ def run(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    from batch.engine import Engine
+
+    # the batch room's engine: a local pool (or this process for one worker or one seed), or Dask
+    engine = Engine(workers=min(workers, len(seeds)), cluster=args.cluster, scheduler=args.scheduler)
     out = _check_output(args.output) if args.output else None
     if out is not None:
         _pyarrow()  # refused before the work, not after
 
     show = not args.quiet and sys.stderr.isatty()
-    if show:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("seeds"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                      transient=True) as bar:
-            task = bar.add_task("seeds", total=len(seeds))
-            rows = run_seeds(args.scenario, seeds, presets, workers=workers, duration_s=args.duration,
-                             overrides=overrides or None, progress=lambda s: bar.advance(task))
-    else:
-        rows = run_seeds(args.scenario, seeds, presets, workers=workers, duration_s=args.duration,
-                         overrides=overrides or None)
+    with engine:
+        rows = _run(args, seeds, presets, overrides, engine, show)
     summary = summarize(rows)
     if out is not None:
         out.mkdir(exist_ok=True)
@@ -128,6 +128,20 @@ def run(args) -> int:
         if out is not None:
             print(f"per seed: {out / 'accuracy.parquet'}   figure: {out / 'accuracy.png'}")
     return 0
+
+
+def _run(args, seeds, presets, overrides, engine, show: bool) -> list[dict]:
+    from nav.accuracy import run_seeds
+
+    kw = dict(duration_s=args.duration, overrides=overrides or None, imap=engine.imap_unordered)
+    if not show:
+        return run_seeds(args.scenario, seeds, presets, **kw)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("seeds"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("left"),
+                  TimeRemainingColumn(), transient=True) as bar:
+        task = bar.add_task("seeds", total=len(seeds))
+        return run_seeds(args.scenario, seeds, presets, progress=lambda s: bar.advance(task), **kw)
 
 
 def _pyarrow():
