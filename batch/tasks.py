@@ -27,7 +27,7 @@ import time
 from nav.replay import METHODS
 
 #: the metric keys that are wall times: they differ from run to run, everything else must not
-TIMING_KEYS = ("runtime_s", "stage_times_s", "filter_loop_s", "compile_s")
+TIMING_KEYS = ("runtime_s", "stage_times_s", "filter_loop_s", "compile_s", "load_s", "simulate_s")
 
 
 def version() -> str:
@@ -194,13 +194,18 @@ def run_task(task: dict) -> dict:
     t0 = time.perf_counter()
     row = base_row(task)
     try:
+        t1 = time.perf_counter()
         if task.get("path"):
-            source = task["path"]
+            from nav.dataset import load
+
+            source = load(task["path"])  # here, in the worker: the scheduler only ever sees the path
+            row["load_s"] = time.perf_counter() - t1
         else:
             import sim
 
             source = sim.simulate(task["scenario"], seed=task["seed"], duration_s=task.get("duration_s"),
                                   overrides=task.get("sim_overrides") or None).as_trial()
+            row["simulate_s"] = time.perf_counter() - t1
         _, traces, summary = replay(source, task["methods"], outage_start=task.get("outage_start"),
                                     config=config_of(task))
         del traces, source  # never sent back: the scheduler holds metrics only
