@@ -7,7 +7,8 @@ parameters) go to an :class:`batch.engine.Engine`; each worker reads its
 dataset itself and returns one row of metrics. With ``out``, the rows are
 kept in ``out/results.parquet`` (rewritten every few seconds while the batch
 runs and at the end, so an interrupted batch keeps what it finished), and a
-rerun takes a task's row from it when its key (the input's content hash,
+rerun takes a task's row from it when its key (the input's content hash
+(sha256; kept in ``out/hashes.json`` under the file's size and mtime),
 the resolved config, the methods and the seatrial version) is there without
 an error; ``force`` reruns everything. Only :mod:`batch.engine` imports Dask.
 """
@@ -24,6 +25,45 @@ from batch.tasks import base_row, content_hash, run_task, task_key
 CHECKPOINT_S = 10.0
 
 
+class _HashCache:
+    """Content hashes of dataset files kept in ``out/hashes.json`` under (path, size, mtime): a rerun
+    does not read every dataset again (the make/rsync rule: a file whose size and mtime are unchanged is
+    taken as unchanged)."""
+
+    def __init__(self, out: pathlib.Path | None):
+        import json
+
+        self.path = None if out is None else pathlib.Path(out) / "hashes.json"
+        try:
+            self.known = json.loads(self.path.read_text()) if self.path and self.path.exists() else {}
+        except ValueError:
+            self.known = {}
+        self.changed = False
+
+    def get(self, task: dict) -> str:
+        import os
+
+        if not task.get("path") or os.path.isdir(task["path"]):
+            return content_hash(task)
+        st = os.stat(task["path"])
+        name = os.path.abspath(task["path"])
+        stamp = [st.st_size, st.st_mtime_ns]
+        hit = self.known.get(name)
+        if hit and hit[:2] == stamp:
+            return hit[2]
+        digest = content_hash(task)
+        self.known[name] = [*stamp, digest]
+        self.changed = True
+        return digest
+
+    def save(self) -> None:
+        import json
+
+        if self.path is not None and self.changed:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps(self.known, indent=0) + "\n")
+
+
 def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine | None = None,
               force: bool = False, progress: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
     """Run the tasks (skipping those already in ``out``), return (rows in task order, how many were skipped).
@@ -34,14 +74,16 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
 
     tasks = [dict(t) for t in tasks]
     contents: dict[str, str] = {}
+    hashes = _HashCache(out)
     for t in tasks:
         ident = t.get("path") or f"{t.get('scenario')}|{t.get('seed')}|{t.get('duration_s')}|{t.get('sim_overrides')}"
         if ident not in contents:
             try:
-                contents[ident] = content_hash(t)
+                contents[ident] = hashes.get(t)
             except OSError as exc:
                 contents[ident] = f"unreadable:{exc}"
         t["key"] = task_key(t, contents[ident])
+    hashes.save()
     kept = output.read_rows(out) if out is not None else []
     done = {} if force else {r["task_key"]: r for r in kept if not r.get("error")}
     rows: list[dict | None] = [None] * len(tasks)

@@ -27,7 +27,7 @@ import time
 from nav.replay import METHODS
 
 #: the metric keys that are wall times: they differ from run to run, everything else must not
-TIMING_KEYS = ("runtime_s", "stage_times_s", "filter_loop_s", "compile_s", "load_s", "simulate_s")
+TIMING_KEYS = ("runtime_s", "stage_times_s", "filter_loop_s", "compile_s", "load_s", "simulate_s", "cpu_s")
 
 
 def version() -> str:
@@ -191,7 +191,7 @@ def run_task(task: dict) -> dict:
     """One task in a worker: read (or simulate) the trial, replay it, and return its metrics only."""
     from nav.replay import replay
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row = base_row(task)
     try:
         t1 = time.perf_counter()
@@ -221,6 +221,7 @@ def run_task(task: dict) -> dict:
             line = f"{task['path']}: {line}"
         row["error"] = line
     row["runtime_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.process_time() - c0  # this worker's CPU time: the wall time on a quiet machine
     return row
 
 

@@ -75,7 +75,7 @@ def bench(n: int, workers: int, scenario: str, duration_s: float | None, noop: i
     return {
         "workers": workers, "tasks": n, "wall_s": wall, "warmup_wall_s": warm_wall,
         "warmup_per_worker_s": sorted(warm.values()),
-        "task_s_sum": task_s, "simulate_s_sum": sum(r["simulate_s"] for r in rows),
+        "task_s_sum": task_s, "task_cpu_s_sum": sum(r["cpu_s"] for r in rows), "simulate_s_sum": sum(r["simulate_s"] for r in rows),
         "method1_s_sum": sum(r["method1.runtime_s"] for r in rows),
         "method2_s_sum": sum(r["method2.runtime_s"] for r in rows),
         "outage_s": rows[0]["outage_s"],
@@ -107,7 +107,8 @@ def main() -> int:
         print(f"  {r['workers']} worker(s): wall {r['wall_s']:.1f} s ({r['wall_s'] / n:.1f} s/task, "
               f"x{one / r['wall_s']:.2f} vs the first), warm-up {r['warmup_wall_s']:.1f} s")
         print(f"    per task: simulate {r['simulate_s_sum'] / n:.2f} s, method1 {r['method1_s_sum'] / n:.2f} s, "
-              f"method2 {r['method2_s_sum'] / n:.2f} s, whole task {r['task_s_sum'] / n:.2f} s")
+              f"method2 {r['method2_s_sum'] / n:.2f} s, whole task {r['task_s_sum'] / n:.2f} s "
+              f"(CPU {r['task_cpu_s_sum'] / n:.2f} s)")
         print(f"    peak RSS per worker {', '.join(f'{m:.0f}' for m in r['peak_rss_mb_per_worker'])} MB "
               f"(before the batch {', '.join(f'{m:.0f}' for m in r['rss_before_batch_mb'])} MB); "
               f"a result is {r['result_bytes']} bytes")

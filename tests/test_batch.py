@@ -72,7 +72,9 @@ def test_dask_missing_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_path, capsys):
-    good = sim_trial("tokyo-bay", seed=3, duration_s=600.0, overrides={"scenario.outage_start_s": 300.0})
+    short = {"duration_s": 600.0, "overrides": {"scenario.outage_start_s": 300.0}}
+    good = tmp_path / "good.mcap"
+    good.write_bytes(sim_trial("tokyo-bay", seed=3, **short).read_bytes())
     bad = tmp_path / "corrupt.mcap"
     bad.write_bytes(good.read_bytes()[:5000] + b"\x00garbage" * 100)
     out = tmp_path / "out"
@@ -112,10 +114,14 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
     for r in ok:
         assert forced[r["task_key"]]["runtime_s"] != r["runtime_s"]
         assert _metrics(forced[r["task_key"]]) == _metrics(r)
+    # new content under the same name: its tasks run again, the simulated seed's do not
+    good.write_bytes(sim_trial("tokyo-bay", seed=4, **short).read_bytes())
+    assert main(argv) == 1
+    assert "4 done (2 from an earlier run), 2 failed" in capsys.readouterr().out
     # other parameters are other tasks: a changed value is not taken from the table
     assert main(["batch", str(good), "--set", "method2.dvl_scale_sd=0.02", "-o", str(out), *FAST]) == 0
     assert "1 done (0 from an earlier run)" in capsys.readouterr().out
-    assert len(_rows(out)) == 7
+    assert len(_rows(out)) == 9  # the rows of the first content and of the other grid stay in the table
 
 
 def test_the_same_metrics_on_the_pool_a_local_cluster_and_a_running_scheduler(tmp_path, capsys):
