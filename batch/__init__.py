@@ -5,8 +5,8 @@
 Tasks (:mod:`batch.tasks`: a dataset path or a simulated trial, a preset and
 parameters) go to an :class:`batch.engine.Engine`; each worker reads its
 dataset itself and returns one row of metrics. With ``out``, the rows are
-kept in ``out/results.parquet`` (rewritten every few seconds while the batch
-runs and at the end, so an interrupted batch keeps what it finished), and a
+kept in ``out/results.parquet`` (rewritten every 10 s, or ten times the last
+rewrite's time if longer, while the batch runs and at the end, so an interrupted batch keeps what it finished), and a
 rerun takes a task's row from it when its key (the input's content hash
 (sha256; kept in ``out/hashes.json`` under the file's size and mtime),
 the resolved config, the methods and the seatrial version) is there without
@@ -99,9 +99,13 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
     keys = {t["key"] for t in tasks}
     others = [r for r in kept if r["task_key"] not in keys]  # rows of other grids in the same folder stay
 
+    cost = [0.0]  # the last save's time: checkpoints never take more than a tenth of the client's time
+
     def save():
         if out is not None:
+            t = time.monotonic()
             output.write_rows(out, others + [r for r in rows if r is not None])
+            cost[0] = time.monotonic() - t
 
     last = time.monotonic()
     own = engine is None
@@ -121,7 +125,7 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
             rows[i] = result
             if progress:
                 progress(result)
-            if time.monotonic() - last > CHECKPOINT_S:
+            if time.monotonic() - last > max(CHECKPOINT_S, 10 * cost[0]):
                 save()
                 last = time.monotonic()
     finally:
