@@ -75,6 +75,12 @@ def _dims(swept: dict[str, list]) -> list[tuple[str, str, list]]:
     return dims or [("all tasks", None, [None])]
 
 
+def _applies(label: str, method: str) -> bool:
+    """A method's parameter is shown for that method only (the preset and 'all tasks' for every method)."""
+    head = label.partition(".")[0]
+    return not head.startswith("method") or head == method
+
+
 def _select(rows, col, value):
     if col is None:
         return rows
@@ -95,6 +101,8 @@ def write_summary(out: pathlib.Path, rows: list[dict], swept: dict[str, list], m
         for value in values:
             sel = _select(ok, col, value)
             for m in methods:
+                if not _applies(label, m):
+                    continue
                 for metric in HEADLINE:
                     med, p90, worst, n = _stats([r.get(f"{m}.{metric}") for r in sel])
                     if n:
@@ -124,6 +132,11 @@ def write_figure(out: pathlib.Path, rows: list[dict], swept: dict[str, list], me
     for i, (label, col, values) in enumerate(dims):
         for j, m in enumerate(methods):
             ax = axes[i][j]
+            if not _applies(label, m):
+                ax.set_axis_off()
+                ax.text(0.5, 0.5, f"{label}:\nnot a {m} parameter", ha="center", va="center", fontsize=9,
+                        color="0.5", transform=ax.transAxes)
+                continue
             data = [np.array([r[f"{m}.max_horizontal_error_m"] for r in _select(ok, col, v)
                               if r.get(f"{m}.max_horizontal_error_m") is not None], float) for v in values]
             pos = np.arange(1, len(values) + 1)

@@ -82,8 +82,8 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
             "--workers", "2", "-o", str(out), *FAST]
     assert main(argv) == 1
     cap = capsys.readouterr()
-    errors = [line for line in cap.err.splitlines()]
-    assert len(errors) == 2 and all(line.startswith(f"seatrial: {bad}: ") for line in errors)
+    errors = cap.err.splitlines()  # the file's two tasks fail alike: its line once
+    assert len(errors) == 1 and errors[0].startswith(f"seatrial: {bad}: ")
     rows = _rows(out)
     assert len(rows) == 6 and "6 tasks" in cap.out and "4 done (0 from an earlier run), 2 failed" in cap.out
     failed = [r for r in rows if r["error"]]

@@ -12,7 +12,7 @@ failed task), ``DIR/summary.md`` the median/p90/worst per parameter value,
 ``DIR/errors.png`` the error distributions. A rerun into the same DIR skips
 the tasks already there (same content, parameters and version); ``--force``
 reruns them. A failed task never stops the batch: its line is printed at the
-end and the exit status is 1.
+end (each distinct line once) and the exit status is 1.
 """
 
 from __future__ import annotations
@@ -144,6 +144,6 @@ def run(args) -> int:
     print(f"{len(rows)} tasks on {engine.kind} ({engine.workers} worker{'s' if engine.workers > 1 else ''}): "
           f"{len(rows) - len(bad)} done ({skipped} from an earlier run), {len(bad)} failed; "
           f"{out / TABLE}, {out / SUMMARY}, {out / FIGURE}")
-    for r in bad:
-        print(f"seatrial: {r['error']}", file=sys.stderr)
+    for line in dict.fromkeys(r["error"] for r in bad):  # each distinct line once (one bad file fails all its tasks)
+        print(f"seatrial: {line}", file=sys.stderr)
     return 1 if bad else 0
