@@ -3,8 +3,9 @@
     run_batch(tasks, out=None, engine=None, force=False, progress=None) -> (rows, skipped)
 
 Tasks (:mod:`batch.tasks`: a dataset path or a simulated trial, a preset and
-parameters) go to an :class:`batch.engine.Engine`; each worker reads its
-dataset itself and returns one row of metrics. With ``out``, the rows are
+parameters) go to an :class:`batch.engine.Engine` in jobs of one input each
+(:func:`group`); each worker reads its dataset itself (or simulates it) once
+per job, replays it once per task and returns one row of metrics per task. With ``out``, the rows are
 kept in ``out/results.parquet`` (rewritten every 10 s, or ten times the last
 rewrite's time if longer, while the batch runs and at the end, so an interrupted batch keeps what it finished), and a
 rerun takes a task's row from it when its key (the input's content hash
@@ -20,7 +21,7 @@ import time
 from collections.abc import Callable
 
 from batch.engine import Engine, EngineError
-from batch.tasks import base_row, content_hash, run_task, task_key
+from batch.tasks import base_row, content_hash, run_job, task_key
 
 CHECKPOINT_S = 10.0
 
@@ -64,6 +65,29 @@ class _HashCache:
             self.path.write_text(json.dumps(self.known, indent=0) + "\n")
 
 
+def _ident(task: dict) -> str:
+    return task.get("path") or f"{task.get('scenario')}|{task.get('seed')}|{task.get('duration_s')}|{task.get('sim_overrides')}"
+
+
+def group(todo: list[int], tasks: list[dict], workers: int) -> list[list[int]]:
+    """The task indices in jobs of one input each: an input is read or simulated once per job.
+
+    With fewer inputs than twice the workers, an input's tasks are split over several jobs (about
+    ``2 * workers`` jobs in all), so that every worker has work; one worker gets one job per input.
+    """
+    import math
+
+    by: dict[str, list[int]] = {}
+    for i in todo:
+        by.setdefault(_ident(tasks[i]), []).append(i)
+    jobs = []
+    for idx in by.values():
+        k = 1 if workers <= 1 else min(len(idx), math.ceil(2 * workers * len(idx) / len(todo)))
+        size = math.ceil(len(idx) / k)
+        jobs.extend(idx[a:a + size] for a in range(0, len(idx), size))
+    return jobs
+
+
 def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine | None = None,
               force: bool = False, progress: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
     """Run the tasks (skipping those already in ``out``), return (rows in task order, how many were skipped).
@@ -76,7 +100,7 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
     contents: dict[str, str] = {}
     hashes = _HashCache(out)
     for t in tasks:
-        ident = t.get("path") or f"{t.get('scenario')}|{t.get('seed')}|{t.get('duration_s')}|{t.get('sim_overrides')}"
+        ident = _ident(t)
         if ident not in contents:
             try:
                 contents[ident] = hashes.get(t)
@@ -113,18 +137,18 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
     try:
         if own:
             engine.__enter__()
-        for j, result in engine.imap_unordered(run_task, [tasks[i] for i in todo]):
-            i = todo[j]
-            if isinstance(result, BaseException):  # the worker itself failed (crashed, lost)
+        jobs = group(todo, tasks, 1 if engine.kind == "serial" else engine.workers)
+        for j, results in engine.imap_unordered(run_job, [[tasks[i] for i in job] for job in jobs]):
+            if isinstance(results, BaseException):  # the worker itself failed (crashed, lost)
                 from seatrial.cli import describe_error
 
-                row = base_row(tasks[i])
-                row["error"] = f"{tasks[i]['input']}: worker failed: {describe_error(result)}"
-                result = row
-            result["task_key"] = tasks[i]["key"]
-            rows[i] = result
-            if progress:
-                progress(result)
+                results = [dict(base_row(tasks[i]), error=f"{tasks[i]['input']}: worker failed: "
+                                f"{describe_error(results)}") for i in jobs[j]]
+            for i, result in zip(jobs[j], results):
+                result["task_key"] = tasks[i]["key"]
+                rows[i] = result
+                if progress:
+                    progress(result)
             if time.monotonic() - last > max(CHECKPOINT_S, 10 * cost[0]):
                 save()
                 last = time.monotonic()
@@ -135,4 +159,4 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
     return [r for r in rows if r is not None], skipped
 
 
-__all__ = ["Engine", "EngineError", "run_batch"]
+__all__ = ["Engine", "EngineError", "group", "run_batch"]

@@ -3,7 +3,8 @@
     parse_grid(["method2.dvl_noise_mps=0.05,0.11", "method1.slip=true,false"]) -> {key: [values]}
     expand(inputs, presets, grid, methods, outage_start=None) -> [task, ...]
     task_key(task) -> str    (content hash of the input, the resolved config, the methods, the version)
-    run_task(task) -> row    (in a worker: load or simulate, replay, metrics only)
+    run_job([task, ...]) -> [row, ...]  (in a worker: load or simulate one input once, replay it per task)
+    run_task(task) -> row
 
 A task is a plain dict (it pickles and prints): ``input`` (the dataset path,
 or ``sim:SCENARIO:SEED``), ``path`` or ``scenario``/``seed``/``duration_s``,
@@ -187,43 +188,68 @@ def base_row(task: dict) -> dict:
     return row
 
 
-def run_task(task: dict) -> dict:
-    """One task in a worker: read (or simulate) the trial, replay it, and return its metrics only."""
+def _error_line(exc: BaseException, task: dict) -> str:
+    from seatrial.cli import describe_error
+
+    line = describe_error(exc)
+    if task.get("path") and str(task["path"]) not in line:
+        line = f"{task['path']}: {line}"
+    return line
+
+
+def _source(task: dict):
+    if task.get("path"):
+        from nav.dataset import load
+
+        return load(task["path"]), "load_s"  # here, in the worker: the scheduler only ever sees the path
+    import sim
+
+    return sim.simulate(task["scenario"], seed=task["seed"], duration_s=task.get("duration_s"),
+                        overrides=task.get("sim_overrides") or None).as_trial(), "simulate_s"
+
+
+def run_job(tasks: list[dict]) -> list[dict]:
+    """Tasks of one input in a worker: read (or simulate) the trial once, replay it per task, return metrics only.
+
+    A row's ``load_s``/``simulate_s`` is the input's whole time; its ``runtime_s`` and ``cpu_s`` are the
+    task's replay plus its share of the input's time (so they sum to the work done).
+    """
     from nav.replay import replay
 
     t0, c0 = time.perf_counter(), time.process_time()
-    row = base_row(task)
+    rows = [base_row(t) for t in tasks]
     try:
-        t1 = time.perf_counter()
-        if task.get("path"):
-            from nav.dataset import load
-
-            source = load(task["path"])  # here, in the worker: the scheduler only ever sees the path
-            row["load_s"] = time.perf_counter() - t1
-        else:
-            import sim
-
-            source = sim.simulate(task["scenario"], seed=task["seed"], duration_s=task.get("duration_s"),
-                                  overrides=task.get("sim_overrides") or None).as_trial()
-            row["simulate_s"] = time.perf_counter() - t1
-        _, traces, summary = replay(source, task["methods"], outage_start=task.get("outage_start"),
-                                    config=config_of(task))
-        del traces, source  # never sent back: the scheduler holds metrics only
-        row.update({"outage_start_ns": int(summary["outage_start_ns"]), "outage_s": summary["outage_s"],
-                    "reference": summary["reference"]})
-        for name, metrics in summary["methods"].items():
-            _flatten(name, metrics, row)
+        source, what = _source(tasks[0])
     except Exception as exc:  # noqa: BLE001 - a failed task is a row with its error line, the batch goes on
-        from seatrial.cli import describe_error
+        line = _error_line(exc, tasks[0])
+        for row in rows:
+            row["error"] = line
+        source, what = None, None
+    wall, cpu = (time.perf_counter() - t0) / len(tasks), (time.process_time() - c0) / len(tasks)
+    shared = time.perf_counter() - t0
+    for task, row in zip(tasks, rows):
+        t1, c1 = time.perf_counter(), time.process_time()
+        if source is not None:
+            row[what] = shared
+            try:
+                _, traces, summary = replay(source, task["methods"], outage_start=task.get("outage_start"),
+                                            config=config_of(task))
+                del traces  # never sent back: the scheduler holds metrics only
+                row.update({"outage_start_ns": int(summary["outage_start_ns"]), "outage_s": summary["outage_s"],
+                            "reference": summary["reference"]})
+                for name, metrics in summary["methods"].items():
+                    _flatten(name, metrics, row)
+            except Exception as exc:  # noqa: BLE001 - as above
+                row["error"] = _error_line(exc, task)
+        row["runtime_s"] = wall + time.perf_counter() - t1
+        row["cpu_s"] = cpu + time.process_time() - c1  # this worker's CPU time: the wall time on a quiet machine
+    return rows
 
-        line = describe_error(exc)
-        if task.get("path") and str(task["path"]) not in line:
-            line = f"{task['path']}: {line}"
-        row["error"] = line
-    row["runtime_s"] = time.perf_counter() - t0
-    row["cpu_s"] = time.process_time() - c0  # this worker's CPU time: the wall time on a quiet machine
-    return row
+
+def run_task(task: dict) -> dict:
+    """One task alone: :func:`run_job` of it."""
+    return run_job([task])[0]
 
 
 __all__ = ["TIMING_KEYS", "base_row", "config_of", "content_hash", "expand", "expand_inputs", "is_timing",
-           "parse_grid", "run_task", "task_key", "version"]
+           "parse_grid", "run_job", "run_task", "task_key", "version"]

@@ -41,6 +41,13 @@ def test_grid_is_the_product_of_inputs_presets_and_values():
     assert len(tasks) == 3 * 2 * 2 * 2
     assert {(t["input"], t["preset"], json.dumps(t["params"], sort_keys=True)) for t in tasks}.__len__() == 24
     assert tasks[0]["path"] == "a.mcap" and tasks[-1]["seed"] == 2 and tasks[-1]["params"]["method1.slip"] is False
+    from batch import group
+
+    # jobs of one input: one per input for one worker; split so that two workers both have work
+    idx = list(range(len(tasks)))
+    assert group(idx, tasks, 1) == [idx[0:8], idx[8:16], idx[16:24]]
+    assert group(idx, tasks, 2) == [idx[a:a + 4] for a in range(0, 24, 4)]
+    assert sorted(i for job in group(idx, tasks, 32) for i in job) == idx
     for bad in ("method2.dvl_sd_mps", "slip=true", "method3.x=1", "method1.slip="):
         with pytest.raises(ValueError, match="--set"):
             parse_grid([bad])
@@ -124,12 +131,15 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
     assert len(_rows(out)) == 9  # the rows of the first content and of the other grid stay in the table
 
 
-def test_the_same_metrics_on_the_pool_a_local_cluster_and_a_running_scheduler(tmp_path, capsys):
+def test_the_same_metrics_on_the_pool_in_process_a_local_cluster_and_a_running_scheduler(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     argv = [*SIM, "--seeds", "5", "--set", "method2.dvl_scale_sd=0.01,0.05", *FAST]
     runs = {}
-    assert main(["batch", *argv, "--workers", "2", "-o", str(tmp_path / "pool")]) == 0
+    assert main(["batch", *argv, "--workers", "2", "-o", str(tmp_path / "pool")]) == 0  # a job per task
     runs["pool"] = _rows(tmp_path / "pool")
+    assert main(["batch", *argv, "--workers", "1", "-o", str(tmp_path / "serial")]) == 0  # one trial, two replays
+    assert "on serial (1 worker)" in capsys.readouterr().out
+    runs["serial"] = _rows(tmp_path / "serial")
     assert main(["batch", *argv, "--cluster", "local:2", "-o", str(tmp_path / "cluster")]) == 0
     assert "on cluster (2 workers)" in capsys.readouterr().out
     runs["cluster"] = _rows(tmp_path / "cluster")
@@ -142,7 +152,7 @@ def test_the_same_metrics_on_the_pool_a_local_cluster_and_a_running_scheduler(tm
     base = sorted(runs["pool"], key=key)
     assert len(base) == 2 and all(not r["error"] for r in base)
     assert len(_metrics(base[0])) > 20
-    for name in ("cluster", "scheduler"):
+    for name in ("serial", "cluster", "scheduler"):
         other = sorted(runs[name], key=key)
         assert [key(r) for r in other] == [key(r) for r in base]
         for a, b in zip(base, other):
