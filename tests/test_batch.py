@@ -41,7 +41,12 @@ def test_grid_is_the_product_of_inputs_presets_and_values():
     assert len(tasks) == 3 * 2 * 2 * 2
     assert {(t["input"], t["preset"], json.dumps(t["params"], sort_keys=True)) for t in tasks}.__len__() == 24
     assert tasks[0]["path"] == "a.mcap" and tasks[-1]["seed"] == 2 and tasks[-1]["params"]["method1.slip"] is False
+    import pickle
+
     from batch import group
+
+    # what goes to a worker is a path (or a seed) and a config, never data
+    assert all(len(pickle.dumps(t)) < 1000 for t in tasks)
 
     # jobs of one input: one per input for one worker; split so that two workers both have work
     idx = list(range(len(tasks)))
@@ -97,6 +102,9 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
     assert {r["input"] for r in failed} == {str(bad)} and all(r["method2.max_horizontal_error_m"] is None for r in failed)
     ok = [r for r in rows if not r["error"]]
     assert {r["input"] for r in ok} == {str(good), "sim:tokyo-bay:3"}
+    for r in rows:  # what comes back is metrics: scalars and short strings, never a trace
+        assert all(v is None or isinstance(v, (bool, int, float)) or (isinstance(v, str) and len(v) < 300)
+                   for v in r.values())
     for r in ok:
         assert 0 < r["method2.max_horizontal_error_m"] < 500 and r["outage_s"] == pytest.approx(300, abs=1)
         assert r["seatrial_version"] and r["runtime_s"] > 0 and r["set.method2.dvl_scale_sd"] in (0.01, 0.05)
