@@ -56,11 +56,18 @@ def two_runs():
     import sys
 
     out = {}
-    for workers in (1, 2):
+    runs = {1: ["--workers", "1"], 2: ["--workers", "2"]}
+    try:
+        import distributed  # noqa: F401 - the batch engine's Dask LocalCluster (seatrial[batch])
+
+        runs["cluster"] = ["--cluster", "local:2"]
+    except ImportError:
+        pass
+    for name, where in runs.items():
         p = subprocess.run([sys.executable, "-m", "seatrial", "accuracy", "--seeds", "1-2", "--preset", "paper,aided",
-                            "--json", "--workers", str(workers), *SHORT], capture_output=True, text=True, timeout=600)
+                            "--json", *where, *SHORT], capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stderr
-        out[workers] = json.loads(p.stdout)
+        out[name] = json.loads(p.stdout)
     return out
 
 
@@ -78,6 +85,11 @@ def test_accuracy_json_shape(two_runs):
 
 def test_accuracy_is_the_same_whatever_the_worker_count(two_runs):
     assert two_runs[1] == two_runs[2]
+
+
+def test_accuracy_is_the_same_on_a_dask_local_cluster(two_runs):
+    pytest.importorskip("distributed")
+    assert two_runs["cluster"] == two_runs[1]
 
 
 def test_summary_statistics_are_over_seeds():
