@@ -1,0 +1,162 @@
+"""The batch room: many replays at once, on a local process pool or on Dask (``seatrial batch``).
+
+    run_batch(tasks, out=None, engine=None, force=False, progress=None) -> (rows, skipped)
+
+Tasks (:mod:`batch.tasks`: a dataset path or a simulated trial, a preset and
+parameters) go to an :class:`batch.engine.Engine` in jobs of one input each
+(:func:`group`); each worker reads its dataset itself (or simulates it) once
+per job, replays it once per task and returns one row of metrics per task. With ``out``, the rows are
+kept in ``out/results.parquet`` (rewritten every 10 s, or ten times the last
+rewrite's time if longer, while the batch runs and at the end, so an interrupted batch keeps what it finished), and a
+rerun takes a task's row from it when its key (the input's content hash
+(sha256; kept in ``out/hashes.json`` under the file's size and mtime),
+the resolved config, the methods and the seatrial version) is there without
+an error; ``force`` reruns everything. Only :mod:`batch.engine` imports Dask.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import time
+from collections.abc import Callable
+
+from batch.engine import Engine, EngineError
+from batch.tasks import base_row, content_hash, run_job, task_key
+
+CHECKPOINT_S = 10.0
+
+
+class _HashCache:
+    """Content hashes of dataset files kept in ``out/hashes.json`` under (path, size, mtime): a rerun
+    does not read every dataset again (the make/rsync rule: a file whose size and mtime are unchanged is
+    taken as unchanged)."""
+
+    def __init__(self, out: pathlib.Path | None):
+        import json
+
+        self.path = None if out is None else pathlib.Path(out) / "hashes.json"
+        try:
+            self.known = json.loads(self.path.read_text()) if self.path and self.path.exists() else {}
+        except ValueError:
+            self.known = {}
+        self.changed = False
+
+    def get(self, task: dict) -> str:
+        import os
+
+        if not task.get("path") or os.path.isdir(task["path"]):
+            return content_hash(task)
+        st = os.stat(task["path"])
+        name = os.path.abspath(task["path"])
+        stamp = [st.st_size, st.st_mtime_ns]
+        hit = self.known.get(name)
+        if hit and hit[:2] == stamp:
+            return hit[2]
+        digest = content_hash(task)
+        self.known[name] = [*stamp, digest]
+        self.changed = True
+        return digest
+
+    def save(self) -> None:
+        import json
+
+        if self.path is not None and self.changed:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps(self.known, indent=0) + "\n")
+
+
+def _ident(task: dict) -> str:
+    return task.get("path") or f"{task.get('scenario')}|{task.get('seed')}|{task.get('duration_s')}|{task.get('sim_overrides')}"
+
+
+def group(todo: list[int], tasks: list[dict], workers: int) -> list[list[int]]:
+    """The task indices in jobs of one input each: an input is read or simulated once per job.
+
+    With fewer inputs than twice the workers, an input's tasks are split over several jobs (about
+    ``2 * workers`` jobs in all), so that every worker has work; one worker gets one job per input.
+    """
+    import math
+
+    by: dict[str, list[int]] = {}
+    for i in todo:
+        by.setdefault(_ident(tasks[i]), []).append(i)
+    jobs = []
+    for idx in by.values():
+        k = 1 if workers <= 1 else min(len(idx), math.ceil(2 * workers * len(idx) / len(todo)))
+        size = math.ceil(len(idx) / k)
+        jobs.extend(idx[a:a + size] for a in range(0, len(idx), size))
+    return jobs
+
+
+def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine | None = None,
+              force: bool = False, progress: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
+    """Run the tasks (skipping those already in ``out``), return (rows in task order, how many were skipped).
+
+    ``progress(row)`` is called as each task finishes (a skipped one too).
+    """
+    from batch import output
+
+    tasks = [dict(t) for t in tasks]
+    contents: dict[str, str] = {}
+    hashes = _HashCache(out)
+    for t in tasks:
+        ident = _ident(t)
+        if ident not in contents:
+            try:
+                contents[ident] = hashes.get(t)
+            except OSError as exc:
+                contents[ident] = f"unreadable:{exc}"
+        t["key"] = task_key(t, contents[ident])
+    hashes.save()
+    kept = output.read_rows(out) if out is not None else []
+    done = {} if force else {r["task_key"]: r for r in kept if not r.get("error")}
+    rows: list[dict | None] = [None] * len(tasks)
+    todo = []
+    for i, t in enumerate(tasks):
+        if t["key"] in done:
+            rows[i] = done[t["key"]]
+            if progress:
+                progress(rows[i])
+        else:
+            todo.append(i)
+    skipped = len(tasks) - len(todo)
+    keys = {t["key"] for t in tasks}
+    others = [r for r in kept if r["task_key"] not in keys]  # rows of other grids in the same folder stay
+
+    cost = [0.0]  # the last save's time: checkpoints never take more than a tenth of the client's time
+
+    def save():
+        if out is not None:
+            t = time.monotonic()
+            output.write_rows(out, others + [r for r in rows if r is not None])
+            cost[0] = time.monotonic() - t
+
+    last = time.monotonic()
+    own = engine is None
+    engine = engine or Engine(workers=1)
+    try:
+        if own:
+            engine.__enter__()
+        jobs = group(todo, tasks, 1 if engine.kind == "serial" else engine.workers)
+        for j, results in engine.imap_unordered(run_job, [[tasks[i] for i in job] for job in jobs]):
+            if isinstance(results, BaseException):  # the worker itself failed (crashed, lost)
+                from seatrial.cli import describe_error
+
+                results = [dict(base_row(tasks[i]), error=f"{tasks[i]['input']}: worker failed: "
+                                f"{describe_error(results)}") for i in jobs[j]]
+            for i, result in zip(jobs[j], results):
+                result["task_key"] = tasks[i]["key"]
+                rows[i] = result
+                if progress:
+                    progress(result)
+            if time.monotonic() - last > max(CHECKPOINT_S, 10 * cost[0]):
+                save()
+                last = time.monotonic()
+    finally:
+        if own:
+            engine.__exit__(None, None, None)
+        save()
+    return [r for r in rows if r is not None], skipped
+
+
+__all__ = ["Engine", "EngineError", "group", "run_batch"]
