@@ -46,29 +46,6 @@ def add_arguments(parser) -> None:
                         help="ros2: read ROS_TOPIC as STREAM (/imu, /dvl, /gnss/fix, /heading, ...; empty: leave it out)")
 
 
-def _options(items: list[str]) -> dict:
-    """--option KEY=VALUE items as a dict (numbers and true/false converted)."""
-    from recorder.log_import import LogImportError
-
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise LogImportError(f"--option {item!r}: expected KEY=VALUE")
-        low = value.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
-            continue
-        try:
-            out[key] = int(value)
-        except ValueError:
-            try:
-                out[key] = float(value)
-            except ValueError:
-                out[key] = value
-    return out
-
-
 def run(args) -> int:
     import pathlib
     import sys
@@ -85,9 +62,10 @@ def run(args) -> int:
         return import_ros2(args.inputs[0], out, args.topic)
     if args.format not in ("csv", "parquet"):
         from recorder.log_import import import_logs
+        from seatrial.commands.simulate import parse_sets
 
         r = import_logs(args.format, args.inputs, args.output, device=args.device, date=args.date,
-                        latency_s=args.latency, overwrite=args.overwrite, options=_options(args.option))
+                        latency_s=args.latency, overwrite=args.overwrite, options=parse_sets(args.option, "--option", "rtc_offset_s=14425.9"))
         total = sum(r.messages.values())
         errors = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in r.counts.items() if v and k != "messages")
         print(f"wrote {total} messages ({', '.join(f'{t} {n}' for t, n in sorted(r.messages.items()))}) and "

@@ -149,7 +149,7 @@ def _run_rotated(args, out) -> int:
     return 0
 
 
-def parse_sets(items: list[str]) -> dict:
+def parse_sets(items: list[str], option: str = "--set", example: str = "route.speed_kn=8") -> dict:
     """``KEY=VALUE`` strings to overrides; VALUE is a TOML value (a bare word is taken as a string)."""
     import tomllib
 
@@ -158,7 +158,7 @@ def parse_sets(items: list[str]) -> dict:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. --set route.speed_kn=8")
+            raise ValueError(f"{option} {item!r}: expected KEY=VALUE, e.g. {option} {example}")
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
