@@ -15,7 +15,8 @@ import pytest
 
 from nav import method2
 from nav.method2 import events as events_table
-from nav.method2.models import DVL, GNSS_POSITION, GNSS_VELOCITY, HEADING, SURFACE
+from nav.method2.kernel import ImuBlock
+from nav.method2.models import ATTITUDE, DVL, GNSS_POSITION, GNSS_VELOCITY, HEADING, SURFACE
 from nav.replay import blind
 from tests.conftest import SHORT_TRIAL_S
 
@@ -43,14 +44,88 @@ def test_blocks_of_60_s_give_the_one_step_result(seen, config):
         assert one.summary[key] == many.summary[key] == odd.summary[key]
 
 
+def _live_blocks(source, live, sizes):
+    """Blocks of the IMU samples and the measurements that arrived in them, from a replay state's whole-trial arrays."""
+    inp = source.inp
+    fields = {"gp": (inp.gp_t, inp.gp_llh, inp.gp_sd), "gv": (inp.gv_t, inp.gv_v, inp.gv_sd),
+              "dv": (inp.dv_t, inp.dv_v, inp.dv_ok), "hd": (source.hd_t, source.aids.hd_psi),
+              "at": (source.at_t, source.aids.at_rp)}
+    kind = {"gp": GNSS_POSITION, "gv": GNSS_VELOCITY, "dv": DVL, "hd": HEADING, "at": ATTITUDE}
+    taken = {k: len(live.kind_t[kind[k]]) for k in fields}
+    a, n = live.next_sample, len(inp.imu_t)
+    for size in sizes:
+        if a >= n:
+            return
+        b = min(n, a + int(size))
+        t_end = inp.imu_t[b - 1]
+        cols = []
+        for k, arrays in fields.items():
+            t = arrays[0]
+            upto = int(np.sum(np.logical_and.accumulate(t <= t_end)))
+            cols += [np.asarray(x[taken[k]:upto]) for x in arrays]
+            taken[k] = upto
+        imu = ImuBlock(inp.imu_t[a:b], inp.imu_w[a:b], inp.imu_f[a:b], a, b == n)
+        yield method2.Block(imu, method2.Measurements(*cols))
+        a = b
+
+
+@pytest.mark.parametrize("config", [{}, {"heading_aid": "gyrocompass", "roll_pitch": "complementary", "smooth": True}])
+@pytest.mark.parametrize("sizes", ["60 s", "random"])
+def test_measurements_fed_with_the_blocks_give_the_one_step_result(seen, config, sizes):
+    trial, t_out = seen
+    one = method2.run(trial, t_out, config)
+    source = method2.init(config, trial, t_out)
+    live = method2.init(config, trial, t_out, live=True)
+    t_al = source.inp.imu_t[source.al.i0]
+    assert all(np.all(t <= t_al) for t in live.kind_t.values())       # init holds nothing after the alignment
+    assert len(live.aids.gp_llh) < len(source.aids.gp_llh) and len(live.aids.dv_v) < len(source.aids.dv_v)
+    if sizes == "60 s":
+        lengths = iter(lambda: round(60.0 / source.inp.dt_nom), None)
+    else:
+        lengths = np.random.default_rng(7).integers(1, 1500, size=10**6)
+    n_steps = 0
+    for block in _live_blocks(source, live, lengths):
+        live, _ = method2.step(live, block)
+        n_steps += 1
+        t_end = block.imu.t[-1]
+        for kind, t in live.kind_t.items():     # the measurement arrays never hold anything after the block's end
+            assert np.all(t <= t_end), kind
+        assert len(live.aids.gp_llh) == len(live.kind_t[GNSS_POSITION])
+        assert len(live.aids.dv_v) == len(live.kind_t[DVL]) == len(live.aids.dv_ok)
+    assert n_steps > 5 and live.next_sample == len(source.inp.imu_t)
+    fed = method2.finish(live)
+    assert set(one.series) == set(fed.series)
+    for name, s in one.series.items():
+        o = fed[name]
+        assert np.array_equal(s.t_ns, o.t_ns), name
+        np.testing.assert_allclose(o.values, s.values, rtol=1e-9, atol=1e-9, err_msg=name)
+    assert [(e.t_ns, e.kind) for e in one.events] == [(e.t_ns, e.kind) for e in fed.events]
+    for key in ("dvl_used", "dvl_rejected", "gnss_position_used", "gnss_velocity_used", "dvl_gate_reopened"):
+        assert one.summary[key] == fed.summary[key], key
+
+
+def test_step_refuses_measurements_a_state_cannot_take(seen):
+    trial, t_out = seen
+    replay, live = method2.init({}, trial, t_out), method2.init({}, trial, t_out, live=True)
+    block = next(method2.blocks(replay, 60.0))
+    with pytest.raises(ValueError, match="live state needs the block's measurements"):
+        method2.step(live, block)
+    fed = next(_live_blocks(replay, live, [6000]))
+    with pytest.raises(ValueError, match="measurements given to a replay state"):
+        method2.step(replay, fed)
+    short = fed._replace(meas=fed.meas._replace(dv_v=fed.meas.dv_v[:-1]))
+    with pytest.raises(ValueError, match="Measurements.dv_v has"):
+        method2.step(live, short)
+
+
 def test_step_refuses_a_block_out_of_order(seen):
     trial, t_out = seen
     state = method2.init({}, trial, t_out)
     gen = method2.blocks(state, 60.0)
     next(gen)
-    imu, ev = next(gen)
+    block = next(gen)
     with pytest.raises(ValueError, match="block starts at IMU sample"):
-        method2.step(state, imu, ev)
+        method2.step(state, block)
 
 
 def test_event_table_orders_by_closing_sample_then_kind():

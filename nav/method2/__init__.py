@@ -22,7 +22,7 @@ of :mod:`nav.strapdown`, loosely coupled:
 * optional RTS smoothing (:mod:`nav.smoother`).
 
 Method 2 is a state and a step (:mod:`.runner`): ``init(config, trial)``,
-``step(state, imu_block, events)``, ``finish(state) -> Trace``; :func:`run`
+``step(state, block)``, ``finish(state) -> Trace``; :func:`run`
 is one step over the whole trial. The package reads file by file:
 
 ================= ==========================================================
@@ -51,10 +51,10 @@ import time
 
 from nav.method2.config import Method2Config, Method2Error
 from nav.method2.consistency import error_state_against_truth, evaluate_consistency, nees_against_truth
-from nav.method2.runner import Method2State, blocks, finish, init, step
+from nav.method2.runner import Block, Measurements, Method2State, blocks, finish, init, step
 from nav.method2.trace import NAME, _distinct
 
-__all__ = ["NAME", "Method2Config", "Method2Error", "Method2State", "blocks",
+__all__ = ["NAME", "Block", "Measurements", "Method2Config", "Method2Error", "Method2State", "blocks",
            "error_state_against_truth", "evaluate_consistency", "finish", "init", "nees_against_truth", "run",
            "step", "warm_up", "warm_up_in_background"]
 
@@ -90,8 +90,8 @@ def run(trial, outage_start_ns: int | None = None, config: Method2Config | dict 
     compile_s = warm_up()
     t = time.perf_counter()
     state = init(config, trial, outage_start_ns)
-    for imu, events in blocks(state, block_s):
-        state, _ = step(state, imu, events)
+    for block in blocks(state, block_s):
+        state, _ = step(state, block)
     tr = finish(state)
     tr.summary["runtime_s"] = time.perf_counter() - t
     if compile_s:
@@ -135,7 +135,7 @@ def warm_up() -> float:
     trial = Trial(streams={"imu": imu, "gnss_fix": fix, "gnss_vel": vel, "dvl": dvl, "heading": hdg}, path="<warm-up>")
     state = init(Method2Config(heading_aid="gyrocompass", roll_pitch="complementary", smooth=True), trial, None)
     for block in blocks(state):
-        state, _ = step(state, *block)
+        state, _ = step(state, block)
     finish(state)
     _warm = True
     return time.perf_counter() - t

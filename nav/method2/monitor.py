@@ -53,6 +53,7 @@ class Monitor:
     r_scale: np.ndarray = field(default_factory=lambda: np.ones(N_KINDS))    # each kind's R inflation so far
     p_scale: float = 1.0                                                    # P inflation so far
     alarms: list = field(default_factory=list)   # (t_s, kind name, mean NIS per dof, bound per dof, factor, "R"/"P")
+    sd_scales: list = field(default_factory=list)  # (kind, s) each sd scaling in order (rows appended later get them)
 
     def add(self, ev, out, aids) -> None:
         """Count the NIS of a block's events (applied, rejected or taken on a reopened gate)."""
@@ -91,6 +92,7 @@ class Monitor:
                     if factor > 1.0:
                         self.r_scale[kind] *= factor
                         aids = scale_measurement_noise(aids, kind, float(np.sqrt(factor)))
+                        self.sd_scales.append((kind, float(np.sqrt(factor))))
                     self.alarms.append((float(t_s), KINDS[kind].name, ratio, bound / dof, float(factor), "R"))
                 else:
                     factor = min(ratio, self.max_inflation / self.p_scale)

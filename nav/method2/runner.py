@@ -1,16 +1,34 @@
 """Method 2 as a state and a step: :func:`init`, :func:`step`, :func:`finish` (and :func:`blocks` to feed it).
 
 ``init(config, trial) -> state`` aligns and builds the noise, the aids and
-the event table; ``step(state, imu_block, events) -> (state, outputs)``
-runs the compiled kernel over a block of IMU samples and the events they
+the event table; ``step(state, block) -> (state, outputs)`` runs the
+compiled kernel over a :class:`Block` of IMU samples and the events they
 close; ``finish(state) -> Trace``. Replay runs one step over the whole
 trial; live navigation runs the same step block by block, and blocks of any
 length give the same numbers (tests/test_method2_package.py).
+
+Two ways to feed it:
+
+* replay (``init(..., live=False)``): init builds the aids and the event
+  table from the whole trial; :func:`blocks` yields ``Block(imu, None)``.
+* live (``init(..., live=True)``): the aids and the per-kind times hold only
+  the measurements up to the alignment sample; each ``Block(imu, meas)``
+  carries the :class:`Measurements` that arrived with its IMU samples, which
+  :func:`step` appends to the aids and to the event table (the rule of
+  :mod:`.events`, on the IMU samples seen so far). A measurement whose
+  closing sample is not in the block yet waits for a later one.
+
+Still taken from the whole trial in both modes (init reads it): the IMU and
+DVL noise resolution, the alignment (it may wait for a steady epoch), the
+sea-surface height, the DVL reopening count (median ping interval), the
+complementary filter (its DVL velocity is interpolated, i.e. looks ahead)
+and the trace (:func:`finish`: the smoother and the per-kind series).
 """
 
 from __future__ import annotations
 
 import time
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +55,17 @@ from nav.method2.models import (
 )
 from nav.method2.monitor import Monitor
 from nav.method2.noise import DEG, initial_covariance, process_noise
+
+
+#: the measurements that arrived in a block (times s from the trial's t0, the fields of
+#: :class:`nav.method2.alignment.Inputs`; heading and attitude as the aids hold them), rows in time order
+Measurements = namedtuple("Measurements", "gp_t gp_llh gp_sd gv_t gv_v gv_sd dv_t dv_v dv_ok hd_t hd_psi at_t at_rp")
+#: a step's input: the IMU samples and the measurements that arrived with them (None: replay, the table init built)
+Block = namedtuple("Block", "imu meas")
+#: (Measurements field, Aids field) of the arrays a live step appends; the times go to the state's kind_t
+_APPEND = (("gp_llh", "gp_llh"), ("gp_sd", "gp_sd"), ("gv_v", "gv_v"), ("gv_sd", "gv_sd"), ("dv_v", "dv_v"),
+           ("dv_ok", "dv_ok"), ("hd_psi", "hd_psi"), ("at_rp", "at_rp"))
+_TIMES = ((GNSS_POSITION, "gp_t"), (GNSS_VELOCITY, "gv_t"), (DVL, "dv_t"), (HEADING, "hd_t"), (ATTITUDE, "at_t"))
 
 
 @dataclass
@@ -66,6 +95,9 @@ class Method2State:
     imu_noise: dict = field(default_factory=dict)   # the IMU noise used and where it came from
     monitor: Monitor | None = None                  # the innovation consistency monitor (None: off)
     window_open_until: float | None = None          # a monitor window boundary the last block ended before
+    live: bool = False                              # measurements come with the blocks (see the module docstring)
+    kind_t: dict = field(default_factory=dict)      # live: kind -> the times of the rows the aids hold so far
+    imu_t_seen: np.ndarray | None = None            # live: the IMU times up to the last block's end
 
 
 def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -87,8 +119,12 @@ def _config(config) -> Method2Config:
     return config
 
 
-def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
-    """Align on the trial's GNSS and set the filter up; the state is at the alignment sample."""
+def init(config, trial, outage_start_ns: int | None = None, live: bool = False) -> Method2State:
+    """Align on the trial's GNSS and set the filter up; the state is at the alignment sample.
+
+    ``live``: keep only the measurements up to the alignment sample; the rest
+    comes with the blocks (:class:`Block` with :class:`Measurements`).
+    """
     t_wall = time.perf_counter()
     config, imu_noise = resolve_imu_noise(_config(config), trial)
     config, dvl_noise = resolve_dvl_noise(config, trial)
@@ -154,12 +190,71 @@ def init(config, trial, outage_start_ns: int | None = None) -> Method2State:
     filt = FilterState(np.concatenate([al.q0, al.v0, [al.lat0, al.lon0, al.h0]]).astype(float), xe0, P0.copy(),
                        np.eye(N_STATES), np.zeros((2, 3)), np.zeros(3), np.zeros((4, 3)), np.zeros(4),
                        np.array([0.0, inp.imu_t[al.i0]]), np.array([0, 1], np.int64), np.zeros(N_KINDS, np.int64))
-    return Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
+    state = Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
                         Schedule(al.i0, n_prop, n_outstep, bool(config.smooth)), filt, cf, hd_t, at_t, reopen_n,
                         al.i0 + 1, t_wall=t_wall, imu_noise=imu_noise,
                         monitor=Monitor(config.nis_window_s, config.nis_probability, config.nis_max_inflation,
                                         config.nis_act_ratio, gate)
                         if config.nis_monitor else None)
+    if live:
+        state.live = True
+        _keep_up_to_alignment(state)
+    return state
+
+
+def _prefix(t: np.ndarray, t_end: float) -> int:
+    """How many leading rows of ``t`` are at or before ``t_end``."""
+    return int(np.sum(np.logical_and.accumulate(np.asarray(t) <= t_end))) if len(t) else 0
+
+
+def _keep_up_to_alignment(state: Method2State) -> None:
+    """Live: the aids, kind times and event table cut to the measurements at or before the alignment sample."""
+    inp, i0 = state.inp, state.al.i0
+    t_al = float(inp.imu_t[i0])
+    times = {GNSS_POSITION: inp.gp_t, GNSS_VELOCITY: inp.gv_t, DVL: inp.dv_t, HEADING: state.hd_t,
+             ATTITUDE: state.at_t}
+    n = {k: _prefix(t, t_al) for k, t in times.items()}
+    rows = {"gp_llh": GNSS_POSITION, "gp_sd": GNSS_POSITION, "gv_v": GNSS_VELOCITY, "gv_sd": GNSS_VELOCITY,
+            "dv_v": DVL, "dv_ok": DVL, "hd_psi": HEADING, "at_rp": ATTITUDE}
+    cut = {f: np.ascontiguousarray(getattr(state.aids, f)[:n[k]]) for f, k in rows.items()}
+    state.aids = state.aids._replace(**cut)
+    state.kind_t = {k: np.asarray(t[:n[k]], float) for k, t in times.items()}
+    state.imu_t_seen = np.asarray(inp.imu_t[:i0 + 1], float)
+    state.events = _table(state)
+
+
+def _table(state: Method2State) -> events_table.Events:
+    """Live: the event table of the rows held so far on the IMU samples seen so far (the rule of :mod:`.events`)."""
+    kt, surface = state.kind_t, state.config.surface_constraint
+    kinds = [(k, kt[k]) for k in (GNSS_POSITION, GNSS_VELOCITY, DVL, HEADING, ATTITUDE)]
+    if surface:
+        kinds.append((SURFACE, kt[DVL]))
+    return events_table.build(state.imu_t_seen, state.al.i0, kinds, SURFACE if surface else DVL)
+
+
+def _take(state: Method2State, imu: ImuBlock, meas: Measurements) -> events_table.Events:
+    """Live: append a block's measurements to the aids and its IMU times; the events the block's samples close."""
+    a = state.aids
+    new = {m: np.asarray(getattr(meas, m)).reshape((-1,) + getattr(a, f).shape[1:]) for m, f in _APPEND}
+    n_t = {f: len(np.asarray(getattr(meas, f))) for _, f in _TIMES}
+    for m, rows in new.items():
+        t_field = {"g": "gp_t" if m.startswith("gp") else "gv_t", "d": "dv_t", "h": "hd_t", "a": "at_t"}[m[0]]
+        if len(rows) != n_t[t_field]:
+            raise ValueError(f"step: Measurements.{m} has {len(rows)} rows, {t_field} {n_t[t_field]}")
+    # a kind's sd scaled by the consistency monitor so far: the rows arriving now get the same scalings, in order
+    for kind, s in (state.monitor.sd_scales if state.monitor is not None else []):
+        if kind == GNSS_POSITION:
+            new["gp_sd"] = new["gp_sd"] * s
+        elif kind == GNSS_VELOCITY:
+            new["gv_sd"] = new["gv_sd"] * s
+    grown = {f: np.ascontiguousarray(np.concatenate([getattr(a, f), new[m].astype(getattr(a, f).dtype)]))
+             for m, f in _APPEND}
+    state.aids = a._replace(**grown)
+    for kind, f in _TIMES:
+        state.kind_t[kind] = np.concatenate([state.kind_t[kind], np.asarray(getattr(meas, f), float)])
+    state.imu_t_seen = np.concatenate([state.imu_t_seen, imu.t])
+    state.events = _table(state)
+    return events_table.between(state.events, imu.i_first, imu.i_first + len(imu.t) - 1)
 
 
 def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outputs:
@@ -197,16 +292,29 @@ def _window_cuts(state: Method2State, imu: ImuBlock) -> list[int]:
     return [int(j) for j in np.nonzero(k[1:] != k[:-1])[0]]
 
 
-def step(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> tuple[Method2State, Outputs]:
-    """Run the filter over ``imu`` (the samples after the last step's) and the events they close.
+def step(state: Method2State, block: Block) -> tuple[Method2State, Outputs]:
+    """Run the filter over ``block.imu`` (the samples after the last step's) and the events they close.
+
+    Replay (``block.meas`` None): the events are those of init's table.
+    Live: ``block.meas`` (:class:`Measurements`) are appended first; the
+    events are those the block's samples close, of the measurements so far.
 
     With the consistency monitor on (:mod:`.monitor`) the block is run in
     pieces ending at the monitor's window boundaries, where the window's NIS
     is checked (and the covariance inflated on an alarm): the same pieces
     whatever the block length.
     """
+    imu = block.imu
     if imu.i_first != state.next_sample:
         raise ValueError(f"step: the block starts at IMU sample {imu.i_first}, the filter is at {state.next_sample}")
+    if block.meas is None:
+        if state.live:
+            raise ValueError("step: a live state needs the block's measurements (Block(imu, Measurements))")
+        ev = events_table.between(state.events, imu.i_first, imu.i_first + len(imu.t) - 1)
+    else:
+        if not state.live:
+            raise ValueError("step: measurements given to a replay state (init(..., live=True) takes them)")
+        ev = _take(state, imu, block.meas)
     cuts = _window_cuts(state, imu)
     # the first window closes only at a boundary the previous step left open: a cut at the end of the
     # previous block is taken at the start of this one (the sample before imu.t[0])
@@ -244,14 +352,14 @@ def step(state: Method2State, imu: ImuBlock, ev: events_table.Events) -> tuple[M
 
 
 def blocks(state: Method2State, block_s: float | None = None):
-    """(ImuBlock, Events) over the rest of the trial in blocks of ``block_s`` seconds (None: one block)."""
+    """Replay: ``Block(imu, None)`` over the rest of the trial in blocks of ``block_s`` seconds (None: one block)."""
     inp, n = state.inp, len(state.inp.imu_t)
     size = n if block_s is None else max(1, round(block_s / inp.dt_nom))
     a = state.next_sample
     while a < n:
         b = min(n, a + size)
         imu = ImuBlock(inp.imu_t[a:b], inp.imu_w[a:b], inp.imu_f[a:b], a, b == n)
-        yield imu, events_table.between(state.events, a, b - 1)
+        yield Block(imu, None)
         a = b
 
 
