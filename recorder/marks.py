@@ -106,13 +106,23 @@ class MarkServer:
                     return False, f"marks: another recorder is listening on {self.path}; this one takes no marks"
                 os.unlink(self.path)  # left by a recorder that is gone
             sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            # bound and listening under a temporary name, then renamed into place: a client that
+            # sees the socket can connect (bind alone makes the path appear before listen())
+            tmp = f"{self.path}.{os.getpid()}.tmp"
             old = os.umask(0o177)
             try:
-                sock.bind(self.path)
+                sock.bind(tmp)
             finally:
                 os.umask(old)
-            os.chmod(self.path, 0o600)
-            sock.listen(8)
+            try:
+                os.chmod(tmp, 0o600)
+                sock.listen(8)
+                os.replace(tmp, self.path)
+            except OSError:
+                sock.close()
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+                raise
             sock.settimeout(0.2)
         except (OSError, MarkError) as exc:
             return False, f"marks: {exc}"
