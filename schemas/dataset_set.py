@@ -230,101 +230,80 @@ def merge(spec, dst: str | os.PathLike, *, chunk_seconds: float = 1.0, chunk_byt
     name (the first member's), attachments once per name and content.
     Returns a :class:`schemas.rewrite.RewriteResult`.
     """
-    import stat
-    import tempfile
-
     from mcap.records import Attachment, Channel, DataEnd, Header, Message, Metadata, Schema
     from mcap.writer import CompressionType, Writer
 
-    from schemas.rewrite import RewriteResult, _ChunkClock
+    from schemas.rewrite import RewriteResult, _ChunkClock, atomic_dataset
 
     ds = DatasetSet.open(spec)
     dst = str(dst)
     for m in ds.members:
         if os.path.realpath(m.path) == os.path.realpath(dst):
             raise DatasetError(dst, "is a member of the set; write the merge elsewhere")
-    directory = os.path.dirname(os.path.abspath(dst))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(dst) + ".", suffix=".tmp")
     result = RewriteResult(path=dst)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            writer = Writer(out, chunk_size=chunk_bytes, compression=CompressionType.ZSTD, enable_data_crcs=True)
-            started = False
-            schema_ids: dict[tuple, int] = {}
-            channel_ids: dict[tuple, int] = {}
-            seq: dict[int, int] = {}
-            metadata_seen: set[str] = set()
-            attachments_seen: set[tuple[str, bytes]] = set()
-            annotations_seen: set[bytes] = set()
-            annotation_ids: set[int] = set()
-            chunk = _ChunkClock(writer, int(chunk_seconds * 1e9))
-            for member in ds.members:
-                reader = DatasetReader(member.path)
-                schemas: dict[int, Schema] = {}
-                ids: dict[int, int] = {}
-                for record in reader.records():
-                    if isinstance(record, Header):
-                        if not started:
-                            writer.start(profile=record.profile, library=record.library)
-                            started = True
-                    elif isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        s = schemas.get(record.schema_id)
-                        skey = None if s is None else (s.name, s.encoding, bytes(s.data))
-                        if skey is not None and skey not in schema_ids:
-                            schema_ids[skey] = writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
-                        ckey = (record.topic, record.message_encoding, skey, json.dumps(dict(record.metadata), sort_keys=True))
-                        if ckey not in channel_ids:
-                            channel_ids[ckey] = writer.register_channel(
-                                topic=record.topic, message_encoding=record.message_encoding,
-                                schema_id=0 if skey is None else schema_ids[skey], metadata=dict(record.metadata))
-                        ids[record.id] = channel_ids[ckey]
-                        if record.topic == "/annotations":
-                            annotation_ids.add(channel_ids[ckey])
-                    elif isinstance(record, Message):
-                        cid = ids[record.channel_id]
-                        if cid in annotation_ids:  # an annotation repeated in a later member: once
-                            if bytes(record.data) in annotations_seen:
-                                continue
-                            annotations_seen.add(bytes(record.data))
-                        n = seq.get(cid, 0)
-                        seq[cid] = n + 1
-                        chunk.before(record.log_time)
-                        writer.add_message(channel_id=cid, log_time=record.log_time, data=record.data,
-                                           publish_time=record.publish_time, sequence=n & 0xFFFFFFFF)
-                        result.messages += 1
-                    elif isinstance(record, Attachment):
-                        key = (record.name, bytes(record.data))
-                        if key not in attachments_seen:
-                            attachments_seen.add(key)
-                            writer.add_attachment(create_time=record.create_time, log_time=record.log_time,
-                                                  name=record.name, media_type=record.media_type, data=record.data)
-                    elif isinstance(record, Metadata):
-                        if record.name not in metadata_seen:
-                            metadata_seen.add(record.name)
-                            writer.add_metadata(record.name, dict(record.metadata))
-                    elif isinstance(record, DataEnd):
-                        break
-            if not started:
-                writer.start(profile="", library="seatrial")
-            result.channels = len(channel_ids)
-            writer.finish()
-            out.flush()
-            os.fsync(out.fileno())
-        for _ in DatasetReader(tmp).records():
-            pass
-        try:
-            os.chmod(tmp, stat.S_IMODE(os.stat(ds.members[0].path).st_mode))
-        except OSError:
-            pass
-        os.replace(tmp, dst)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_dataset(dst, ds.members[0].path) as out:
+        writer = Writer(out, chunk_size=chunk_bytes, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        started = False
+        schema_ids: dict[tuple, int] = {}
+        channel_ids: dict[tuple, int] = {}
+        seq: dict[int, int] = {}
+        metadata_seen: set[str] = set()
+        attachments_seen: set[tuple[str, bytes]] = set()
+        annotations_seen: set[bytes] = set()
+        annotation_ids: set[int] = set()
+        chunk = _ChunkClock(writer, int(chunk_seconds * 1e9))
+        for member in ds.members:
+            reader = DatasetReader(member.path)
+            schemas: dict[int, Schema] = {}
+            ids: dict[int, int] = {}
+            for record in reader.records():
+                if isinstance(record, Header):
+                    if not started:
+                        writer.start(profile=record.profile, library=record.library)
+                        started = True
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    s = schemas.get(record.schema_id)
+                    skey = None if s is None else (s.name, s.encoding, bytes(s.data))
+                    if skey is not None and skey not in schema_ids:
+                        schema_ids[skey] = writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+                    ckey = (record.topic, record.message_encoding, skey, json.dumps(dict(record.metadata), sort_keys=True))
+                    if ckey not in channel_ids:
+                        channel_ids[ckey] = writer.register_channel(
+                            topic=record.topic, message_encoding=record.message_encoding,
+                            schema_id=0 if skey is None else schema_ids[skey], metadata=dict(record.metadata))
+                    ids[record.id] = channel_ids[ckey]
+                    if record.topic == "/annotations":
+                        annotation_ids.add(channel_ids[ckey])
+                elif isinstance(record, Message):
+                    cid = ids[record.channel_id]
+                    if cid in annotation_ids:  # an annotation repeated in a later member: once
+                        if bytes(record.data) in annotations_seen:
+                            continue
+                        annotations_seen.add(bytes(record.data))
+                    n = seq.get(cid, 0)
+                    seq[cid] = n + 1
+                    chunk.before(record.log_time)
+                    writer.add_message(channel_id=cid, log_time=record.log_time, data=record.data,
+                                       publish_time=record.publish_time, sequence=n & 0xFFFFFFFF)
+                    result.messages += 1
+                elif isinstance(record, Attachment):
+                    key = (record.name, bytes(record.data))
+                    if key not in attachments_seen:
+                        attachments_seen.add(key)
+                        writer.add_attachment(create_time=record.create_time, log_time=record.log_time,
+                                              name=record.name, media_type=record.media_type, data=record.data)
+                elif isinstance(record, Metadata):
+                    if record.name not in metadata_seen:
+                        metadata_seen.add(record.name)
+                        writer.add_metadata(record.name, dict(record.metadata))
+                elif isinstance(record, DataEnd):
+                    break
+        if not started:
+            writer.start(profile="", library="seatrial")
+        result.channels = len(channel_ids)
+        writer.finish()
     return result
 
 

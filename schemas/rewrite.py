@@ -31,6 +31,7 @@ not silently lose its tail.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 import tempfile
@@ -64,6 +65,37 @@ class RewriteResult:
 
 def _schema_bytes(cls) -> bytes:
     return build_file_descriptor_set(cls).SerializeToString()
+
+
+@contextlib.contextmanager
+def atomic_dataset(dst: str, mode_of: str):
+    """A temporary file beside ``dst`` to write a dataset into (yields the open file).
+
+    On leaving normally the file is synced, read back whole with the checked
+    reader, given ``mode_of``'s permissions and renamed over ``dst``; on any
+    failure it is removed and ``dst`` is untouched.
+    """
+    directory = os.path.dirname(os.path.abspath(dst))
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(dst) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as out:
+            yield out
+            out.flush()
+            os.fsync(out.fileno())
+        # the new file must read back whole before it replaces anything
+        for _ in DatasetReader(tmp).records():
+            pass
+        try:
+            os.chmod(tmp, stat.S_IMODE(os.stat(mode_of).st_mode))
+        except OSError:
+            pass
+        os.replace(tmp, dst)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def rewrite(
@@ -105,64 +137,45 @@ def rewrite(
                 used.add(record.channel_id)
     topic_ids = {c.topic: c.id for c in channels.values()}
 
-    directory = os.path.dirname(os.path.abspath(dst))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(dst) + ".", suffix=".tmp")
     result = RewriteResult(path=dst)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            writer = Writer(out, chunk_size=chunk_bytes, compression=CompressionType.ZSTD, enable_data_crcs=True)
-            writer.start(profile=header.profile if header else "", library=header.library if header else "seatrial")
-            ids = _declare(writer, src, schemas, channels, replace, topic_ids, used if drop_unused_channels else None)
-            result.channels = len(set(ids.values()))
-            pending = _pending(replace, topic_ids, ids)
-            chunk = _ChunkClock(writer, int(chunk_seconds * 1e9))
-            seq: dict[int, int] = {}
-            for record in reader.records():
-                if isinstance(record, DataEnd):
-                    break
-                if isinstance(record, Message):
-                    ch = channels.get(record.channel_id)
-                    topic = ch.topic if ch else None
-                    if topic in replace or (keep is not None and not keep(topic, record)):
-                        result.dropped += 1
-                        continue
-                    while pending and pending[-1][0] <= record.log_time:
-                        _write_new(writer, chunk, pending.pop(), seq)
-                        result.messages += 1
-                    chunk.before(record.log_time)
-                    writer.add_message(channel_id=ids[record.channel_id], log_time=record.log_time, data=record.data,
-                                       publish_time=record.publish_time, sequence=record.sequence)
+    with atomic_dataset(dst, dst if os.path.exists(dst) else src) as out:
+        writer = Writer(out, chunk_size=chunk_bytes, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        writer.start(profile=header.profile if header else "", library=header.library if header else "seatrial")
+        ids = _declare(writer, src, schemas, channels, replace, topic_ids, used if drop_unused_channels else None)
+        result.channels = len(set(ids.values()))
+        pending = _pending(replace, topic_ids, ids)
+        chunk = _ChunkClock(writer, int(chunk_seconds * 1e9))
+        seq: dict[int, int] = {}
+        for record in reader.records():
+            if isinstance(record, DataEnd):
+                break
+            if isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                topic = ch.topic if ch else None
+                if topic in replace or (keep is not None and not keep(topic, record)):
+                    result.dropped += 1
+                    continue
+                while pending and pending[-1][0] <= record.log_time:
+                    _write_new(writer, chunk, pending.pop(), seq)
                     result.messages += 1
-                elif isinstance(record, Attachment):
-                    writer.add_attachment(create_time=record.create_time, log_time=record.log_time, name=record.name,
-                                          media_type=record.media_type, data=record.data)
-                elif isinstance(record, Metadata):
-                    if record.name in metadata:
-                        continue  # replaced or removed below
-                    writer.add_metadata(record.name, dict(record.metadata))
-            while pending:
-                _write_new(writer, chunk, pending.pop(), seq)
+                chunk.before(record.log_time)
+                writer.add_message(channel_id=ids[record.channel_id], log_time=record.log_time, data=record.data,
+                                   publish_time=record.publish_time, sequence=record.sequence)
                 result.messages += 1
-            for name, values in metadata.items():
-                if values is not None:
-                    writer.add_metadata(name, {k: _meta_value(v) for k, v in values.items()})
-            writer.finish()
-            out.flush()
-            os.fsync(out.fileno())
-        # the new file must read back whole before it replaces anything
-        for _ in DatasetReader(tmp).records():
-            pass
-        try:
-            os.chmod(tmp, stat.S_IMODE(os.stat(dst if os.path.exists(dst) else src).st_mode))
-        except OSError:
-            pass
-        os.replace(tmp, dst)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+            elif isinstance(record, Attachment):
+                writer.add_attachment(create_time=record.create_time, log_time=record.log_time, name=record.name,
+                                      media_type=record.media_type, data=record.data)
+            elif isinstance(record, Metadata):
+                if record.name in metadata:
+                    continue  # replaced or removed below
+                writer.add_metadata(record.name, dict(record.metadata))
+        while pending:
+            _write_new(writer, chunk, pending.pop(), seq)
+            result.messages += 1
+        for name, values in metadata.items():
+            if values is not None:
+                writer.add_metadata(name, {k: _meta_value(v) for k, v in values.items()})
+        writer.finish()
     return result
 
 
