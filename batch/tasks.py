@@ -1,6 +1,6 @@
 """Batch tasks: an input (a dataset path or a simulated trial) times a preset times a parameter grid.
 
-    parse_grid(["method2.dvl_noise_mps=0.05,0.11", "method1.slip=true,false"]) -> {key: [values]}
+    parse_grid(["method2.heading_aid=none,gyrocompass", "method1.slip=true,false"]) -> {key: [values]}
     expand(inputs, presets, grid, methods, outage_start=None) -> [task, ...]
     task_key(task) -> str    (content hash of the input, the resolved config, the methods, the version)
     run_job([task, ...]) -> [row, ...]  (in a worker: load or simulate one input once, replay it per task)
@@ -8,7 +8,7 @@
 
 A task is a plain dict (it pickles and prints): ``input`` (the dataset path,
 or ``sim:SCENARIO:SEED``), ``path`` or ``scenario``/``seed``/``duration_s``,
-``preset``, ``params`` (``{"method2.dvl_noise_mps": 0.05}``), ``methods``
+``preset``, ``params`` (``{"method2.heading_aid": "gyrocompass"}``), ``methods``
 and ``outage_start``. The worker reads the dataset itself by path; a row
 holds the replay JSON's metrics flattened (``method1.max_horizontal_error_m``,
 nested tables as ``method1.stage_times_s.setup``), the runtime, the seatrial
@@ -76,7 +76,7 @@ def parse_grid(items: list[str]) -> dict[str, list]:
         key = key.strip()
         method, dot, name = key.partition(".")
         if not sep or not dot or not name or not text.strip():
-            raise ValueError(f"--set {item!r}: expected METHOD.KEY=V1[,V2...], e.g. --set method2.dvl_noise_mps=0.05,0.11")
+            raise ValueError(f"--set {item!r}: expected METHOD.KEY=V1[,V2...], e.g. --set method2.heading_aid=none,gyrocompass")
         if method not in METHODS:
             raise ValueError(f"--set {item!r}: {method!r} is not a method (known: {', '.join(METHODS)})")
         values = []
