@@ -25,8 +25,11 @@ time). Their log time never goes backwards per channel: when the first GNSS
 time (or a refit) is earlier than the host's guess, the log time stays at the
 last one until the model catches up, so a reader in log-time order (the mcap
 library's default) rebuilds the bytes in the order they came. A host clock
-more than ``RAW_PIN_MAX_NS`` ahead is let step back (and told in diagnostics)
-rather than pinning every raw record to one time.
+more than ``RAW_PIN_MAX_NS`` ahead (a laptop at sea without NTP, the host's
+time used for a GNSS receiver's cold start) would pin minutes or years of raw
+records to one time: instead the channel's log time keeps running from where
+it was, that step ahead of the receive time from then on (said once in
+diagnostics with the offset; ``RawBytes.time_ns`` is always the receive time).
 
 It also keeps the per-device counters, gaps and rates, and on :meth:`tick`
 publishes ``/recorder/diagnostics`` and ``/recorder/clock`` at the configured
@@ -51,8 +54,9 @@ TOPIC_CLOCK = "/recorder/clock"
 #: that time (not the host's), for at most this long (host monotonic ns) or this many reads
 HOLD_SYNC_NS = 5_000_000_000
 HOLD_SYNC_READS = 50_000
-#: a /raw record's log time never goes back by up to this much (it stays at the last one until
-#: the clock catches up: host time, then an earlier GNSS time); a larger step back is let through
+#: a /raw record's log time never goes back: a step back of up to this much is absorbed by
+#: holding it at the last one until the clock catches up (host time, then an earlier GNSS time);
+#: a larger one becomes a constant offset of the channel's log times over its receive times
 RAW_PIN_MAX_NS = 60_000_000_000
 
 
@@ -70,6 +74,7 @@ class DeviceState:
     parser_failures: int = 0
     last_t_rx: int = 0
     raw_log_ns: int = -(1 << 62)  # log time of the last /raw record (kept non-decreasing)
+    raw_log_offset_ns: int = 0    # /raw log time minus receive time after a large clock step back
     clock_epoch: int = 0
     last_data_mono: int | None = None
     gap_start_ns: int = 0         # open gap (disconnected or silent), 0 if none
@@ -223,14 +228,16 @@ class Processor:
             self._decode(st, name, mono_ns, t_rx, data, source)
 
     def _write_raw(self, st: DeviceState, mono_ns: int, t_rx: int, data: bytes, source: str, seq: int) -> None:
-        log = t_rx
+        log = t_rx + st.raw_log_offset_ns
         if log < st.raw_log_ns:
             back = st.raw_log_ns - log
-            if back <= RAW_PIN_MAX_NS:
-                log = st.raw_log_ns
-            else:
-                self.note(f"{st.config.name}: /raw log time steps back {back / 1e9:.1f} s (the host clock was "
-                          f"that far from GNSS time before the first fix)", mono_ns)
+            if back > RAW_PIN_MAX_NS:
+                st.raw_log_offset_ns += back
+                self.note(f"{st.config.name}: the clock stepped back {back / 1e9:.1f} s (the host clock was that far "
+                          f"from GNSS time before the first fix): /raw/{st.config.name} log times run "
+                          f"{st.raw_log_offset_ns / 1e9:.1f} s ahead of receive times from here on, so they never go "
+                          f"back (RawBytes.time_ns is the receive time)", mono_ns)
+            log = st.raw_log_ns
         st.raw_log_ns = log
         self._emit(st.raw_topic, RawBytes(time_ns=t_rx, device=st.config.name, data=data, monotonic_ns=mono_ns,
                                           sequence=seq, source=source), log)

@@ -241,15 +241,19 @@ rate_hz = 100
     clock = [m for m, _ in topics["/recorder/clock"]]
     assert clock[-1].source.startswith("gnss-ubx")  # NAV-PVT disciplined the clock
     np.testing.assert_array_equal(col(topics["/imu"], "time_ns"), result.streams["imu"]["t_ns"])
-    # the simulated trial is in 2020, this host's clock years later: raw log times step back once,
-    # at the first GNSS time, by more than a host clock could be wrong by (RAW_PIN_MAX_NS), and
-    # never else (tests/test_nmea_receivers.py has a host clock a few seconds ahead: no step)
+    # the simulated trial is in 2020, this host's clock years later: at the first GNSS time the
+    # clock steps back by more than a host clock could be wrong by (RAW_PIN_MAX_NS); the raw log
+    # times never go back, they run that far ahead of the receive times from there on
     for name in ("gnss", "imu"):
-        steps = np.diff([t for _, t in topics[f"/raw/{name}"]])
-        back = steps[steps < 0]
-        assert len(back) <= 1 and np.all(back < -RAW_PIN_MAX_NS)
+        log = np.array([t for _, t in topics[f"/raw/{name}"]])
+        rx = np.array([m.time_ns for m, _ in topics[f"/raw/{name}"]])
+        assert np.all(np.diff(log) >= 0), name
+        offset = log - rx
+        assert offset[0] == 0 and offset[-1] > RAW_PIN_MAX_NS, name
+        late = offset[len(offset) // 2:]
+        assert np.all(late == late[0]), name  # one constant offset once the clock is GNSS time
     notes = " ".join(m.message for m, _ in topics["/recorder/diagnostics"])
-    assert "/raw log time steps back" in notes
+    assert "log times run" in notes and "ahead of receive times" in notes
     # reparse finds the ubx decoder in the registry and reproduces the parsed channels byte for byte
     from recorder.reparse import reparse
     from schemas.dataset import DatasetReader
