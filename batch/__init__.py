@@ -26,6 +26,14 @@ from batch.tasks import base_row, content_hash, run_job, task_key
 CHECKPOINT_S = 10.0
 
 
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_batch`, after the finished rows were saved: how many of how many are kept."""
+
+    def __init__(self, done: int, total: int):
+        super().__init__(f"{done} of {total} tasks done")
+        self.done, self.total = done, total
+
+
 class _HashCache:
     """Content hashes of dataset files kept in ``out/hashes.json`` under (path, size, mtime): a rerun
     does not read every dataset again (the make/rsync rule: a file whose size and mtime are unchanged is
@@ -92,7 +100,8 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
               force: bool = False, progress: Callable[[dict], None] | None = None) -> tuple[list[dict], int]:
     """Run the tasks (skipping those already in ``out``), return (rows in task order, how many were skipped).
 
-    ``progress(row)`` is called as each task finishes (a skipped one too).
+    ``progress(row)`` is called as each task finishes (a skipped one too). Ctrl-C saves the finished
+    rows and raises :class:`BatchInterrupted`; the same call later resumes from them.
     """
     from batch import output
 
@@ -152,11 +161,17 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
             if time.monotonic() - last > max(CHECKPOINT_S, 10 * cost[0]):
                 save()
                 last = time.monotonic()
+    except KeyboardInterrupt:
+        interrupted = True
+    else:
+        interrupted = False
     finally:
         if own:
             engine.__exit__(None, None, None)
         save()
+    if interrupted:
+        raise BatchInterrupted(sum(1 for r in rows if r is not None and not r.get("error")), len(tasks)) from None
     return [r for r in rows if r is not None], skipped
 
 
-__all__ = ["Engine", "EngineError", "group", "run_batch"]
+__all__ = ["BatchInterrupted", "Engine", "EngineError", "group", "run_batch"]

@@ -166,3 +166,41 @@ def test_the_same_metrics_on_the_pool_in_process_a_local_cluster_and_a_running_s
         for a, b in zip(base, other):
             ma, mb = _metrics(a), _metrics(b)
             assert ma.keys() == mb.keys() and all(_same(ma[k], mb[k]) for k in ma), name
+
+
+def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
+    """A real Ctrl-C (SIGINT to the process group, as a terminal sends it) on a pool of two workers."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "seatrial", "batch", "--scenario", "tokyo-bay", "--duration", "200",
+            "--sim-set", "scenario.outage_start_s=100", "--seeds", "1-40", "--workers", "2", "--method", "method2",
+            "-o", str(out)]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        t0 = time.monotonic()
+        while not (out / "results.parquet").exists():  # the first checkpoint (10 s after the start)
+            assert proc.poll() is None and time.monotonic() - t0 < 240, proc.communicate()
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("seatrial: batch interrupted: ") and "Traceback" not in err, err
+    done = int(lines[0].split(": ")[2].split()[0])
+    rows = _rows(out)
+    assert 0 < done < 40 and len(rows) == done and not any(r["error"] for r in rows)
+    assert f"{done} of 40 tasks done and kept in {out / 'results.parquet'}" in lines[0]
+    # the same command resumes: a kept seed is taken from the table, not run again
+    seed = rows[-1]["input"].rsplit(":", 1)[1]
+    again = subprocess.run([*argv[:argv.index("--seeds") + 1], seed, *argv[argv.index("--seeds") + 2:]],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    assert "1 tasks on pool (2 workers): 1 done (1 from an earlier run), 0 failed" in again.stdout

@@ -110,17 +110,10 @@ def _check_configs(tasks: list[dict]) -> None:
             raise ValueError(f"--set {t['params']} with preset {t['preset']}: {exc}") from None
 
 
-def run(args) -> int:
-    from batch import Engine, run_batch
-    from batch.output import FIGURE, SUMMARY, TABLE, write_figure, write_summary
-    from seatrial.commands.accuracy import _check_output, _pyarrow
 
-    tasks, swept, methods = build_tasks(args)
-    out = _check_output(args.output)
-    _pyarrow()  # refused before the work, not after
-    engine = Engine(workers=args.workers, cluster=args.cluster, scheduler=args.scheduler)
-    out.mkdir(exist_ok=True)
-    show = not args.quiet and sys.stderr.isatty()
+def _run_engine(engine, tasks, out, force, show):
+    from batch import run_batch
+
     with engine:
         if show:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
@@ -135,9 +128,29 @@ def run(args) -> int:
                     failed[0] += bool(row.get("error"))
                     bar.update(task, advance=1, failed=failed[0])
 
-                rows, skipped = run_batch(tasks, out, engine, force=args.force, progress=tick)
-        else:
-            rows, skipped = run_batch(tasks, out, engine, force=args.force)
+                return run_batch(tasks, out, engine, force=force, progress=tick)
+        return run_batch(tasks, out, engine, force=force)
+
+
+def run(args) -> int:
+    from batch import BatchInterrupted, Engine
+    from batch.output import FIGURE, SUMMARY, TABLE, write_figure, write_summary
+    from seatrial.commands.accuracy import _check_output, _pyarrow
+
+    tasks, swept, methods = build_tasks(args)
+    out = _check_output(args.output)
+    _pyarrow()  # refused before the work, not after
+    engine = Engine(workers=args.workers, cluster=args.cluster, scheduler=args.scheduler)
+    out.mkdir(exist_ok=True)
+    show = not args.quiet and sys.stderr.isatty()
+    try:
+        rows, skipped = _run_engine(engine, tasks, out, args.force, show)
+    except BatchInterrupted as stop:
+        from seatrial.cli import EXIT_INTERRUPTED
+
+        print(f"seatrial: batch interrupted: {stop.done} of {stop.total} tasks done and kept in {out / TABLE}; "
+              f"the same command resumes from there", file=sys.stderr)
+        return EXIT_INTERRUPTED
     write_summary(out, rows, swept, methods, skipped=skipped)
     write_figure(out, rows, swept, methods)
     bad = [r for r in rows if r.get("error")]
