@@ -11,7 +11,10 @@ rewrite's time if longer, while the batch runs and at the end, so an interrupted
 rerun takes a task's row from it when its key (the input's content hash
 (sha256; kept in ``out/hashes.json`` under the file's size and mtime),
 the resolved config, the methods and the seatrial version) is there without
-an error; ``force`` reruns everything. Only :mod:`batch.engine` imports Dask.
+an error; ``force`` reruns everything. The client hashes nothing it has not
+seen: a new or changed file (or a folder) is hashed by the worker that reads
+it, which then skips the tasks whose key has a row already (the client sends
+it the keys of that input's rows). Only :mod:`batch.engine` imports Dask.
 """
 
 from __future__ import annotations
@@ -49,21 +52,33 @@ class _HashCache:
             self.known = {}
         self.changed = False
 
-    def get(self, task: dict) -> str:
+    def get(self, task: dict) -> str | None:
+        """The input's content hash if the client knows it (a simulated seed, or a file unchanged since it was
+        hashed); None for a folder or a new or changed file: a worker hashes it as it reads it."""
         import os
 
-        if not task.get("path") or os.path.isdir(task["path"]):
+        if not task.get("path"):
             return content_hash(task)
+        if os.path.isdir(task["path"]):
+            return None
         st = os.stat(task["path"])
         name = os.path.abspath(task["path"])
         stamp = [st.st_size, st.st_mtime_ns]
+        task["_stamp"] = stamp
         hit = self.known.get(name)
         if hit and hit[:2] == stamp:
             return hit[2]
-        digest = content_hash(task)
-        self.known[name] = [*stamp, digest]
+        return None
+
+    def put(self, task: dict, digest: str) -> None:
+        """A worker's hash of a file, kept under the size and mtime seen before it was sent."""
+        import os
+
+        stamp = task.get("_stamp")
+        if stamp is None or not digest or digest.startswith("unreadable:"):
+            return
+        self.known[os.path.abspath(task["path"])] = [*stamp, digest]
         self.changed = True
-        return digest
 
     def save(self) -> None:
         import json
@@ -106,19 +121,22 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
     from batch import output
 
     tasks = [dict(t) for t in tasks]
-    contents: dict[str, str] = {}
+    contents: dict[str, str | None] = {}
     hashes = _HashCache(out)
     for t in tasks:
         ident = _ident(t)
         if ident not in contents:
             try:
                 contents[ident] = hashes.get(t)
-            except OSError as exc:
-                contents[ident] = f"unreadable:{exc}"
-        t["key"] = task_key(t, contents[ident])
-    hashes.save()
+            except OSError:
+                contents[ident] = None  # the worker that reads it says what is wrong, as its row's error
+        t["key"] = None if contents[ident] is None else task_key(t, contents[ident])
+        t["content"] = contents[ident]
     kept = output.read_rows(out) if out is not None else []
-    done = {} if force else {r["task_key"]: r for r in kept if not r.get("error")}
+    done = {} if force else {r["task_key"]: r for r in kept if not r.get("error") and r.get("task_key")}
+    done_of: dict[str, list[str]] = {}  # input -> keys of its rows: what a worker that hashes it may skip
+    for key, r in done.items():
+        done_of.setdefault(r.get("input"), []).append(key)
     rows: list[dict | None] = [None] * len(tasks)
     todo = []
     for i, t in enumerate(tasks):
@@ -127,17 +145,22 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
             if progress:
                 progress(rows[i])
         else:
+            if t["key"] is None:
+                t["done_keys"] = done_of.get(t["input"], [])
             todo.append(i)
-    skipped = len(tasks) - len(todo)
+    skipped = [len(tasks) - len(todo)]
     keys = {t["key"] for t in tasks}
-    others = [r for r in kept if r["task_key"] not in keys]  # rows of other grids in the same folder stay
+    # rows of other grids in the same folder stay (and those of an input a worker re-hashes, until it reports)
+    others = [r for r in kept if r["task_key"] not in keys]
 
     cost = [0.0]  # the last save's time: checkpoints never take more than a tenth of the client's time
 
     def save():
         if out is not None:
             t = time.monotonic()
-            output.write_rows(out, others + [r for r in rows if r is not None])
+            got = {r["task_key"] for r in rows if r is not None}  # a re-hashed input's rows are not kept twice
+            output.write_rows(out, [r for r in others if r["task_key"] not in got] + [r for r in rows if r is not None])
+            hashes.save()
             cost[0] = time.monotonic() - t
 
     last = time.monotonic()
@@ -154,7 +177,16 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
                 results = [dict(base_row(tasks[i]), error=f"{tasks[i]['input']}: worker failed: "
                                 f"{describe_error(results)}") for i in jobs[j]]
             for i, result in zip(jobs[j], results):
-                result["task_key"] = tasks[i]["key"]
+                task = tasks[i]
+                if task["key"] is None and result.get("content_sha256"):
+                    hashes.put(task, result["content_sha256"])
+                key = result.get("task_key") or task["key"]
+                if result.get("skip") and key in done:  # the worker found this content's row in the table
+                    result = done[key]
+                    skipped[0] += 1
+                else:
+                    result.pop("skip", None)
+                    result["task_key"] = key
                 rows[i] = result
                 if progress:
                     progress(result)
@@ -171,7 +203,7 @@ def run_batch(tasks: list[dict], out: pathlib.Path | None = None, engine: Engine
         save()
     if interrupted:
         raise BatchInterrupted(sum(1 for r in rows if r is not None and not r.get("error")), len(tasks)) from None
-    return [r for r in rows if r is not None], skipped
+    return [r for r in rows if r is not None], skipped[0]
 
 
 __all__ = ["BatchInterrupted", "Engine", "EngineError", "group", "run_batch"]

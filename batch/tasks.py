@@ -178,7 +178,8 @@ def _flatten(prefix: str, value, out: dict) -> None:
 
 
 def base_row(task: dict) -> dict:
-    row = {"task_key": task.get("key"), "input": task["input"], "path": task.get("path"),
+    row = {"task_key": task.get("key"), "content_sha256": task.get("content"), "input": task["input"],
+           "path": task.get("path"),
            "scenario": task.get("scenario"), "seed": task.get("seed"), "duration_s": task.get("duration_s"),
            "preset": task["preset"], "methods": ",".join(task["methods"]),
            "params": json.dumps(task["params"], sort_keys=True)}
@@ -218,6 +219,26 @@ def run_job(tasks: list[dict]) -> list[dict]:
 
     t0, c0 = time.perf_counter(), time.process_time()
     rows = [base_row(t) for t in tasks]
+    content = tasks[0].get("content")
+    if content is None:  # a file the client has not hashed: hashed here, where it is read
+        try:
+            content = content_hash(tasks[0])
+        except OSError as exc:
+            content = f"unreadable:{exc}"
+        todo = []
+        for task, row in zip(tasks, rows):
+            row["task_key"] = task_key(task, content)
+            row["content_sha256"] = content
+            if row["task_key"] in set(task.get("done_keys") or ()):
+                row["skip"] = True  # its row is in the table already: not replayed again
+            else:
+                todo.append((task, row))
+        if not todo:
+            return rows
+        tasks, rows_todo = [t for t, _ in todo], [r for _, r in todo]
+    else:
+        rows_todo = rows
+    rows_all, rows = rows, rows_todo
     try:
         source, what = _source(tasks[0])
     except Exception as exc:  # noqa: BLE001 - a failed task is a row with its error line, the batch goes on
@@ -243,7 +264,7 @@ def run_job(tasks: list[dict]) -> list[dict]:
                 row["error"] = _error_line(exc, task)
         row["runtime_s"] = wall + time.perf_counter() - t1
         row["cpu_s"] = cpu + time.process_time() - c1  # this worker's CPU time: the wall time on a quiet machine
-    return rows
+    return rows_all
 
 
 def run_task(task: dict) -> dict:

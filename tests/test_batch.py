@@ -108,6 +108,12 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
     for r in ok:
         assert 0 < r["method2.max_horizontal_error_m"] < 500 and r["outage_s"] == pytest.approx(300, abs=1)
         assert r["seatrial_version"] and r["runtime_s"] > 0 and r["set.method2.dvl_scale_sd"] in (0.01, 0.05)
+    # the client hashed neither file: the workers did, as they read them, and the client kept their hashes
+    import hashlib
+
+    digest = hashlib.sha256(good.read_bytes()).hexdigest()
+    assert {r["content_sha256"] for r in rows if r["input"] == str(good)} == {digest}
+    assert json.loads((out / "hashes.json").read_text())[str(good.resolve())][2] == digest
     # the parameter is applied: the two values of one input give different metrics
     by = {(r["input"], r["set.method2.dvl_scale_sd"]): r["method2.max_horizontal_error_m"] for r in ok}
     assert by[(str(good), 0.01)] != by[(str(good), 0.05)]
@@ -129,6 +135,13 @@ def test_a_corrupt_file_fails_its_tasks_only_and_a_rerun_resumes(sim_trial, tmp_
     for r in ok:
         assert forced[r["task_key"]]["runtime_s"] != r["runtime_s"]
         assert _metrics(forced[r["task_key"]]) == _metrics(r)
+    # touched, same content: the client cannot tell, a worker hashes it again and skips its tasks
+    import os
+
+    os.utime(good, ns=(good.stat().st_atime_ns, good.stat().st_mtime_ns + 10**9))
+    assert main(argv) == 1
+    assert "4 done (4 from an earlier run), 2 failed" in capsys.readouterr().out
+    assert len(_rows(out)) == 6  # not kept twice
     # new content under the same name: its tasks run again, the simulated seed's do not
     good.write_bytes(sim_trial("tokyo-bay", seed=4, **short).read_bytes())
     assert main(argv) == 1
