@@ -50,6 +50,8 @@ from viz.errors import NothingToDrawError, VizError
 DPI = 110
 #: at most this many points per line: a 9-inch figure at DPI 110 is about 900 px wide
 MAX_POINTS = 2000
+#: at most this many single points (dots) before they too become bin means and a min/max band
+MAX_DOTS = 20000
 #: the bias figure's y-axis is set by the data from this long after each series starts (the start-up transient)
 SETTLE_S = 60.0
 #: gyro biases are shown in deg/h everywhere in the report (figures and tables)
@@ -95,7 +97,7 @@ def _save(fig, out_dir: Path, name: str, written: list[Path], layout: bool = Tru
     if layout:
         fig.tight_layout()
     try:
-        fig.savefig(path, dpi=DPI)
+        fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})  # zlib's fastest: files ~10 % larger
     except OSError as exc:
         raise VizError(f"{path}: {exc.strerror or exc}") from None
     finally:
@@ -210,7 +212,7 @@ def _mark_turns(ax, spans, t0, label=True, numbers=True):
                    label="turn (numbered as on the trajectory)" if (label and i == 0) else None)
         if numbers:
             ax.text((a + b - 2 * t0) / 120e9, 0.985, str(i + 1), transform=ax.get_xaxis_transform(), ha="center",
-                    va="top", fontsize=7, color="#666666")
+                    va="top", fontsize=7, color="#666666", clip_on=True)
 
 
 def _outage_line(ax, t0_is_outage: bool):
@@ -225,11 +227,14 @@ def _finish(ax, ylabel, legend=True, loc="best"):
         ax.legend(loc=loc, fontsize=8, framealpha=0.85)
 
 
-def _clip_xlim(ax, t_ranges):
-    lo = min(r[0] for r in t_ranges)
-    hi = max(r[1] for r in t_ranges)
+def _error_xlim(axes, series, t0):
+    """The error figures' x-axis: the span the errors cover (the outage), not the whole trial."""
+    lo = min(int(s.t_ns[0]) for s in series)
+    hi = max(int(s.t_ns[-1]) for s in series)
     if hi > lo:
-        ax.set_xlim(lo, hi)
+        pad = 0.01 * (hi - lo)
+        for ax in axes:
+            ax.set_xlim((lo - pad - t0) / 60e9, (hi + pad - t0) / 60e9)
 
 
 def _state_sd(trace, label: str):
@@ -305,8 +310,10 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
                         alpha=0.7, zorder=3, **PAPER_STYLE,
                         label=f"paper {L.method_title(n).split(' ')[0] + ' ' + L.method_title(n).split(' ')[1]}"
                               f" final error, {r:.0f} m (around the end)")
+    drawn = {}
     for n, (lat, lon) in tracks.items():
         n_, e_ = ne(*thin(lat, lon))
+        drawn[n] = (n_, e_)
         ax.plot(e_ / 1e3, n_ / 1e3, color=colors[n], lw=1.4, label=f"{L.method_title(n)} (from the outage)", zorder=4)
         ax.plot(e_[-1] / 1e3, n_[-1] / 1e3, "s", color=colors[n], ms=7, zorder=8)
     fix = trial.streams.get("gnss_fix")
@@ -319,12 +326,30 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
                     zorder=7, solid_capstyle="round")
     ax.set_xlabel("east (km)")
     ax.set_ylabel("north (km)")
-    ax.set_aspect("equal", adjustable="datalim")
+    off_view = []
+    if ref is not None and drawn:
+        # a method that runs away would shrink the reference to a dot: keep the view on the reference
+        rn, re_ = ne(*thin(np.asarray(ref[2]), np.asarray(ref[3])))
+        size = max(np.ptp(rn), np.ptp(re_), 200.0)
+        margin = max(0.5 * size, max((paper_max_error(n)[0] or 0.0) for n in traces) if paper else 0.0) + 100.0
+        box = (re_.min() - margin, re_.max() + margin, rn.min() - margin, rn.max() + margin)
+        for n, (n_, e_) in drawn.items():
+            if (e_.min() < box[0] or e_.max() > box[1] or n_.min() < box[2] or n_.max() > box[3]) and (
+                    np.hypot(n_ - np.clip(n_, box[2], box[3]), e_ - np.clip(e_, box[0], box[1])).max() > size):
+                off_view.append(f"{L.method_title(n)} (ends {np.hypot(n_[-1] - end_n, e_[-1] - end_e) / 1e3:.1f} km "
+                                "off the reference)")
+        if off_view:
+            ax.set_xlim(box[0] / 1e3, box[1] / 1e3)
+            ax.set_ylim(box[2] / 1e3, box[3] / 1e3)
+    ax.set_aspect("equal", adjustable="box" if off_view else "datalim")
     ax.grid(alpha=0.3)
     if spans:
         ax.plot([], [], "o", mfc="white", mec=TURN, color="#555555", label="turn n (numbered as on the time axes)")
     ax.legend(loc="best", fontsize=8, framealpha=0.85)
-    ax.set_title("Trajectory" + ("" if ref is None else f": reference ({ref[0]}) and each method"))
+    title = "Trajectory" + ("" if ref is None else f": reference ({ref[0]}) and each method")
+    if off_view:
+        title += "\nthe view is kept on the reference; beyond it: " + ", ".join(off_view)
+    ax.set_title(title, fontsize=11)
     _save(fig, out_dir, "trajectory.png", written)
 
 
@@ -384,6 +409,7 @@ def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written)
         ax2.set_title(f"The same as a percentage of the distance run since the outage "
                       f"({d[-1] / 1e3:.1f} km in all; from 100 m on)", fontsize=10)
         _finish(ax2, "error / distance run (%)")
+    _error_xlim(axes, have.values(), t0)
     axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
     _save(fig, out_dir, "horizontal_error.png", written)
     return pct
@@ -418,6 +444,7 @@ def _north_east(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> Non
         _outage_line(ax, t0_is_outage)
         _finish(ax, label)
     axes[0].set_title("North and east position error (estimate minus reference)", fontsize=10)
+    _error_xlim(axes, [tr[k] for tr in traces.values() for k, *_ in keys if k in tr and tr[k].t_ns.size], t0)
     axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
     _save(fig, out_dir, "north_east_error.png", written)
 
@@ -456,6 +483,7 @@ def _heading(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
         title += f"; {', '.join(no_sd)}: no heading sd over the outage"
     ax.set_title(title, fontsize=10)
     _finish(ax, "heading error (deg)")
+    _error_xlim([ax], have.values(), t0)
     ax.set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
     _save(fig, out_dir, "heading_error.png", written)
 
@@ -497,7 +525,7 @@ def _speed(traces, summary, t0, t0_is_outage, spans, paper, out_dir, written) ->
         if dvl is not None and dvl.t_ns.size:
             dsd = m.get("dvl_speed_error_sd_mps")
             lab = "DVL alone" + (f" (sd {dsd:.3f} m/s)" if isinstance(dsd, float) else "")
-            env = envelope(dvl.t_ns, np.asarray(dvl.values, float), MAX_POINTS)
+            env = envelope(dvl.t_ns, np.asarray(dvl.values, float), MAX_DOTS)
             if env.decimated:
                 tt = _minutes(env.t, t0)
                 ax.fill_between(tt, env.lo, env.hi, color=DVL, alpha=0.35, lw=0, label=lab + ", min/max per bin")
@@ -529,6 +557,7 @@ def _speed(traces, summary, t0, t0_is_outage, spans, paper, out_dir, written) ->
     lo, hi = min(a for a, _ in lims), max(b for _, b in lims)
     for ax in axes:
         ax.set_ylim(lo, hi)  # the same scale in each panel, so the methods compare by eye
+    _error_xlim(axes, have.values(), t0)
     axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
     _save(fig, out_dir, "speed_error.png", written)
 
@@ -626,8 +655,8 @@ def settled_limits(items, settle_s: float = SETTLE_S, pad: float = 0.12) -> tupl
         return None
     lo, hi = min(lows), max(highs)
     span = hi - lo
-    if span <= 0:
-        span = max(abs(hi), 1e-12) * 0.1
+    if span <= 1e-9 * max(1.0, abs(lo), abs(hi)):  # a constant: a window around it, not a 1e-14 axis
+        span = max(abs(hi), 1.0) * 0.2
     return lo - pad * span, hi + pad * span
 
 
@@ -712,7 +741,8 @@ def bias_figure(trial, traces, t0, t0_is_outage: bool = True, spans=()):
     fig.legend([handles[lab] for lab in labels], labels, loc="lower center", ncol=min(4, len(labels)), fontsize=8,
                frameon=False)
     note = ("truth: the simulator's additive bias (its scale factor and g-sensitivity are not in it)" if has_truth
-            else "no truth in this trial: each estimate with its own ±3 sd only")
+            else "no bias truth in this trial (only a simulated trial knows its sensors' biases): "
+                 "each estimate with its own ±3 sd only")
     fig.suptitle(f"Bias estimates, ±3 sd; each y-axis from {SETTLE_S:.0f} s after the series' start on "
                  f"(the start-up transient is clipped)\n{note}", fontsize=10)
     rows_of_legend = math.ceil(len(labels) / min(4, max(1, len(labels))))
@@ -802,7 +832,7 @@ def _consistency(items, colors, t0, t0_is_outage, spans, out_dir, written) -> No
         c = colors.get(it["method"], _hex(L.palette(0)))
         v = np.asarray(s.values, float)
         _mark_turns(ax, spans, t0, label=False)
-        env = envelope(s.t_ns, v, MAX_POINTS)
+        env = envelope(s.t_ns, v, MAX_DOTS)
         if env.decimated:
             tt = _minutes(env.t, t0)
             ax.fill_between(tt, np.maximum(env.lo, 1e-3), env.hi, color=c, alpha=0.25, lw=0, label="min/max per bin")
@@ -961,7 +991,8 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     note("Consistency", n, "NEES and NIS per epoch (log scale) with their one-epoch 95 % chi-square bounds, the "
          "expected mean (the dimension) and this run's mean; explained in the section Consistency above.")
 
-    has_truth = bool(getattr(trial, "has_truth", False)) or "truth" in trial.streams
+    truth = trial.streams.get("truth")
+    has_truth = truth is not None and len(truth) > 0
     md = ["# seatrial report", ""]
     scenario = (getattr(trial, "info", None) or {}).get("scenario")
     md.append(results_markdown(summary, missing=missing, distance=pct, details=False))
@@ -977,10 +1008,18 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
                    + ": the paper's values are kept in the tables above for orientation but not drawn on the "
                      "figures, which would compare two different voyages."))
     md.append("")
-    md.append("Truth: " + ("the trial has it (simulated); errors are against it, estimates are drawn against it."
-                           if has_truth else
-                           f"this trial has none; errors are against the {summary.get('reference', 'reference')}, "
-                           "and no truth is drawn on the estimate figures (biases: estimates and their own sd only)."))
+    simulated = str((getattr(trial, "info", None) or {}).get("generator", "")).startswith("seatrial.sim")
+    if has_truth and simulated:
+        md.append("Truth: the trial is simulated and has it; errors are against it, and the bias estimates are "
+                  "drawn against the simulator's biases.")
+    elif has_truth:
+        md.append("Truth: the trial has a reference trajectory (its truth stream); errors are against it. Sensor "
+                  "biases are not known on a real trial: the bias figure shows each estimate with its own ±3 sd "
+                  "and no truth.")
+    else:
+        md.append(f"Truth: this trial has none; errors are against the {summary.get('reference', 'reference')}, "
+                  "and no truth is drawn on the estimate figures (the bias figure shows each estimate with its own "
+                  "±3 sd and says so).")
     if spans:
         md += ["", f"Turns ({len(spans)}, from {spans_source}) are shaded grey on every time axis and numbered on "
                    "the trajectory."]
