@@ -160,8 +160,9 @@ def test_bias_truth_overlay_and_limits_not_set_by_the_spike(run):
 
 def test_report_without_truth_says_so(run, tmp_path):
     trial, traces, summary = run
-    write_report(_no_truth(trial), traces, dict(summary, reference="RTK GNSS"), tmp_path / "nt")
-    md = (tmp_path / "nt" / "report.md").read_text()
+    files = write_report(_no_truth(trial), traces, dict(summary, reference="RTK GNSS"), tmp_path / "nt", figures=False)
+    assert [f.name for f in files] == ["report.md"]  # the figures without truth: test_bias_truth_overlay_...
+    md = files[0].read_text()
     assert "Truth: this trial has none" in md and "no truth is drawn" in md
     assert "not the paper's kind" in md and "not drawn on the figures" in md
     assert not paper_kind(_no_truth(trial)) and paper_kind(trial)

@@ -76,8 +76,21 @@ def _colors(traces) -> dict[str, str]:
     return {n: _hex(L.method_color(names, n)) for n in names}
 
 
+#: the time axes' unit: (ns per unit, name); hours for a trial longer than LONG_TRIAL_S (set by write_report)
+_TIME_UNIT = [60e9, "min"]
+LONG_TRIAL_S = 3 * 3600.0
+#: more turns than this are shaded but not numbered (a day at sea has hundreds)
+MAX_NUMBERED_TURNS = 40
+
+
 def _minutes(t_ns, t0_ns) -> np.ndarray:
-    return (np.asarray(t_ns, dtype=np.int64) - int(t0_ns)) / 60e9
+    """Times on the time axes: minutes (hours on a long trial) from t0_ns."""
+    return (np.asarray(t_ns, dtype=np.int64) - int(t0_ns)) / _TIME_UNIT[0]
+
+
+def _xlabel(t0_is_outage: bool) -> str:
+    since = "the GNSS outage" if t0_is_outage else "the trial start"
+    return f"time since {since} ({_TIME_UNIT[1]})"
 
 
 def _figure(nrows: int = 1, height: float = 3.6, sharex: bool = True, ncols: int = 1, width: float = 9.0):
@@ -208,10 +221,10 @@ def _band(ax, t_ns, lo, hi, t0, color, label=None, alpha=0.15, hatch=None):
 def _mark_turns(ax, spans, t0, label=True, numbers=True):
     """Shade the turns; number them (as on the trajectory) at the top of the axes."""
     for i, (a, b) in enumerate(spans):
-        ax.axvspan((a - t0) / 60e9, (b - t0) / 60e9, color=TURN, alpha=0.18, lw=0,
+        ax.axvspan((a - t0) / _TIME_UNIT[0], (b - t0) / _TIME_UNIT[0], color=TURN, alpha=0.18, lw=0,
                    label="turn (numbered as on the trajectory)" if (label and i == 0) else None)
-        if numbers:
-            ax.text((a + b - 2 * t0) / 120e9, 0.985, str(i + 1), transform=ax.get_xaxis_transform(), ha="center",
+        if numbers and len(spans) <= MAX_NUMBERED_TURNS:
+            ax.text((a + b - 2 * t0) / (2 * _TIME_UNIT[0]), 0.985, str(i + 1), transform=ax.get_xaxis_transform(), ha="center",
                     va="top", fontsize=7, color="#666666", clip_on=True)
 
 
@@ -234,7 +247,7 @@ def _error_xlim(axes, series, t0):
     if hi > lo:
         pad = 0.01 * (hi - lo)
         for ax in axes:
-            ax.set_xlim((lo - pad - t0) / 60e9, (hi + pad - t0) / 60e9)
+            ax.set_xlim((lo - pad - t0) / _TIME_UNIT[0], (hi + pad - t0) / _TIME_UNIT[0])
 
 
 def _state_sd(trace, label: str):
@@ -288,7 +301,7 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
         t = np.asarray(t, dtype=np.int64)
         n_, e_ = ne(*thin(np.asarray(lat), np.asarray(lon)))
         ax.plot(e_ / 1e3, n_ / 1e3, color=REFERENCE, lw=1.2, label=f"reference ({kind})", zorder=2)
-        for i, (a, b) in enumerate(spans):
+        for i, (a, b) in enumerate(spans if len(spans) <= MAX_NUMBERED_TURNS else ()):
             j = int(np.clip(np.searchsorted(t, (a + b) // 2), 0, t.size - 1))
             tn, te = ne(lat[j], lon[j])
             ax.annotate(str(i + 1), (te / 1e3, tn / 1e3), textcoords="offset points", xytext=(6, 6), fontsize=8,
@@ -358,8 +371,27 @@ def _error_figure_base(traces, key, t0):
     return have
 
 
-def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written) -> dict:
-    """Horizontal error in m and in % of distance run; returns {method: (final %, max %)} for the table."""
+def distance_percentages(trial, traces, t0) -> dict[str, tuple[float, float, float, np.ndarray, np.ndarray]]:
+    """{method: (final %, max %, distance run m, t_ns, error in % of distance run)} from 100 m run on; {} without a track."""
+    run = distance_run(trial, t0)
+    if run is None:
+        return {}
+    tr_ns, d = run
+    out = {}
+    for n, tr in traces.items():
+        s = tr.series.get("error/horizontal_m")
+        if s is None or s.values.ndim != 1 or not s.t_ns.size:
+            continue
+        dist = np.interp(s.t_ns.astype(np.float64), tr_ns.astype(np.float64), d)
+        ok = dist >= 100.0  # a percentage of the first few metres says nothing
+        if ok.any():
+            p = 100.0 * np.asarray(s.values, float)[ok] / dist[ok]
+            out[n] = (float(p[-1]), float(np.nanmax(p)), float(dist[-1]), s.t_ns[ok], p)
+    return out
+
+
+def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
+    """Horizontal error in m and in % of distance run."""
     from viz.tables import paper_max_error
 
     have = _error_figure_base(traces, "error/horizontal_m", t0)
@@ -393,26 +425,20 @@ def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written)
     ax.set_ylim(bottom=0)
     _outage_line(ax, t0_is_outage)
     _finish(ax, "horizontal error (m)")
-    pct = {}
+    pct = distance_percentages(trial, traces, t0) if run is not None else {}
     if run is not None:
         ax2 = axes[1]
         _mark_turns(ax2, spans, t0, label=False)
-        tr_ns, d = run
-        for n, s in have.items():
-            dist = np.interp(s.t_ns.astype(np.float64), tr_ns.astype(np.float64), d)
-            ok = dist >= 100.0  # a percentage of the first few metres says nothing
-            if ok.any():
-                p = 100.0 * np.asarray(s.values, float)[ok] / dist[ok]
-                _line(ax2, s.t_ns[ok], p, t0, colors[n], L.method_title(n))
-                pct[n] = (float(p[-1]), float(np.nanmax(p)), float(dist[-1]))
+        d = run[1]
+        for n, (_final, _max, _dist, t_ok, p) in pct.items():
+            _line(ax2, t_ok, p, t0, colors[n], L.method_title(n))
         ax2.set_ylim(bottom=0)
         ax2.set_title(f"The same as a percentage of the distance run since the outage "
                       f"({d[-1] / 1e3:.1f} km in all; from 100 m on)", fontsize=10)
         _finish(ax2, "error / distance run (%)")
     _error_xlim(axes, have.values(), t0)
-    axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "horizontal_error.png", written)
-    return pct
 
 
 #: the paper's Method 1 final latitude / longitude errors (section 2.3, Fig. 11)
@@ -445,7 +471,7 @@ def _north_east(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> Non
         _finish(ax, label)
     axes[0].set_title("North and east position error (estimate minus reference)", fontsize=10)
     _error_xlim(axes, [tr[k] for tr in traces.values() for k, *_ in keys if k in tr and tr[k].t_ns.size], t0)
-    axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "north_east_error.png", written)
 
 
@@ -484,7 +510,7 @@ def _heading(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
     ax.set_title(title, fontsize=10)
     _finish(ax, "heading error (deg)")
     _error_xlim([ax], have.values(), t0)
-    ax.set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
+    ax.set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "heading_error.png", written)
 
 
@@ -558,7 +584,7 @@ def _speed(traces, summary, t0, t0_is_outage, spans, paper, out_dir, written) ->
     for ax in axes:
         ax.set_ylim(lo, hi)  # the same scale in each panel, so the methods compare by eye
     _error_xlim(axes, have.values(), t0)
-    axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "speed_error.png", written)
 
 
@@ -726,7 +752,7 @@ def bias_figure(trial, traces, t0, t0_is_outage: bool = True, spans=()):
     for i, ax in enumerate(axes):
         if i not in used:
             ax.set_visible(False)
-    xl = "time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)"
+    xl = _xlabel(t0_is_outage)
     for i in range(ncols):
         col = [j for j in used if j % ncols == i]
         if col:
@@ -850,7 +876,7 @@ def _consistency(items, colors, t0, t0_is_outage, spans, out_dir, written) -> No
         _outage_line(ax, t0_is_outage)
         ax.set_title(f"{L.method_title(it['method'])}: {stat_title(it['name'], it['dof'])}", fontsize=10)
         _finish(ax, "normalized (-)", loc="upper right")
-    axes[-1].set_xlabel("time since the GNSS outage (min)" if t0_is_outage else "time since the trial start (min)")
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "consistency.png", written)
 
 
@@ -910,7 +936,8 @@ def check_report_dir(out_dir) -> Path:
     return out
 
 
-def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None = None) -> list[Path]:
+def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None = None,
+                 figures: bool = True) -> list[Path]:
     """Write the report's PNG figures and ``report.md`` into out_dir (created if needed).
 
     Parameters
@@ -920,6 +947,7 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     summary : the replay summary dict
     out_dir : folder for the files
     missing : methods asked for but not available (named in the table as not run)
+    figures : False writes report.md alone (its tables and text; no PNG)
 
     Returns
     -------
@@ -929,9 +957,6 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     ------
     viz.errors.VizError when the folder cannot be written or nothing can be drawn.
     """
-    from viz.tables import UNITS_NOTE, annotations_markdown, card_markdown, method_figures_markdown, \
-        results_markdown
-
     out = check_report_dir(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -949,6 +974,19 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     if t0 is None:
         starts = [int(s.t_ns[0]) for tr in traces.values() for s in tr.series.values() if s.t_ns.size]
         t0 = min(starts) if starts else 0
+    ends = [int(s.t_ns[-1]) for tr in traces.values() for s in tr.series.values() if s.t_ns.size]
+    span_s = ((max(ends) if ends else (trial.end_ns or t0)) - t0) / 1e9
+    _TIME_UNIT[:] = [3600e9, "h"] if span_s > LONG_TRIAL_S else [60e9, "min"]
+    try:
+        return _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, figures)
+    finally:
+        _TIME_UNIT[:] = [60e9, "min"]
+
+
+def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw: bool) -> list[Path]:
+    from viz.tables import UNITS_NOTE, annotations_markdown, card_markdown, method_figures_markdown, \
+        results_markdown
+
     paper = paper_kind(trial)
     spans, spans_source = turns(trial)
     written: list[Path] = []
@@ -958,38 +996,41 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
         if len(written) > before:
             figures.append((title, written[-1].name, text))
 
-    n = len(written)
-    _trajectory(trial, traces, outage, spans, paper, out, written)
-    note("Trajectory", n, "The reference track, the GNSS leg (green, drawn over the tracks), each method's track "
-         "from the outage start (squares: where each ends)" + (", the turns numbered" if spans else "")
-         + (", and circles of the paper's final error around the reference's end." if paper else "."))
-    n = len(written)
-    pct = _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out, written)
-    note("Horizontal position error", n, "In metres, and as a percentage of the distance run since the outage. "
-         "The shaded envelope is the filter's own 3 sd where the method gives a position covariance.")
-    n = len(written)
-    _north_east(traces, t0, t0_is_outage, spans, paper, out, written)
-    note("North and east position error", n, "With the filter's ±3 sd bands where it gives them"
-         + (" and the paper's Method 1 final errors (873 m north, -357 m east, its Fig. 11)." if paper else "."))
-    n = len(written)
-    _heading(traces, t0, t0_is_outage, spans, paper, out, written)
-    note("Heading error", n, "With the filter's ±3 sd (its heading error state) where it gives one"
-         + ("; the paper's maxima (Method 1 15 deg, Fig. 8; Method 2 11.1 deg, Fig. 13) dashed." if paper else "."))
-    n = len(written)
-    _speed(traces, summary, t0, t0_is_outage, spans, paper, out, written)
-    note("Speed error", n, "One panel per method on the same scale, the DVL alone (grey) behind it, the filter's "
-         "±3 sd" + ("; the paper's maxima dashed (speed KF 0.53 m/s, DVL alone 0.8 m/s, Fig. 10)." if paper else "."))
-    n = len(written)
-    bias_info = _biases(trial, traces, t0, t0_is_outage, spans, out, written)
-    note("Bias estimates", n, "Each method's bias estimate per axis with its ±3 sd band"
-         + (", against the truth" if bias_info.get("truth") else "; this trial has no truth, so none is drawn")
-         + f". Gyro biases in deg/h. The y-axis is set by the data from {SETTLE_S:.0f} s after each series' start, "
-           "so the filter's start-up transient (clipped) does not hide the estimate and its band.")
     items = consistency_items(traces)
-    n = len(written)
-    _consistency(items, _colors(traces), t0, t0_is_outage, spans, out, written)
-    note("Consistency", n, "NEES and NIS per epoch (log scale) with their one-epoch 95 % chi-square bounds, the "
-         "expected mean (the dimension) and this run's mean; explained in the section Consistency above.")
+    pct = distance_percentages(trial, traces, t0) if t0_is_outage else {}
+    bias_info: dict = {}
+    if draw:
+        n = len(written)
+        _trajectory(trial, traces, outage, spans, paper, out, written)
+        note("Trajectory", n, "The reference track, the GNSS leg (green, drawn over the tracks), each method's track "
+             "from the outage start (squares: where each ends)" + (", the turns numbered" if spans else "")
+             + (", and circles of the paper's final error around the reference's end." if paper else "."))
+        n = len(written)
+        _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out, written)
+        note("Horizontal position error", n, "In metres, and as a percentage of the distance run since the outage. "
+             "The shaded envelope is the filter's own 3 sd where the method gives a position covariance.")
+        n = len(written)
+        _north_east(traces, t0, t0_is_outage, spans, paper, out, written)
+        note("North and east position error", n, "With the filter's ±3 sd bands where it gives them"
+             + (" and the paper's Method 1 final errors (873 m north, -357 m east, its Fig. 11)." if paper else "."))
+        n = len(written)
+        _heading(traces, t0, t0_is_outage, spans, paper, out, written)
+        note("Heading error", n, "With the filter's ±3 sd (its heading error state) where it gives one"
+             + ("; the paper's maxima (Method 1 15 deg, Fig. 8; Method 2 11.1 deg, Fig. 13) dashed." if paper else "."))
+        n = len(written)
+        _speed(traces, summary, t0, t0_is_outage, spans, paper, out, written)
+        note("Speed error", n, "One panel per method on the same scale, the DVL alone (grey) behind it, the filter's "
+             "±3 sd" + ("; the paper's maxima dashed (speed KF 0.53 m/s, DVL alone 0.8 m/s, Fig. 10)." if paper else "."))
+        n = len(written)
+        bias_info = _biases(trial, traces, t0, t0_is_outage, spans, out, written)
+        note("Bias estimates", n, "Each method's bias estimate per axis with its ±3 sd band"
+             + (", against the truth" if bias_info.get("truth") else "; this trial has no truth, so none is drawn")
+             + f". Gyro biases in deg/h. The y-axis is set by the data from {SETTLE_S:.0f} s after each series' start, "
+               "so the filter's start-up transient (clipped) does not hide the estimate and its band.")
+        n = len(written)
+        _consistency(items, _colors(traces), t0, t0_is_outage, spans, out, written)
+        note("Consistency", n, "NEES and NIS per epoch (log scale) with their one-epoch 95 % chi-square bounds, the "
+             "expected mean (the dimension) and this run's mean; explained in the section Consistency above.")
 
     truth = trial.streams.get("truth")
     has_truth = truth is not None and len(truth) > 0
@@ -1023,7 +1064,8 @@ def write_report(trial, traces, summary, out_dir, *, missing: list[str] | None =
     if spans:
         md += ["", f"Turns ({len(spans)}, from {spans_source}) are shaded grey on every time axis and numbered on "
                    "the trajectory."]
-    md += ["", UNITS_NOTE]
+    md += ["", UNITS_NOTE + " Times in the figures are " + ("hours" if _TIME_UNIT[1] == "h" else "minutes")
+           + (" from the GNSS outage start." if t0_is_outage else " from the trial start.")]
     if items:
         md += ["", "## Consistency", "", consistency_markdown(items)]
     per_method = method_figures_markdown(summary)

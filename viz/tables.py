@@ -54,7 +54,7 @@ def _utc(t_ns: int | None) -> str:
 
 UNITS_NOTE = ("Units: distances in m, speeds in m/s, angles in deg; gyro biases in deg/h throughout, in the "
               "figures and the tables (1 deg/s = 3600 deg/h; the methods keep rad/s inside); accelerometer biases "
-              "in m/s². Times in the figures are minutes from the GNSS outage start.")
+              "in m/s².")
 
 
 def results_markdown(summary: dict[str, Any], missing: list[str] | None = None,
