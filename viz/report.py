@@ -65,6 +65,8 @@ OUTAGE = "#d62728"
 DVL = "#9a9a9a"
 TURN = "#b0b0b0"
 PAPER_STYLE = dict(ls="--", lw=1.3)
+#: how a legend names the paper's values (drawn only on the paper's kind of trial)
+PAPER_LABEL = "paper (Tokyo Bay)"
 
 
 def _hex(c) -> str:
@@ -205,17 +207,13 @@ def _line(ax, t_ns, y, t0, color, label=None, lw=1.2, band=True, **kw):
     return env.decimated
 
 
-def _band(ax, t_ns, lo, hi, t0, color, label=None, alpha=0.15, hatch=None):
+def _band(ax, t_ns, lo, hi, t0, color, label=None, alpha=0.15):
     """A band between two series (e.g. +/-3 sd), decimated to the outer envelope (min of lo, max of hi)."""
     t_ns = np.asarray(t_ns, dtype=np.int64)
     elo = envelope(t_ns, np.asarray(lo, dtype=np.float64), MAX_POINTS)
     ehi = envelope(t_ns, np.asarray(hi, dtype=np.float64), MAX_POINTS)
     t = _minutes(elo.t, t0) if elo.decimated else _minutes(t_ns, t0)
-    if hatch:
-        ax.fill_between(t, elo.lo, ehi.hi, facecolor="none", edgecolor=color, hatch=hatch, lw=0.0, alpha=0.6,
-                        label=label)
-    else:
-        ax.fill_between(t, elo.lo, ehi.hi, color=color, alpha=alpha, lw=0, label=label)
+    ax.fill_between(t, elo.lo, ehi.hi, color=color, alpha=alpha, lw=0, label=label)
 
 
 def _mark_turns(ax, spans, t0, label=True, numbers=True):
@@ -224,8 +222,8 @@ def _mark_turns(ax, spans, t0, label=True, numbers=True):
         ax.axvspan((a - t0) / _TIME_UNIT[0], (b - t0) / _TIME_UNIT[0], color=TURN, alpha=0.18, lw=0,
                    label="turn (numbered as on the trajectory)" if (label and i == 0) else None)
         if numbers and len(spans) <= MAX_NUMBERED_TURNS:
-            ax.text((a + b - 2 * t0) / (2 * _TIME_UNIT[0]), 0.985, str(i + 1), transform=ax.get_xaxis_transform(), ha="center",
-                    va="top", fontsize=7, color="#666666", clip_on=True)
+            ax.text((a + b - 2 * t0) / (2 * _TIME_UNIT[0]), 0.985, str(i + 1), transform=ax.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=7, color="#666666", clip_on=True)
 
 
 def _outage_line(ax, t0_is_outage: bool):
@@ -251,15 +249,15 @@ def _error_xlim(axes, series, t0):
 
 
 def _state_sd(trace, label: str):
-    """(t_ns, sd) of one error state by its column label (``dp_n``, ``phi_d``, ...) in any ``sd`` table; None if absent."""
+    """(t_ns, sd) of one error state by its column label in any ``sd`` table; None if absent.
+
+    The labels are those of Method 2's error state (nav.method2: ``dp_n``, ``dp_e`` position, ``phi_d``
+    heading, ``dv_n``, ``dv_e`` velocity); a method without them gets no envelope, and the figure says so.
+    """
     for s in trace.series.values():
         if s.role == "sd" and s.labels and label in s.labels and s.t_ns.size:
             return s.t_ns, np.asarray(s.values[:, s.labels.index(label)], dtype=np.float64)
     return None
-
-
-def _paper_caption(paper: bool) -> str:
-    return "paper (Fukuda et al. 2021, Tokyo Bay)" if paper else ""
 
 
 # -------------------------------------------------------------------------------------------------- figures
@@ -316,13 +314,12 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
         if paper:
             phi = np.linspace(0, 2 * np.pi, 200)
             for n in traces:
-                r, _row = paper_max_error(n)
+                r, row = paper_max_error(n)
                 if r is None:
                     continue
                 ax.plot((end_e + r * np.sin(phi)) / 1e3, (end_n + r * np.cos(phi)) / 1e3, color=colors[n],
                         alpha=0.7, zorder=3, **PAPER_STYLE,
-                        label=f"paper {L.method_title(n).split(' ')[0] + ' ' + L.method_title(n).split(' ')[1]}"
-                              f" final error, {r:.0f} m (around the end)")
+                        label=f"{PAPER_LABEL}, {row}: final error {r:.0f} m (around the end)")
     drawn = {}
     for n, (lat, lon) in tracks.items():
         n_, e_ = ne(*thin(lat, lon))
@@ -372,7 +369,10 @@ def _error_figure_base(traces, key, t0):
 
 
 def distance_percentages(trial, traces, t0) -> dict[str, tuple[float, float, float, np.ndarray, np.ndarray]]:
-    """{method: (final %, max %, distance run m, t_ns, error in % of distance run)} from 100 m run on; {} without a track."""
+    """{method: (final %, max %, distance run m, t_ns, error in % of distance run)}, from 100 m run on.
+
+    {} without a reference track.
+    """
     run = distance_run(trial, t0)
     if run is None:
         return {}
@@ -417,7 +417,7 @@ def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written)
         for n in have:
             r, row = paper_max_error(n)
             if r is not None:
-                ax.axhline(r, color=colors[n], alpha=0.8, **PAPER_STYLE, label=f"paper, {row}: {r:.0f} m in 1 h")
+                ax.axhline(r, color=colors[n], alpha=0.8, **PAPER_STYLE, label=f"{PAPER_LABEL}, {row}: {r:.0f} m in 1 h")
     title = "Horizontal position error over the GNSS outage"
     if no_sd:
         title += f" ({', '.join(no_sd)}: no position sd in its output)"
@@ -465,7 +465,7 @@ def _north_east(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> Non
                       label=f"{L.method_title(n)}: its filter's ±3 sd")
             if paper and n.startswith("method1"):
                 ax.axhline(PAPER_M1_FINAL_NE[j], color=colors[n], alpha=0.8, **PAPER_STYLE,
-                           label=f"paper, Method 1: final {label.split()[0]} error {PAPER_M1_FINAL_NE[j]:+.0f} m")
+                           label=f"{PAPER_LABEL}, Method 1: final {label.split()[0]} error {PAPER_M1_FINAL_NE[j]:+.0f} m")
         ax.axhline(0.0, color="#999999", lw=0.8)
         _outage_line(ax, t0_is_outage)
         _finish(ax, label)
@@ -500,7 +500,7 @@ def _heading(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
             else None
         if paper and key:
             v, text = PAPER_HEADING_DEG[key]
-            ax.axhline(v, color=colors[n], alpha=0.8, **PAPER_STYLE, label=f"paper, {text} (±)")
+            ax.axhline(v, color=colors[n], alpha=0.8, **PAPER_STYLE, label=f"{PAPER_LABEL}, {text} (±)")
             ax.axhline(-v, color=colors[n], alpha=0.8, **PAPER_STYLE)
     ax.axhline(0.0, color="#999999", lw=0.8)
     _outage_line(ax, t0_is_outage)
@@ -519,7 +519,8 @@ PAPER_SPEED = {"kf_sd": 0.09, "kf_max": 0.53, "dvl_sd": 0.11, "dvl_max": 0.8}
 
 
 def _speed_sd(trace):
-    """(t_ns, sd of the speed) from the filter's own sd: speed KF along-track sd, or the INS's north/east velocity sd."""
+    """(t_ns, sd of the speed) from the filter's own sd: the speed KF's along-track sd, else the INS's
+    north/east velocity sd projected on the direction of motion."""
     s = trace.series.get("speed_kf/sd")
     if s is not None and s.labels and s.role == "sd":
         for lab in ("vx_mps", "vx"):
@@ -568,12 +569,12 @@ def _speed(traces, summary, t0, t0_is_outage, spans, paper, out_dir, written) ->
         if paper and n.startswith("method1"):
             v = PAPER_SPEED["kf_max"]
             ax.axhline(v, color=colors[n], alpha=0.8, **PAPER_STYLE,
-                       label=f"paper, speed KF: max {v} m/s (sd {PAPER_SPEED['kf_sd']})")
+                       label=f"{PAPER_LABEL}, speed KF: max {v} m/s (sd {PAPER_SPEED['kf_sd']})")
             ax.axhline(-v, color=colors[n], alpha=0.8, **PAPER_STYLE)
         if paper and dvl is not None:
             v = PAPER_SPEED["dvl_max"]
             ax.axhline(v, color="#666666", alpha=0.8, **PAPER_STYLE,
-                       label=f"paper, DVL alone: max {v} m/s (sd {PAPER_SPEED['dvl_sd']})")
+                       label=f"{PAPER_LABEL}, DVL alone: max {v} m/s (sd {PAPER_SPEED['dvl_sd']})")
             ax.axhline(-v, color="#666666", alpha=0.8, **PAPER_STYLE)
         ax.axhline(0.0, color="#999999", lw=0.8)
         _outage_line(ax, t0_is_outage)
@@ -651,7 +652,7 @@ def bias_panels(traces) -> dict[tuple[str, str, str], dict]:
 
 
 def _line_label(method: str, name: str, t_ns, outage_ns) -> str:
-    """``Method 1: direction KF (GNSS leg)``: the method, the series' group, and when it runs if only part of the trial."""
+    """``Method 1: direction KF (GNSS leg)``: the method, the series' group, and when it runs if not throughout."""
     text = f"{L.method_title(method)}: {L.group_title(name.split('/', 1)[0])}"
     if outage_ns is not None and len(t_ns):
         if int(t_ns[-1]) <= outage_ns:
@@ -875,7 +876,7 @@ def _consistency(items, colors, t0, t0_is_outage, spans, out_dir, written) -> No
         ax.set_yscale("log")
         _outage_line(ax, t0_is_outage)
         ax.set_title(f"{L.method_title(it['method'])}: {stat_title(it['name'], it['dof'])}", fontsize=10)
-        _finish(ax, "normalized (-)", loc="upper right")
+        _finish(ax, "normalized (-)")
     axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "consistency.png", written)
 
@@ -897,7 +898,8 @@ def consistency_markdown(items) -> str:
         "narrower than it would be for N independent draws: read a mean just outside it with care, one many times "
         "the dimension as a real inconsistency.",
         "",
-        "| method | statistic | dimension | epochs N | mean | 95 % bounds of the mean for N | one epoch in its 95 % bounds | verdict |",
+        "| method | statistic | dimension | epochs N | mean | 95 % bounds of the mean for N "
+        "| one epoch in its 95 % bounds | verdict |",
         "|---|---|---:|---:|---:|---|---:|---|",
     ]
     for it in items:
@@ -1020,7 +1022,8 @@ def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw:
         n = len(written)
         _speed(traces, summary, t0, t0_is_outage, spans, paper, out, written)
         note("Speed error", n, "One panel per method on the same scale, the DVL alone (grey) behind it, the filter's "
-             "±3 sd" + ("; the paper's maxima dashed (speed KF 0.53 m/s, DVL alone 0.8 m/s, Fig. 10)." if paper else "."))
+             "±3 sd" + ("; the paper's maxima dashed (speed KF 0.53 m/s, DVL alone 0.8 m/s, Fig. 10)."
+                        if paper else "."))
         n = len(written)
         bias_info = _biases(trial, traces, t0, t0_is_outage, spans, out, written)
         note("Bias estimates", n, "Each method's bias estimate per axis with its ±3 sd band"
