@@ -234,3 +234,18 @@ def test_bias_table_rows_are_sectioned(report):
     _, md = report
     assert re.search(r"\| State at the outage \| \|", md)
     assert "## Each method's own figures" in md
+
+
+def test_window_means_take_the_bounds_of_their_epoch_count():
+    from scipy.stats import chi2
+
+    from viz.report import window_means
+
+    rng = np.random.default_rng(11)
+    t_ns = np.arange(3000, dtype=np.int64) * 1_000_000_000  # 1 Hz, 100 windows of 30 s
+    nis = rng.chisquare(2, t_ns.size)
+    w = window_means(t_ns, nis, 2, 30.0)
+    assert w["mean"].size == 100 and set(w["count"]) == {30}
+    assert w["lo"][0] == pytest.approx(chi2.ppf(0.025, 60) / 30) and w["hi"][0] == pytest.approx(chi2.ppf(0.975, 60) / 30)
+    assert w["outside"] <= 12  # about 5 of 100 for a consistent filter
+    assert window_means(t_ns, 3.0 * nis, 2, 30.0)["outside"] >= 95  # overconfident: nearly every window above

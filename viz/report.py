@@ -797,12 +797,47 @@ def chi2_mean_bounds(dof: int, count: int, level: float = 0.95) -> tuple[float, 
     return float(chi2.ppf(a, dof * count) / count), float(chi2.ppf(1 - a, dof * count) / count)
 
 
+#: the window of the windowed NEES/NIS means when the method names none (its summary's ``nis_window_s``)
+WINDOW_S = 60.0
+
+
+def window_means(t_ns, v, dof: int | None, window_s: float) -> dict:
+    """Means of a NEES/NIS over consecutive windows of window_s, each with the 95 % bounds for its epoch count.
+
+    Returns {"t_ns": window centres, "mean", "count", "lo", "hi", "outside": how many windows' means are
+    outside their bounds}; the bounds are NaN without a dimension.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    v = np.asarray(v, dtype=np.float64)
+    ok = np.isfinite(v)
+    t_ns, v = t_ns[ok], v[ok]
+    if not t_ns.size:
+        return {"t_ns": t_ns, "mean": v, "count": np.zeros(0, int), "lo": v, "hi": v, "outside": 0}
+    k = ((t_ns - t_ns[0]) // int(window_s * 1e9)).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    count = np.diff(np.r_[starts, k.size])
+    mean = np.add.reduceat(v, starts) / count
+    centre = t_ns[0] + (k[starts] * window_s + window_s / 2) * 1e9
+    if dof:
+        from scipy.stats import chi2
+
+        lo, hi = chi2.ppf(0.025, dof * count) / count, chi2.ppf(0.975, dof * count) / count
+        outside = int(np.sum((mean < lo) | (mean > hi)))
+    else:
+        lo = hi = np.full(count.size, np.nan)
+        outside = 0
+    return {"t_ns": centre.astype(np.int64), "mean": mean, "count": count, "lo": lo, "hi": hi, "outside": outside}
+
+
 def consistency_items(traces) -> list[dict]:
-    """Each NEES/NIS series: method, name, samples, dof, the single-sample bounds and the bounds of its mean."""
+    """Each NEES/NIS series: method, name, samples, dof, the single-sample bounds, the bounds of its mean, and its
+    window means (:func:`window_means`, over the method's NIS window, else :data:`WINDOW_S`)."""
     from scipy.stats import chi2
 
     out = []
     for n, tr in traces.items():
+        w = tr.summary.get("nis_window_s")
+        window_s = float(w) if isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 else WINDOW_S
         for name, s in tr.series.items():
             if s.role != "statistic" or s.values.ndim != 1 or not s.t_ns.size:
                 continue
@@ -816,7 +851,8 @@ def consistency_items(traces) -> list[dict]:
                 bounds = (float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof)))
             mean_bounds = chi2_mean_bounds(dof, v.size) if dof else None
             out.append({"method": n, "name": name, "series": s, "count": int(v.size), "mean": float(v.mean()),
-                        "dof": dof, "bounds": bounds, "mean_bounds": mean_bounds,
+                        "dof": dof, "bounds": bounds, "mean_bounds": mean_bounds, "window_s": window_s,
+                        "windows": window_means(s.t_ns, s.values, dof, window_s),
                         "inside": float(np.mean((v >= bounds[0]) & (v <= bounds[1]))) if bounds else None})
     # NEES (against the truth) before NIS (against the measurements), each method in order
     return sorted(out, key=lambda it: (L.method_sort_key(it["method"]), "nees" not in it["name"].split("/")[-1]))
@@ -853,7 +889,7 @@ def stat_title(name: str, dof: int | None) -> str:
 def _consistency(items, colors, t0, t0_is_outage, spans, out_dir, written) -> None:
     if not items:
         return
-    fig, axes = _figure(len(items), height=2.6)
+    fig, axes = _figure(len(items), height=2.6, width=13.0)
     for ax, it in zip(axes, items):
         s = it["series"]
         c = colors.get(it["method"], _hex(L.palette(0)))
@@ -872,11 +908,21 @@ def _consistency(items, colors, t0, t0_is_outage, spans, out_dir, written) -> No
             ax.axhline(hi, color="#444444", ls="--", lw=1.0)
         if it["dof"]:
             ax.axhline(it["dof"], color="#2ca02c", lw=1.0, label=f"expected mean: {it['dof']}")
+        w = it["windows"]
+        if w["mean"].size:
+            tw = _minutes(w["t_ns"], t0)
+            ax.step(tw, w["mean"], where="mid", color="#1a1a1a", lw=1.2,
+                    label=f"mean over each {it['window_s']:.0f} s window")
+            if it["dof"]:
+                ax.step(tw, w["lo"], where="mid", color="#1a1a1a", lw=0.8, ls=":",
+                        label=f"95 % bounds of a {it['window_s']:.0f} s mean (for its epoch count)")
+                ax.step(tw, w["hi"], where="mid", color="#1a1a1a", lw=0.8, ls=":")
         ax.axhline(it["mean"], color=OUTAGE, lw=1.0, ls="-.", label=f"this run's mean: {it['mean']:.3g}")
         ax.set_yscale("log")
         _outage_line(ax, t0_is_outage)
         ax.set_title(f"{L.method_title(it['method'])}: {stat_title(it['name'], it['dof'])}", fontsize=10)
-        _finish(ax, "normalized (-)")
+        _finish(ax, "normalized (-)", legend=False)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)  # beside: the data fill it
     axes[-1].set_xlabel(_xlabel(t0_is_outage))
     _save(fig, out_dir, "consistency.png", written)
 
@@ -899,8 +945,8 @@ def consistency_markdown(items) -> str:
         "the dimension as a real inconsistency.",
         "",
         "| method | statistic | dimension | epochs N | mean | 95 % bounds of the mean for N "
-        "| one epoch in its 95 % bounds | verdict |",
-        "|---|---|---:|---:|---:|---|---:|---|",
+        "| one epoch in its 95 % bounds | windows outside their bounds | verdict |",
+        "|---|---|---:|---:|---:|---|---:|---:|---|",
     ]
     for it in items:
         mb = it["mean_bounds"]
@@ -908,17 +954,30 @@ def consistency_markdown(items) -> str:
             verdict, bounds = "dimension unknown: no verdict", "-"
         else:
             bounds = f"{mb[0]:.3g} to {mb[1]:.3g}"
+            what = "error" if "nees" in it["name"].split("/")[-1] else "innovation"
             if it["mean"] > mb[1]:
-                verdict = f"above: overconfident, error about {math.sqrt(it['mean'] / it['dof']):.1f}x its sd"
+                verdict = (f"above: overconfident, the {what} about {math.sqrt(it['mean'] / it['dof']):.1f}x "
+                           "the sd the filter gives it")
             elif it["mean"] < mb[0]:
-                verdict = f"below: pessimistic, sd about {math.sqrt(it['dof'] / max(it['mean'], 1e-12)):.1f}x the error"
+                verdict = (f"below: pessimistic, the sd the filter gives about "
+                           f"{math.sqrt(it['dof'] / max(it['mean'], 1e-12)):.1f}x the {what}")
             else:
                 verdict = "inside: consistent"
         inside = "-" if it["inside"] is None else f"{100 * it['inside']:.0f} %"
+        w = it["windows"]
+        wins = "-" if not it["dof"] else f"{w['outside']} of {w['mean'].size} ({it['window_s']:.0f} s)"
         lines.append(f"| {L.method_title(it['method'])} | {stat_title(it['name'], None)} | {it['dof'] or '-'} | "
-                     f"{it['count']} | {it['mean']:.3g} | {bounds} | {inside} | {verdict} |")
+                     f"{it['count']} | {it['mean']:.3g} | {bounds} | {inside} | {wins} | {verdict} |")
+    example = next((it for it in items if it["dof"] and it["windows"]["count"].size), None)
     lines += ["", "A consistent filter has 95 % of its epochs inside the one-epoch bounds (the dashed lines of "
-              "consistency.png)."]
+              "consistency.png), and 95 % of its window means inside the bounds for their epoch count (the dotted "
+              "steps; the same formula with N the epochs in the window)."]
+    if example is not None:
+        n = int(np.median(example["windows"]["count"]))
+        lo, hi = chi2_mean_bounds(example["dof"], n)
+        lines[-1] += (f" For example {stat_title(example['name'], None)} of {L.method_title(example['method'])}, "
+                      f"dimension {example['dof']}, {n} epochs in a {example['window_s']:.0f} s window: "
+                      f"{lo:.3g} to {hi:.3g}.")
     return "\n".join(lines)
 
 
