@@ -786,6 +786,68 @@ def _biases(trial, traces, t0, t0_is_outage, spans, out_dir, written) -> dict:
     return info
 
 
+#: the paper's DVL mounting values: the yaw misalignment Method 2 used "after several experiments" (section 3.2)
+#: and the DVL's catalogue accuracy, 0.2 % of the measured value (Table 3)
+PAPER_DVL = {"misalignment_yaw_rad": (math.radians(2.6), "Method 2's fixed misalignment 2.6 deg"),
+             "scale_error": (0.002, "DVL catalogue accuracy ±0.2 % (Table 3)")}
+
+
+def _calibration(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written) -> bool:
+    """dvl_calibration.png: each method's DVL mounting estimates (``dvl_mount`` group) with ±3 sd, against truth."""
+    from viz.recording import sd_bands
+
+    truth = trial.streams.get("truth_dvl_error")
+    has_truth = truth is not None and len(truth) > 0
+    rows = []
+    for n, tr in traces.items():
+        bands = sd_bands(tr.series)
+        for name, s in tr.series.items():
+            if name.split("/", 1)[0] != "dvl_mount" or s.role != "estimate" or s.values.ndim != 1 \
+                    or not s.t_ns.size or not np.issubdtype(s.values.dtype, np.floating):
+                continue
+            rows.append((n, name, s, bands.get(name)))
+    if not rows:
+        return False
+    colors = _colors(traces)
+    fig, axes = _figure(len(rows), height=2.8)
+    for ax, (n, name, s, band) in zip(axes, rows):
+        stem = name.split("/", 1)[1]
+        unit, scale = L.series_unit(s.unit, stem)
+        if not unit and "scale" in stem:
+            unit, scale = "%", 100.0
+        c = colors[n]
+        _mark_turns(ax, spans, t0, label=ax is axes[0])
+        v = np.asarray(s.values, float) * scale
+        _line(ax, s.t_ns, v, t0, c, f"{L.method_title(n)}: estimate", lw=1.4, zorder=3)
+        items = [(s.t_ns, v, v)]
+        if band is not None:
+            sd = np.asarray(band[0], float) * scale
+            _band(ax, s.t_ns, v - 3 * sd, v + 3 * sd, t0, c, alpha=0.25, label="estimate ±3 sd")
+            items = [(s.t_ns, v - 3 * sd, v + 3 * sd)]
+        if has_truth and stem in truth:
+            tv = np.asarray(truth[stem], float) * scale
+            _line(ax, truth.t_ns, tv, t0, TRUTH, "truth (the simulator's)", lw=1.0, band=False, zorder=2)
+            items.append((truth.t_ns, tv, tv))
+        if paper and stem in PAPER_DVL:
+            ref, text = PAPER_DVL[stem]
+            ref *= scale
+            ax.axhline(ref, color="#666666", **PAPER_STYLE, label=f"{PAPER_LABEL}: {text}")
+            if stem == "scale_error":
+                ax.axhline(-ref, color="#666666", **PAPER_STYLE)
+            items.append((s.t_ns[:1], np.array([ref]), np.array([ref])))
+        lim = settled_limits(items)
+        if lim is not None:
+            ax.set_ylim(*lim)
+        _outage_line(ax, t0_is_outage)
+        what = L.strip_unit_suffix(stem).replace("_", " ")
+        ax.set_title(f"{L.method_title(n)}: DVL {what} ({unit or '-'})"
+                     + ("" if has_truth else "; no truth in this trial"), fontsize=10)
+        _finish(ax, unit or "-")
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
+    _save(fig, out_dir, "dvl_calibration.png", written)
+    return True
+
+
 # ------------------------------------------------------------------------------------------ consistency
 
 
@@ -1089,6 +1151,13 @@ def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw:
              + (", against the truth" if bias_info.get("truth") else "; this trial has no truth, so none is drawn")
              + f". Gyro biases in deg/h. The y-axis is set by the data from {SETTLE_S:.0f} s after each series' start, "
                "so the filter's start-up transient (clipped) does not hide the estimate and its band.")
+        n = len(written)
+        _calibration(trial, traces, t0, t0_is_outage, spans, paper, out, written)
+        note("DVL calibration", n, "Each method's DVL mounting estimates (scale error, yaw misalignment) with ±3 sd"
+             + (", against the truth" if (trial.streams.get("truth_dvl_error") is not None
+                                         and len(trial.streams["truth_dvl_error"])) else "; no truth in this trial")
+             + ("; the paper's fixed 2.6 deg misalignment and the DVL's ±0.2 % catalogue accuracy dashed."
+                if paper else "."))
         n = len(written)
         _consistency(items, _colors(traces), t0, t0_is_outage, spans, out, written)
         note("Consistency", n, "NEES and NIS per epoch (log scale) with their one-epoch 95 % chi-square bounds, the "
