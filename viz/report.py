@@ -332,8 +332,8 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
         if len(leg):
             n_, e_ = ne(*thin(np.asarray(leg["lat_rad"]), np.asarray(leg["lon_rad"])))
             # over the tracks: on the leg every method follows the GNSS and would hide it
-            ax.plot(e_ / 1e3, n_ / 1e3, color=GNSS, lw=3.5, alpha=0.75, label="GNSS leg (before the outage)",
-                    zorder=7, solid_capstyle="round")
+            ax.plot(e_ / 1e3, n_ / 1e3, color=GNSS, lw=3.5, alpha=0.75, zorder=7, solid_capstyle="round",
+                    label="GNSS leg (before the outage)" if outage_ns is not None else "GNSS fixes")
     ax.set_xlabel("east (km)")
     ax.set_ylabel("north (km)")
     off_view = []
