@@ -15,7 +15,7 @@ from viz.report import MAX_POINTS, SETTLE_S, bias_figure, consistency_items, pap
 from viz.tables import PAPER, results_markdown
 
 FIGURES = ["trajectory.png", "horizontal_error.png", "north_east_error.png", "heading_error.png",
-           "speed_error.png", "bias_estimates.png", "dvl_calibration.png", "consistency.png"]
+           "attitude_error.png", "speed_error.png", "bias_estimates.png", "dvl_calibration.png", "consistency.png"]
 
 #: the gyro bias the synthetic Method 2 converges to, and the start-up spike it begins with (rad/s)
 BIAS = np.deg2rad(0.01)
@@ -47,6 +47,9 @@ def _enrich(trial, traces, summary):
     summary["methods"]["method1"].update({"initial_bias_deg_s": 0.01, "dzupt_updates": 4})
     truth = Stream(t_ns=t, gyro_bias_b=np.full((t.size, 3), BIAS) + np.deg2rad(0.002) * np.sin(np.outer(
         (t - t[0]) / 400e9, [1, 2, 3])), accel_bias_b=np.full((t.size, 3), 0.002))
+    out = t >= summary["outage_start_ns"]
+    for axis in ("roll", "pitch"):
+        tr2.add(f"attitude/{axis}_error_rad", t[out], np.full(out.sum(), np.deg2rad(0.3)), "rad")
     tr2.add("dvl_mount/misalignment_yaw_rad", t, np.full(t.size, np.deg2rad(2.4)), "rad")
     tr2.add("dvl_mount/misalignment_yaw_sd_rad", t, np.full(t.size, np.deg2rad(0.1)), "rad", role="sd",
             of="dvl_mount/misalignment_yaw_rad")

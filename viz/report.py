@@ -514,6 +514,69 @@ def _heading(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
     _save(fig, out_dir, "heading_error.png", written)
 
 
+#: the paper's INS/DVL minus FOG ranges over the hour (section 4.1, Fig. 12), deg
+PAPER_ATTITUDE_DEG = {"roll": (-0.9, 1.1), "pitch": (-0.69, 0.62)}
+
+
+def _tilt_sd(trace, axis: str):
+    """(t_ns, sd) of the roll or pitch error from the tilt error states (``phi_n``, ``phi_e``) and the heading.
+
+    δroll = cos ψ φN + sin ψ φE and δpitch = −sin ψ φN + cos ψ φE for small angles (Groves 2013, 5.6); the
+    states' correlation is not in the trace, so it is left out. None without those states.
+    """
+    sn, se = _state_sd(trace, "phi_n"), _state_sd(trace, "phi_e")
+    h = trace.series.get("solution/heading_rad")
+    if sn is None or se is None or h is None or not np.array_equal(sn[0], se[0]) or not h.t_ns.size:
+        return None
+    psi = np.interp(sn[0].astype(np.float64), h.t_ns.astype(np.float64), np.unwrap(np.asarray(h.values, float)))
+    c, s = np.cos(psi), np.sin(psi)
+    if axis == "roll":
+        return sn[0], np.hypot(c * sn[1], s * se[1])
+    return sn[0], np.hypot(s * sn[1], c * se[1])
+
+
+def _attitude(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
+    """attitude_error.png: roll and pitch minus the FOG (the paper's Fig. 12) and minus the reference, ±3 sd."""
+    rows = [("roll", "attitude/roll_error_rad", "error/roll_rad"), ("pitch", "attitude/pitch_error_rad",
+                                                                    "error/pitch_rad")]
+    if not any(k in tr for tr in traces.values() for _, a, b in rows for k in (a, b)):
+        return
+    colors = _colors(traces)
+    fig, axes = _figure(2, height=3.0)
+    have = []
+    for ax, (axis, fog_key, ref_key) in zip(axes, rows):
+        _mark_turns(ax, spans, t0, label=ax is axes[0])
+        for n, tr in traces.items():
+            c = colors[n]
+            if fog_key in tr and tr[fog_key].t_ns.size:
+                s = tr[fog_key]
+                _line(ax, s.t_ns, np.degrees(np.asarray(s.values, float)), t0, c, f"{L.method_title(n)} minus FOG")
+                have.append(s)
+            if ref_key in tr and tr[ref_key].t_ns.size:
+                s = tr[ref_key]
+                _line(ax, s.t_ns, np.degrees(np.asarray(s.values, float)), t0, "#303030",
+                      f"{L.method_title(n)} minus reference", lw=0.8, band=False, alpha=0.8)
+                have.append(s)
+                sd = _tilt_sd(tr, axis)
+                if sd is not None:
+                    keep = sd[0] >= s.t_ns[0]
+                    v = np.degrees(3 * sd[1][keep])
+                    _band(ax, sd[0][keep], -v, v, t0, c, alpha=0.15, label=f"{L.method_title(n)}: its filter's ±3 sd")
+        if paper:
+            lo, hi = PAPER_ATTITUDE_DEG[axis]
+            ax.axhline(hi, color="#666666", **PAPER_STYLE,
+                       label=f"{PAPER_LABEL}: Method 2 minus FOG, {lo:+.2f} to {hi:+.2f} deg")
+            ax.axhline(lo, color="#666666", **PAPER_STYLE)
+        ax.axhline(0.0, color="#999999", lw=0.8)
+        _outage_line(ax, t0_is_outage)
+        ax.set_title(f"{axis.capitalize()} error", fontsize=10)
+        _finish(ax, f"{axis} error (deg)")
+    if have:
+        _error_xlim(axes, have, t0)
+    axes[-1].set_xlabel(_xlabel(t0_is_outage))
+    _save(fig, out_dir, "attitude_error.png", written)
+
+
 #: the paper's speed figures (section 2.3, Fig. 10): sd and max of the error, speed KF and DVL alone
 PAPER_SPEED = {"kf_sd": 0.09, "kf_max": 0.53, "dvl_sd": 0.11, "dvl_max": 0.8}
 
@@ -1140,6 +1203,12 @@ def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw:
         _heading(traces, t0, t0_is_outage, spans, paper, out, written)
         note("Heading error", n, "With the filter's ±3 sd (its heading error state) where it gives one"
              + ("; the paper's maxima (Method 1 15 deg, Fig. 8; Method 2 11.1 deg, Fig. 13) dashed." if paper else "."))
+        n = len(written)
+        _attitude(traces, t0, t0_is_outage, spans, paper, out, written)
+        note("Roll and pitch error", n, "The INS's roll and pitch minus the FOG (the paper's Fig. 12) and minus the "
+             "reference, with the filter's ±3 sd from its tilt error states"
+             + ("; the paper's ranges against the FOG dashed (roll -0.9 to 1.1 deg, pitch -0.69 to 0.62 deg)."
+                if paper else "."))
         n = len(written)
         _speed(traces, summary, t0, t0_is_outage, spans, paper, out, written)
         note("Speed error", n, "One panel per method on the same scale, the DVL alone (grey) behind it, the filter's "

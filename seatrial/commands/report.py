@@ -10,10 +10,10 @@ HELP = "replay a trial and write a report: figures like the paper's and a result
 DESCRIPTION = (
     "Replay a trial through the navigation methods (GNSS cut at the outage start) and write into DIR: "
     "trajectory.png, horizontal_error.png (also as % of distance run), north_east_error.png, heading_error.png, "
-    "speed_error.png, bias_estimates.png and dvl_calibration.png (against truth when the trial has it), "
-    "consistency.png (NEES/NIS with chi-square bounds) and report.md, the paper's table of results beside this run's. Errors carry the filter's "
-    "own sd envelope; on the paper's kind of trial (tokyo-bay scenarios) the paper's values are dashed reference "
-    "lines. docs/viz.md, 'What the report shows'."
+    "attitude_error.png, speed_error.png, bias_estimates.png and dvl_calibration.png (against truth when the "
+    "trial has it), consistency.png (NEES/NIS with chi-square bounds) and report.md, the paper's table of results "
+    "beside this run's. Errors carry the filter's own sd envelope; on the paper's kind of trial (tokyo-bay "
+    "scenarios) the paper's values are dashed reference lines. docs/viz.md, 'What the report shows'."
 )
 
 
