@@ -535,8 +535,14 @@ def _tilt_sd(trace, axis: str):
     return sn[0], np.hypot(s * sn[1], c * se[1])
 
 
-def _attitude(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
-    """attitude_error.png: roll and pitch minus the FOG (the paper's Fig. 12) and minus the reference, ±3 sd."""
+def _attitude(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
+    """attitude_error.png: roll and pitch minus the FOG (the paper's Fig. 12) and minus the reference, ±3 sd.
+
+    Without truth the reference of ``error/roll_rad`` is the FOG itself (nav.evaluate), so that line is left out
+    when the FOG's is drawn.
+    """
+    truth = trial.streams.get("truth")
+    has_truth = truth is not None and len(truth) > 0
     rows = [("roll", "attitude/roll_error_rad", "error/roll_rad"), ("pitch", "attitude/pitch_error_rad",
                                                                     "error/pitch_rad")]
     if not any(k in tr for tr in traces.values() for _, a, b in rows for k in (a, b)):
@@ -548,20 +554,22 @@ def _attitude(traces, t0, t0_is_outage, spans, paper, out_dir, written) -> None:
         _mark_turns(ax, spans, t0, label=ax is axes[0])
         for n, tr in traces.items():
             c = colors[n]
+            mine = []
             if fog_key in tr and tr[fog_key].t_ns.size:
                 s = tr[fog_key]
                 _line(ax, s.t_ns, np.degrees(np.asarray(s.values, float)), t0, c, f"{L.method_title(n)} minus FOG")
-                have.append(s)
-            if ref_key in tr and tr[ref_key].t_ns.size:
+                mine.append(s)
+            if ref_key in tr and tr[ref_key].t_ns.size and (has_truth or fog_key not in tr):
                 s = tr[ref_key]
                 _line(ax, s.t_ns, np.degrees(np.asarray(s.values, float)), t0, "#303030",
                       f"{L.method_title(n)} minus reference", lw=0.8, band=False, alpha=0.8)
-                have.append(s)
-                sd = _tilt_sd(tr, axis)
-                if sd is not None:
-                    keep = sd[0] >= s.t_ns[0]
-                    v = np.degrees(3 * sd[1][keep])
-                    _band(ax, sd[0][keep], -v, v, t0, c, alpha=0.15, label=f"{L.method_title(n)}: its filter's ±3 sd")
+                mine.append(s)
+            sd = _tilt_sd(tr, axis) if mine else None
+            if sd is not None:
+                keep = sd[0] >= min(int(m.t_ns[0]) for m in mine)
+                v = np.degrees(3 * sd[1][keep])
+                _band(ax, sd[0][keep], -v, v, t0, c, alpha=0.15, label=f"{L.method_title(n)}: its filter's ±3 sd")
+            have += mine
         if paper:
             lo, hi = PAPER_ATTITUDE_DEG[axis]
             ax.axhline(hi, color="#666666", **PAPER_STYLE,
@@ -1204,7 +1212,7 @@ def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw:
         note("Heading error", n, "With the filter's ±3 sd (its heading error state) where it gives one"
              + ("; the paper's maxima (Method 1 15 deg, Fig. 8; Method 2 11.1 deg, Fig. 13) dashed." if paper else "."))
         n = len(written)
-        _attitude(traces, t0, t0_is_outage, spans, paper, out, written)
+        _attitude(trial, traces, t0, t0_is_outage, spans, paper, out, written)
         note("Roll and pitch error", n, "The INS's roll and pitch minus the FOG (the paper's Fig. 12) and minus the "
              "reference, with the filter's ±3 sd from its tilt error states"
              + ("; the paper's ranges against the FOG dashed (roll -0.9 to 1.1 deg, pitch -0.69 to 0.62 deg)."
