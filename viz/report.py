@@ -1266,7 +1266,8 @@ def _write(trial, traces, summary, out, missing, outage, t0, t0_is_outage, draw:
                   "biases are not known on a real trial: the bias figure shows each estimate with its own ±3 sd "
                   "and no truth.")
     else:
-        ref_name = {"rtk-gnss": "RTK GNSS", "truth": "truth"}.get(str(summary.get("reference")), "reference")
+        ref = str(summary.get("reference") or "reference")
+        ref_name = {"rtk-gnss": "RTK GNSS"}.get(ref, ref)
         md.append(f"Truth: this trial has none; errors are against the {ref_name}, "
                   "and no truth is drawn on the estimate figures (the bias figure shows each estimate with its own "
                   "±3 sd and says so).")
