@@ -51,13 +51,13 @@ def test_never_worse_than_integrating_the_gyro_and_the_dvl(auv_runs):
 
 def test_a_ship_model_the_leg_does_not_support_gives_the_plain_integration(auv_like, monkeypatch):
     """When the DVL's own drift angle explains the leg better, the solution is the baseline, and that is said."""
-    real = method1._ship_model_fit
+    real = method1.drift._ship_model_fit
 
     def dvl_better(*a, **k):
         fit = real(*a, **k)
         return {**fit, "dvl_rms_m": 0.5 * min(fit["model_rms_m"], fit["no_slip_rms_m"] or np.inf)}
 
-    monkeypatch.setattr(method1, "_ship_model_fit", dvl_better)
+    monkeypatch.setattr(method1.drift, "_ship_model_fit", dvl_better)
     _, traces, summary = replay.replay(auv_like, "1")
     tr, m = traces["method1"], summary["methods"]["method1"]
     assert tr.summary["ship_model_applied"] is False and tr.summary["slip"] is False

@@ -1,0 +1,343 @@
+"""Method 1 of the paper: yaw-rate gyro and DVL dead reckoning (paper section 2).
+
+Interface (used by :mod:`nav.replay`; keep it stable)::
+
+    run(trial: nav.dataset.Trial, outage_start_ns: int, config: dict | None = None) -> nav.trace.Trace
+
+A state and a step (``run`` is ``init`` + one ``step`` over the outage + ``finish``)::
+
+    state = init(config, leg, outage_start_ns)    # leg: a Trial; its rows before the outage start are used
+    state, out = step(state, block)               # block: a Trial of the IMU and DVL rows after the last ones
+    out, trace = finish(state)                    # the data have ended: the last outputs and the whole trace
+
+``after(trial, start_ns, end_ns)`` cuts such a block. ``out`` is a dict of
+arrays, one row per trace epoch (``trace_rate_hz``) of the outage whose value
+became final with this block: ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m``,
+``heading_rad``, ``course_rad``, ``speed_mps``, ``bias_rad_s``, ``slip_rad``.
+Every stage keeps its loop state in ``state`` and resumes from it, so the
+blocks' outputs do not depend on where the blocks begin and end, and no
+output looks further ahead than the **latency** (:func:`latency_ns`): the DVL
+velocity at a speed-filter step is interpolated to the next valid ping (held
+when none comes within ``dvl_interp_max_gap_s``, 5 s), the body rate at a ping
+is the mean over +/- 50 ms, a sample's speed is interpolated to the next
+speed-filter step (0.1 s), and the outputs are at the trace epochs (0.1 s).
+With a 1 Hz DVL the outputs lag the data by at most 1.25 s (5.25 s while
+bottom lock is lost). What the method takes from
+the GNSS leg as a whole (the yaw-rate bias, the x, y gyro biases and the
+accelerometer offset as leg means, the slip model's scale, the ship model's
+verdict, the alignment) ``init`` and the first step compute on the leg alone,
+as the paper does: they are applied causally to the outage. Against the batch
+code before the step (same figures to 8 um on the seed-1 hour): the levelling
+lag is ``levelling_accel_s`` at the GNSS leg's step rate (the batch counted
+the rate over the whole file), the DVL interpolation holds over gaps longer
+than ``dvl_interp_max_gap_s`` (the batch interpolated over any gap), and the
+rates and grids (IMU rate, smoothing windows) are read on the GNSS leg.
+
+``trial`` holds GNSS only before ``outage_start_ns`` (the runner cuts it).
+Method 1 uses the IMU (z gyro for the heading; x, y accelerometers and the
+x, y gyros for the speed filter's accelerations; temperature), the DVL
+(bottom and, when present, water track), and GNSS velocity and position up
+to the outage. ``config`` overrides :data:`DEFAULTS` (flat keys; an unknown
+key is a ValueError).
+
+The chain, with the paper's equation numbers:
+
+1. Direction Kalman filter on the GNSS leg (Eq. 1-11, :mod:`nav.direction_kf`):
+   the direction (course over ground of the reference point: the GNSS
+   velocity less the mast's sway, ``omega x r``) and the z-gyro bias at the
+   outage, the bias estimated on gated straight, steady minutes.
+2. Speed Kalman filter over the whole trial (Eq. 16-17, :mod:`nav.speed_kf`)
+   on the DVL velocity moved to the reference point (misalignment and lever
+   arm from the mounting metadata, :mod:`nav.mounting`, :mod:`nav.dvl_mount`) and the body-frame
+   accelerations. On a rolling ship the x, y accelerometers read
+   ``g sin(roll)`` (0.3 m/s^2 for 1.8 deg), five times the paper's 0.06 m/s^2:
+   gravity is taken out with roll and pitch from the IMU's own complementary
+   filter (:mod:`nav.complementary`, run at the speed filter's 10 Hz on the
+   averaged IMU samples; gain ``complementary_gain``, 0.001 per 100 Hz
+   sample, a 10 s time constant), whose levelling is fed the specific force
+   less the ship's own acceleration (the DVL velocity change over the last
+   ``levelling_accel_s``, causal), so that the speed loss in a turn does not
+   tilt it. The x, y gyro biases are their mean over the GNSS leg.
+   ``gravity_compensation=False`` gives the bare accelerometers.
+3. Heading alignment at the outage. The GNSS "direction" is course over
+   ground: on the straight leg it differs from the heading by the drift angle
+   (current crab, residual sideslip). The heading is set to
+   ``COG - atan2(Vy, Vx)``, the drift angle measured by the speed filter
+   (mean over the last ``align_window_s``).
+4. Heading integration at 100 Hz with DZUPT bias updates on straight legs
+   (Eq. 12-14, :mod:`nav.dzupt`; ``dzupt_average="leg"``, the default, takes
+   the mean over all the leg's straight minutes, ``"window"`` each 60 s
+   window's own mean, Eq. 13 read literally).
+5. Slip angle from the yaw rate (:mod:`nav.slip`), switchable (``slip``).
+6. Position by Eq. 18-19 in the local plane at the outage position:
+
+       N_k = N_k-1 + v_N,k dt,   E_k = E_k-1 + v_E,k dt
+
+   with the velocity over ground v built from the speed filter's speed
+   ``V = |(Vx, Vy)|`` and a direction of motion. ``drift="model"`` (the
+   paper's slip model): the ship moves through the water along
+   ``heading + beta`` (beta the slip angle), and the sea current c is added:
+   ``v = u d(heading + beta) + c`` with u such that ``|v| = V``. The paper
+   does not say how it handled the current; a navigator allows for set and
+   drift, so ``current="vector"`` (default) takes c from the DVL's bottom
+   track minus its water track (the ship's own motion, lever arm and slip
+   cancel in the difference), rotated to n and averaged over the trailing
+   ``current_window_s`` (``current_track=False``: frozen at the outage start).
+   Without water track, or with ``current="crab"``, the current is the crab
+   angle at the outage held constant (optionally re-read from the DVL on each
+   DZUPT straight minute, ``crab_update``): ``chi = heading + crab + beta``.
+   ``drift="dvl"``: ``chi = heading + atan2(Vy, Vx)``, the drift angle the
+   DVL's lateral velocity measures (no slip model: the DVL holds the slip).
+   ``drift="auto"`` (default): the ship model where the GNSS leg supports it
+   (:func:`_ship_model_fit`: the leg dead-reckoned with the model, without
+   its slip, and with the DVL's drift angle, each held against the GNSS
+   fixes over ``ship_model_window_s`` windows), else ``"dvl"``; said in the
+   events and the summary.
+   The plane is converted back to latitude and longitude (exact inverse of
+   :func:`nav.earth.lla_to_ned`).
+7. The IMU temperature is watched (:mod:`nav.temperature`,
+   ``temperature_range_c``).
+
+The start position is the last GNSS fix before the outage, moved from the
+antenna to the reference point with the mounting lever arm (level ship
+assumed: 2 deg of roll moves the top of a 9 m mast by 0.3 m, negligible
+against the dead-reckoning drift), then carried to the outage start.
+
+Trace series: ``solution/*`` (lat, lon, heading, course, speed at
+``trace_rate_hz``), ``position/ned_m``, ``direction_kf/*`` (state,
+covariance, sd, innovations, gate, bias), ``dzupt/*`` (each window and the
+bias it set), ``heading/*``, ``slip/*`` (slip angle, low-passed yaw rate,
+crab), ``current/current_n_mps``, ``speed_kf/*`` (state, covariance, sd,
+speed), ``dvl/*`` (velocity at the reference point, innovations and their
+sd, used flags), ``temperature/*``; events for the outage start, the
+direction filter's last gated minute, every DZUPT update, bottom-lock
+changes, temperature excursions, the current and the GNSS leg's verdict on the
+ship model (``ship-model``). ``baseline/lat_rad``, ``baseline/lon_rad``: the
+plain gyro + DVL track (no ship model) beside the solution. Every series
+declares its role (:mod:`nav.trace`).
+
+The package: :mod:`~nav.method1.config` (defaults and checks), :mod:`~nav.method1.state`
+(the state and its growing arrays), :mod:`~nav.method1.heading` (stages 1, 3, 4),
+:mod:`~nav.method1.speed` (stage 2), :mod:`~nav.method1.drift` (stage 5 and the ship
+models of 6), :mod:`~nav.method1.position` (Eq. 18-19), :mod:`~nav.method1.temperature`
+(7), :mod:`~nav.method1.output` (outputs, trace, summary); this module runs them.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from nav import dzupt
+from nav.dataset import Trial
+from nav.earth import gravity
+from nav.method1.config import DEFAULTS, NAME, Method1Error, _config  # noqa: F401 (the public names, and _config for tests)
+from nav.method1.drift import _choose, _crab_windows, _current, _current_start, _slip, _slip_calibration
+from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothing_window
+from nav.method1.output import _assemble, _outputs, _summary, _write_trace
+from nav.method1.position import _dead_reckoning, _start_position
+from nav.method1.speed import _RATE_HALF_NS, _calibration_ready, _dvl_at_steps, _dvl_pings, _front_end, _leg_offset, _speed, _steps
+from nav.method1.state import State, _stage
+from nav.method1.temperature import _temperature, _temperature_means
+from nav.mounting import device_mounting
+from nav.trace import Trace
+
+
+def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
+    """The state at the outage start from the GNSS leg: the rows of ``leg`` before ``outage_start_ns``.
+
+    Runs the direction filter (Eq. 1-11) and the calibrations of the leg (the
+    yaw-rate bias, the x, y gyro biases, the slip model's scale, the speed
+    filter's step grid). The speed filter over the leg, the alignment and the
+    ship model's verdict need the first DVL ping after the outage start:
+    they complete in the first :func:`step` that brings it.
+    """
+    cfg = _config(config)
+    t_start = time.perf_counter()
+    outage_start_ns = int(outage_start_ns)
+    imu, gvel, gfix = leg.imu.between(None, outage_start_ns), leg.gnss_vel, leg.gnss_fix
+    if len(leg.imu) < 2:
+        raise Method1Error("method1: the trial has no IMU data")
+    gvel = gvel.between(None, outage_start_ns)
+    gfix = gfix.between(None, outage_start_ns)
+    if len(gvel) < 2:
+        raise Method1Error("method1: no GNSS velocity before the outage start: nothing to align on")
+    if len(imu) < 2:
+        raise Method1Error("method1: the outage start is outside the IMU data")
+    trace = Trace(NAME)
+    trace.event(outage_start_ns, "outage-start", "GNSS outage starts: Method 1 dead reckoning from here")
+    r = State(cfg=cfg, trial=leg, trace=trace, outage_start_ns=outage_start_ns, gvel=gvel, gfix=gfix)
+    imu_t = imu.t_ns
+    r.imu_rate = 1e9 * (len(imu_t) - 1) / float(imu_t[-1] - imu_t[0])   # mean rate (a median would sort 400k intervals)
+    r.per_step = max(1, round(r.imu_rate / float(cfg["speed_kf_rate_hz"])))
+    r.step_rate = r.imu_rate / r.per_step
+    r.temp_m = max(1, round(r.imu_rate))
+    omega_b = np.asarray(imu["omega_ib_b"], dtype=float)
+    stage = ("direction_kf", time.perf_counter())
+    _direction_stage(r, imu_t, omega_b)
+    stage = _stage(r.stages, stage, "setup")
+    dvl_mount = device_mounting(leg, cfg["dvl_device"])
+    r.r_dvl, r.C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
+    dvl = leg.dvl if "dvl" in leg.streams else None
+    r.has_water = dvl is not None and "water_v_d" in dvl
+    if dvl is None or not len(dvl):
+        trace.event(outage_start_ns, "dvl", "the trial has no DVL: speed from the accelerometers alone", "warning")
+        raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    r.g = float(gravity(float(gfix["lat_rad"][-1]) if len(gfix) else 0.0, 0.0))
+    r.gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** r.per_step   # the same time constant at the step rate
+    r.lag = max(1, round(cfg["levelling_accel_s"] * r.step_rate)) if cfg["levelling_accel_s"] > 0 else 0
+    r.lag_s = r.lag / r.step_rate if r.lag else 1.0
+    r.smooth_w = _smoothing_window(imu_t, float(cfg["dzupt_smooth_s"]))
+    total = len(leg.imu)           # run() gives the whole trial: room for all of it, each row copied once
+    for g in (r.imu_t_g, r.wz_g, r.cs_omega, r.cs_f):
+        g.reserve(total)
+    for g in (r.speed_g, r.v_ne_g, r.ned_g, r.ned_plain_g):
+        g.reserve(total - len(imu) + 1)
+    _append(r, imu, dvl.between(None, outage_start_ns))
+    r.n_pre = len(imu_t)
+    # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
+    _steps(r)
+    pre_k = r.imu_t[r.step_idx.a] < outage_start_ns
+    r.w_level_bias = np.array([*r.w_k.a[pre_k, :2].mean(axis=0), 0.0])
+    _slip_calibration(r)
+    _stage(r.stages, stage, None)
+    r.runtime_s += time.perf_counter() - t_start
+    return r
+
+
+def step(state: State, block: Trial) -> tuple[State, dict]:
+    """Advance Method 1 over ``block`` (IMU and DVL rows after the ones seen so far); the outputs now final.
+
+    The outputs (a dict of arrays, one row per trace epoch of the outage,
+    ``trace_rate_hz``): ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m`` (north,
+    east), ``heading_rad``, ``course_rad``, ``speed_mps``, ``bias_rad_s``,
+    ``slip_rad``; the epochs whose outputs became final with this block. They
+    lag the block's end by at most :func:`latency_ns` (the next DVL ping, the
+    next speed-filter step).
+    """
+    t_start = time.perf_counter()
+    imu = block.imu if "imu" in block.streams else None
+    dvl = block.dvl if "dvl" in block.streams else None
+    for rows, seen in ((imu, state.imu_t_g), (dvl, state.dvl_raw_t)):
+        if rows is not None and len(rows) and len(seen) and int(rows.t_ns[0]) <= int(seen.a[-1]):
+            raise ValueError("method1: a block must follow the data already seen")
+    _append(state, imu, dvl)
+    out = _advance(state)
+    state.runtime_s += time.perf_counter() - t_start
+    return state, out
+
+
+def finish(state: State) -> tuple[dict, Trace]:
+    """Close the run: the last speed-filter step is the last IMU sample, the pings still waiting are used.
+
+    Returns the outputs that became final at the end (as :func:`step`'s) and the trace of the whole run.
+    """
+    t_start = time.perf_counter()
+    state.finished = True
+    if state.i0 is None:
+        raise Method1Error("method1: the outage start is outside the IMU data")
+    out = _advance(state)
+    if not state.calibrated:
+        raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    state.runtime_s += time.perf_counter() - t_start
+    stage = ("trace", time.perf_counter())
+    _assemble(state)
+    _write_trace(state)
+    _stage(state.stages, stage, None)
+    state.trace.summary.update({"runtime_s": state.runtime_s, "stage_times_s": state.stages, **_summary(state)})
+    return out, state.trace
+
+
+def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
+    """Navigate ``trial`` from ``outage_start_ns`` on by Method 1 (see the module docstring): init, one step, finish."""
+    state = init(config, trial, outage_start_ns)
+    state, _ = step(state, after(trial, int(outage_start_ns)))
+    return finish(state)[1]
+
+
+def after(trial: Trial, start_ns: int, end_ns: int | None = None) -> Trial:
+    """The IMU and DVL rows of ``trial`` with start_ns <= t < end_ns: a block for :func:`step`."""
+    streams = {n: trial.streams[n].between(start_ns, end_ns) for n in ("imu", "dvl") if n in trial.streams}
+    return Trial(streams=streams, info=trial.info, annotations=[], config_toml=trial.config_toml, path=trial.path)
+
+
+def latency_ns(state: State) -> int:
+    """How far the outputs can lag the data, ns: the wait for the next DVL ping (at most ``dvl_interp_max_gap_s``)
+    and its rate window, one speed-filter step, one trace epoch (the outputs are at the trace epochs)."""
+    return (int(float(state.cfg["dvl_interp_max_gap_s"]) * 1e9) + _RATE_HALF_NS + int(1e9 / state.step_rate)
+            + int(1e9 / float(state.cfg["trace_rate_hz"])))
+
+
+def _append(r: State, imu, dvl) -> None:
+    """Take a block's rows into the state's arrays (the z rate less the leg's bias, running sums for the steps)."""
+    if imu is not None and len(imu):
+        omega = np.asarray(imu["omega_ib_b"], float)
+        f = np.asarray(imu["f_ib_b"], float)
+        n0 = len(r.imu_t_g)
+        r.imu_t_g.extend(imu.t_ns)
+        r.wz_g.extend(omega[:, 2])
+        _temperature_means(r, np.asarray(imu["temperature_c"], float))
+        r.cs_omega.extend(omega)
+        r.cs_omega.a[n0:, 2] -= r.bias0            # the state's copy: the z rate less the leg's bias
+        r.cs_omega.cumsum_from(n0)
+        r.cs_f.extend_cumsum(f)
+        if r.i0 is None:
+            k = np.flatnonzero(np.asarray(imu.t_ns) >= r.outage_start_ns)
+            if len(k):
+                r.i0 = n0 + int(k[0])
+    if dvl is not None and len(dvl):
+        r.dvl_raw_t.extend(dvl.t_ns)
+        r.dvl_raw_lock.extend(np.asarray(dvl["bottom_lock"], bool))
+        r.dvl_raw_v.extend(np.asarray(dvl["v_d"], float))
+        if r.has_water:
+            r.dvl_raw_wv.extend(np.asarray(dvl["water_v_d"], float))
+            r.dvl_raw_wlock.extend(np.asarray(dvl["water_lock"], bool))
+
+
+def _advance(r: State) -> dict:
+    """Run every stage as far as the data allow; the outputs that became final."""
+    stage = ("speed_kf", time.perf_counter())
+    _steps(r)
+    _dvl_pings(r)
+    _dvl_at_steps(r)
+    if not r.calibrated:
+        if not _calibration_ready(r):
+            _stage(r.stages, stage, None)
+            return _outputs(r, 0)
+        _front_end(r)
+        _leg_offset(r)
+        _speed(r)
+        stage = _stage(r.stages, stage, "alignment")
+        _alignment(r)
+        r.dz_st, r.dz_sti = dzupt.new_state(r.heading0, r.bias0)
+        stage = _stage(r.stages, stage, "heading")
+        _heading(r)
+        stage = _stage(r.stages, stage, "slip")
+        _slip(r)
+        stage = _stage(r.stages, stage, "position")
+        _current_start(r)
+        _current(r)
+        _choose(r)
+        r.calibrated = True
+    else:
+        _front_end(r)
+        _speed(r)
+        stage = _stage(r.stages, stage, "heading")
+        _heading(r)
+        stage = _stage(r.stages, stage, "slip")
+        _slip(r)
+        stage = _stage(r.stages, stage, "position")
+        _current(r)
+    _crab_windows(r)
+    n0 = len(r.ned_g)
+    _dead_reckoning(r)
+    if r.origin is None and len(r.speed_g):
+        r.origin = _start_position(r.trial, r.gfix, r.outage_start_ns, r.heading0, r.direction0, r.speed_g.a[0], r.cfg)
+    stage = _stage(r.stages, stage, "temperature")
+    _temperature(r)
+    _stage(r.stages, stage, None)
+    return _outputs(r, n0)
+
+
+__all__ = ["DEFAULTS", "NAME", "Method1Error", "State", "after", "finish", "init", "latency_ns", "run", "step"]

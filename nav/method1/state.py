@@ -1,0 +1,238 @@
+"""Method 1's state: what the GNSS leg taught, each stage's carried loop state, the data and outputs so far. See :mod:`nav.method1`."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav import direction_kf, dzupt, speed_kf
+from nav.dataset import Trial
+from nav.trace import Trace
+
+
+def _step_fill(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray, before=np.nan) -> np.ndarray:
+    """Value of a step series (held from each t_ns on) at the times at_ns."""
+    i = np.searchsorted(t_ns, at_ns, "right") - 1
+    out = np.where(i >= 0, values[np.clip(i, 0, len(values) - 1)] if len(values) else before, before)
+    return out
+
+
+class _Grow:
+    """A numpy array that grows at its end (capacity doubles): the state's record of the data and outputs so far."""
+
+    def __init__(self, tail: tuple = (), dtype=float):
+        self._a = np.empty((0,) + tuple(tail), dtype)
+        self.n = 0
+
+    def extend(self, rows, fresh: bool = False) -> None:
+        """Append ``rows``; ``fresh``: an array just computed, nobody else's, taken without a copy if it is the first."""
+        rows = np.asarray(rows, self._a.dtype).reshape((-1,) + self._a.shape[1:])
+        m = len(rows)
+        if fresh and self.n == 0 and m > len(self._a) and rows.flags.c_contiguous and rows.flags.writeable:
+            self._a, self.n = rows, m
+            return
+        if self.n + m > len(self._a):
+            grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+        self._a[self.n: self.n + m] = rows
+        self.n += m
+
+    def claim(self, m: int) -> np.ndarray:
+        """The next ``m`` rows, appended uninitialized, for a kernel to write in place."""
+        if self.n + m > len(self._a):
+            grown = np.empty((max(2 * len(self._a), self.n + m),) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+        self.n += m
+        return self._a[self.n - m: self.n]
+
+    def reserve(self, n: int) -> None:
+        """Room for ``n`` rows in all (a run that knows its length copies each row once)."""
+        if n > len(self._a):
+            grown = np.empty((n,) + self._a.shape[1:], self._a.dtype)
+            grown[: self.n] = self._a[: self.n]
+            self._a = grown
+
+    def extend_cumsum(self, rows) -> None:
+        """Append the running sum of ``rows`` continued from the last row (the same numbers as one np.cumsum)."""
+        n = self.n
+        self.extend(rows)
+        self.cumsum_from(n)
+
+    def cumsum_from(self, n: int) -> None:
+        """Rows n on (just appended) become the running sum continued from row n - 1, in place."""
+        lo = max(n - 1, 0)
+        np.cumsum(self._a[lo: self.n], axis=0, out=self._a[lo: self.n])
+
+    @property
+    def a(self) -> np.ndarray:
+        return self._a[: self.n]
+
+    def __len__(self) -> int:
+        return self.n
+
+
+@dataclass
+class State:
+    """Method 1 so far: what :func:`init` learnt on the GNSS leg, each stage's carried state, the data and outputs.
+
+    Made by :func:`init`, advanced by :func:`step`, closed by :func:`finish`.
+    The data seen are kept in growing arrays (IMU samples ``imu_*``, DVL
+    pings ``dvl_*``); each stage below has a cursor into them and carries its
+    own loop state, so a block is processed once, whatever the block size.
+    """
+
+    cfg: dict
+    trial: Trial                 # the GNSS leg (its metadata: mountings)
+    trace: Trace
+    outage_start_ns: int
+    gvel: object
+    gfix: object
+    imu_rate: float = 0.0        # Hz, mean over the GNSS leg
+    per_step: int = 1            # IMU samples per speed-filter step
+    step_rate: float = 0.0       # Hz
+    finished: bool = False
+    calibrated: bool = False     # the leg's speed filter, alignment and ship-model verdict are done
+    # the data so far
+    imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw z rate
+    temp_part: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the temperatures of the second begun
+    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums (z less the leg's bias)
+    cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    dvl_raw_lock: _Grow = field(default_factory=lambda: _Grow((), bool))
+    dvl_raw_v: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_wv: _Grow = field(default_factory=lambda: _Grow((3,)))
+    dvl_raw_wlock: _Grow = field(default_factory=lambda: _Grow((), bool))
+    has_water: bool = False
+    i0: int | None = None        # the first IMU sample at or after the outage start
+    n_pre: int = 0               # IMU samples before the outage start
+    # 1. direction filter
+    d: direction_kf.DirectionResult | None = None
+    bias0: float = 0.0
+    bias_imu_pre: np.ndarray | None = None
+    # 2. speed filter: the DVL at the reference point, the steps and their inputs, the filter
+    C_bd: np.ndarray | None = None
+    r_dvl: np.ndarray | None = None
+    lock_prev: bool | None = None
+    n_dvl_raw_done: int = 0
+    dvl_pending: list = field(default_factory=list)      # raw indices of valid pings waiting for their IMU rate
+    dvl_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    v_ref_g: _Grow = field(default_factory=lambda: _Grow((3,)))
+    step_idx: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    w_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    f_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    v_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    a_k: _Grow = field(default_factory=lambda: _Grow((2,)))
+    w_level_bias: np.ndarray | None = None
+    roll_pitch: np.ndarray | None = None       # the complementary filter's [roll, pitch] after the last step
+    lag: int = 0
+    lag_s: float = 1.0
+    gain: float = 0.0
+    g: float = 9.8
+    acc_offset: np.ndarray | None = None
+    kf_x: np.ndarray | None = None             # the speed filter's state and covariance after its last step
+    kf_P: np.ndarray | None = None
+    kf_xs: _Grow = field(default_factory=lambda: _Grow((4,)))
+    kf_Ps: _Grow = field(default_factory=lambda: _Grow((4, 4)))
+    n_dvl_kf: int = 0                          # pings the filter has seen
+    kf_dvl_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    kf_inno: _Grow = field(default_factory=lambda: _Grow((2,)))
+    kf_S: _Grow = field(default_factory=lambda: _Grow((2, 2)))
+    kf_used: _Grow = field(default_factory=lambda: _Grow((), bool))
+    # 3. alignment, rad
+    direction0: float = 0.0
+    drift0: float = 0.0
+    heading0: float = 0.0
+    # 4. heading over the outage (DZUPT)
+    smooth_w: int = 0                          # the yaw-rate smoothing window in samples (0: by time)
+    cs_wz: _Grow = field(default_factory=lambda: _Grow(()))
+    dz_st: np.ndarray | None = None
+    dz_sti: np.ndarray | None = None
+    psi_g: _Grow = field(default_factory=lambda: _Grow(()))
+    heading_g: _Grow = field(default_factory=lambda: _Grow(()))       # psi wrapped to [-pi, pi)
+    hbias_g: _Grow = field(default_factory=lambda: _Grow(()))
+    hrate_g: _Grow = field(default_factory=lambda: _Grow(()))
+    windows: list = field(default_factory=list)          # (start ns, end ns, bias, previous bias)
+    # 5. slip
+    rate_lp_g: _Grow = field(default_factory=lambda: _Grow(()))
+    slip_gain: float = 0.0
+    full_rate: float | None = None
+    ship: bool = False
+    use_slip: bool = False
+    beta_g: _Grow = field(default_factory=lambda: _Grow(()))
+    # 6. current, crab, position
+    cur_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))     # pings of the current's mean
+    cur_cs: _Grow = field(default_factory=lambda: _Grow((2,)))
+    cur_mean: _Grow = field(default_factory=lambda: _Grow((2,)))
+    n_dvl_cur: int = 0
+    current_g: _Grow | None = None            # at the speed filter's steps; None: no current vector
+    n_windows_crab: int = 0
+    fit: dict | None = None
+    mode: int = 2
+    ship_applied: bool = False
+    crab_t: list = field(default_factory=list)
+    crab_v: list = field(default_factory=list)
+    dr_st: np.ndarray | None = None
+    dr_sti: np.ndarray | None = None
+    dr_plain_st: np.ndarray | None = None
+    dr_plain_sti: np.ndarray | None = None
+    speed_g: _Grow = field(default_factory=lambda: _Grow(()))
+    v_ne_g: _Grow = field(default_factory=lambda: _Grow((2,)))
+    ned_g: _Grow = field(default_factory=lambda: _Grow((2,)))          # north, east
+    ned_plain_g: _Grow = field(default_factory=lambda: _Grow((2,)))
+    origin: tuple[float, float, float] | None = None
+    # 7. temperature: 1 s means, the reference, the change over the outage
+    temp_m: int = 1
+    temp_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    temp_1s_g: _Grow = field(default_factory=lambda: _Grow(()))
+    temp_ref: float | None = None
+    temp_ready: bool = False
+    temp_change_g: _Grow = field(default_factory=lambda: _Grow(()))
+    temp_out: bool = False
+    stages: dict = field(default_factory=dict)
+    runtime_s: float = 0.0
+    # filled by finish() for the trace
+    h: dzupt.HeadingResult | None = None
+    s: speed_kf.SpeedResult | None = None
+    current_n: np.ndarray | None = None
+    beta: np.ndarray | None = None
+    rate_lp: np.ndarray | None = None
+    speed: np.ndarray | None = None
+    v_ne: np.ndarray | None = None
+    ned: np.ndarray | None = None
+    ned_plain: np.ndarray | None = None
+    temp_t: np.ndarray | None = None
+    temp_1s: np.ndarray | None = None
+    temp_change: np.ndarray | None = None
+    dvl_t: np.ndarray | None = None
+    v_ref_b: np.ndarray | None = None
+    out_sel: _Grow = field(default_factory=lambda: _Grow((), np.int64))   # the outputs' outage samples, lat, lon
+    out_lat: _Grow = field(default_factory=lambda: _Grow(()))
+    out_lon: _Grow = field(default_factory=lambda: _Grow(()))
+
+    @property
+    def imu_t(self) -> np.ndarray:
+        return self.imu_t_g.a
+
+    @property
+    def wz(self) -> np.ndarray:
+        return self.wz_g.a
+
+    @property
+    def t_out(self) -> np.ndarray:
+        return self.imu_t_g.a[self.i0:]
+
+    @property
+    def kf_t(self) -> np.ndarray:
+        return self.imu_t_g.a[self.step_idx.a[: len(self.kf_xs)]]
+
+
+def _stage(stages: dict, stage: tuple, name):
+    """Close the running stage's wall time into ``stages`` and start ``name``."""
+    now = time.perf_counter()
+    stages[stage[0]] = stages.get(stage[0], 0.0) + (now - stage[1])
+    return (name, now)
