@@ -27,14 +27,17 @@ def loaded(sim_result):
 @pytest.fixture(scope="module")
 def runs(loaded):
     out = {}
-    for name, cfg in {"default": {}, "no_slip": {"slip": False, "drift": "model"}, "dvl_drift": {"drift": "dvl"}}.items():
+    for name, cfg in {"default": {}, "no_slip": {"slip": False, "drift": "model"}, "dvl_drift": {"drift": "dvl"},
+                      "speed_filter": {"velocity": "kf"}, "model": {"drift": "model"}}.items():
         _, traces, summary = replay.replay(loaded, "1", config={"method1": cfg})
         out[name] = (traces["method1"], summary)
     return out
 
 
 def test_speed_filter_is_better_than_the_dvl_alone(runs):
-    m = runs["default"][1]["methods"]["method1"]
+    # the speed filter's speed (velocity="kf"); the default dead-reckons with the DVL's own velocity where the
+    # GNSS leg says it holds the track better (here), whose speed is the DVL's
+    m = runs["speed_filter"][1]["methods"]["method1"]
     assert m["reference"] == "truth"
     assert m["speed_error_sd_mps"] < 0.65 * m["dvl_speed_error_sd_mps"]   # 0.057 against 0.118 m/s (seed 1)
     assert 0.09 < m["dvl_speed_error_sd_mps"] < 0.14  # the DVL's own 0.11 m/s (plus jumps)
@@ -71,7 +74,8 @@ def test_slip_model_follows_the_true_sideslip_and_straightens_the_course(runs, l
         e = wrap_pi(c.values - np.interp(c.t_ns, truth.t_ns, course_true))
         return float(np.sqrt(np.mean(e**2)))
 
-    with_slip, without = runs["default"][0], runs["no_slip"][0]
+    # the models everywhere (drift="model"): the default uses them only where the DVL has no bottom lock
+    with_slip, without = runs["model"][0], runs["no_slip"][0]
     assert course_rms(with_slip) < 0.85 * course_rms(without)
     slip = with_slip["slip/slip_rad"]
     true_slip = np.interp(slip.t_ns, truth.t_ns, truth["sideslip_rad"])
@@ -90,7 +94,8 @@ def test_slip_correction_moves_the_track_as_the_true_drift_moved_the_ship(runs, 
     from tests.conftest import SHORT_TRIAL_S
 
     sim = sim_result("tokyo-bay-clean", 1, SHORT_TRIAL_S)
-    with_slip, without = runs["default"][0], runs["no_slip"][0]
+    # the models everywhere (drift="model"): the default uses them only where the DVL has no bottom lock
+    with_slip, without = runs["model"][0], runs["no_slip"][0]
     t0 = runs["default"][1]["outage_start_ns"]
     t_ns = with_slip["position/ned_m"].t_ns
     d_model = with_slip["position/ned_m"].values[-1] - without["position/ned_m"].values[-1]

@@ -134,7 +134,7 @@ from nav.dataset import Trial
 from nav.earth import gravity
 from nav.method1.config import DEFAULTS, NAME, Method1Error, _config  # noqa: F401 (the public names, and _config for tests)
 from nav.method1.drift import _choose, _crab_windows, _current, _current_start, _slip, _slip_calibration
-from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothing_window
+from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothing_window, _yaw_rate
 from nav.method1.output import _assemble, _outputs, _summary, _write_trace
 from nav.method1.position import _dead_reckoning, _start_position
 from nav.method1.speed import _RATE_HALF_NS, _calibration_ready, _dvl_at_steps, _dvl_pings, _front_end, _leg_offset, _speed, _steps
@@ -175,7 +175,9 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     r.temp_m = max(1, round(r.imu_rate))
     omega_b = np.asarray(imu["omega_ib_b"], dtype=float)
     stage = ("direction_kf", time.perf_counter())
-    _direction_stage(r, imu_t, omega_b)
+    r.yr_t0 = int(imu_t[0])
+    yaw_rate = _yaw_rate(r, imu_t, omega_b, np.asarray(imu["f_ib_b"], dtype=float))
+    _direction_stage(r, imu_t, omega_b, yaw_rate)
     stage = _stage(r.stages, stage, "setup")
     dvl_mount = device_mounting(leg, cfg["dvl_device"])
     r.r_dvl, r.C_bd = dvl_mount.lever_arm_b, dvl_mount.C_b_device
@@ -194,7 +196,7 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
         g.reserve(total)
     for g in (r.speed_g, r.v_ne_g, r.ned_g, r.ned_plain_g):
         g.reserve(total - len(imu) + 1)
-    _append(r, imu, dvl.between(None, outage_start_ns))
+    _append(r, imu, dvl.between(None, outage_start_ns), yaw_rate)
     r.n_pre = len(imu_t)
     # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
     _steps(r)
@@ -269,14 +271,14 @@ def latency_ns(state: State) -> int:
             + int(1e9 / float(state.cfg["trace_rate_hz"])))
 
 
-def _append(r: State, imu, dvl) -> None:
+def _append(r: State, imu, dvl, yaw_rate: np.ndarray | None = None) -> None:
     """Take a block's rows into the state's arrays (the z rate less the leg's bias, running sums for the steps)."""
     if imu is not None and len(imu):
         omega = np.asarray(imu["omega_ib_b"], float)
         f = np.asarray(imu["f_ib_b"], float)
         n0 = len(r.imu_t_g)
         r.imu_t_g.extend(imu.t_ns)
-        r.wz_g.extend(omega[:, 2])
+        r.wz_g.extend(_yaw_rate(r, imu.t_ns, omega, f) if yaw_rate is None else yaw_rate)
         _temperature_means(r, np.asarray(imu["temperature_c"], float))
         r.cs_omega.extend(omega)
         r.cs_omega.a[n0:, 2] -= r.bias0            # the state's copy: the z rate less the leg's bias

@@ -28,6 +28,11 @@ DEFAULTS: dict = {
     "current_window_s": 300.0,
     "current_track": True,
     "ship_model_window_s": 120.0,
+    "ship_model_margin": 0.1,
+    "velocity": "auto",
+    "alignment": "epochs",
+    "align_epochs_s": 60.0,
+    "yaw_rate": "euler",
     "gravity_compensation": True,
     "complementary_gain": 0.001,
     "levelling_accel_s": 3.0,
@@ -51,6 +56,11 @@ def _config(config: dict | None) -> dict:
         raise ValueError(f"method1: dzupt_average must be 'leg' or 'window', not {cfg['dzupt_average']!r}")
     if cfg["current"] not in ("vector", "crab"):
         raise ValueError(f"method1: current must be 'vector' or 'crab', not {cfg['current']!r}")
+    for key, allowed in (("velocity", ("auto", "kf", "dvl")), ("alignment", ("epochs", "direction")),
+                         ("yaw_rate", ("euler", "body_z"))):
+        if cfg[key] not in allowed:
+            raise ValueError(f"method1: {key} must be {', '.join(map(repr, allowed[:-1]))} or {allowed[-1]!r}, "
+                             f"not {cfg[key]!r}")
     if cfg["drift"] not in ("auto", "model", "dvl"):
         raise ValueError(f"method1: drift must be 'auto', 'model' or 'dvl', not {cfg['drift']!r}")
     return cfg

@@ -147,7 +147,7 @@ def _crab_windows(r: State) -> None:
         return
     k1 = len(r.kf_xs)
     t_last = int(r.imu_t[r.step_idx.a[k1 - 1]])
-    s_t, s_x = r.kf_t, r.kf_xs.a
+    s_t, s_x = r.kf_t, r.vel_xy
     while r.n_windows_crab < len(r.windows) and (r.windows[r.n_windows_crab][1] <= t_last or r.finished):
         ws, we = r.windows[r.n_windows_crab][:2]
         r.n_windows_crab += 1
@@ -166,25 +166,37 @@ def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tupl
     ``drift="model"`` keeps both as asked (the paper's literal method);
     ``"auto"`` keeps the slip model only when it fits the leg better than no
     slip, and the ship model (crab or current, with the slip if kept) only
-    when it fits better than the DVL's own drift angle.
+    when it fits better than the DVL's own drift angle, each by
+    ``ship_model_margin`` (10 %): the models' parameters (the slip's scale from
+    the leg's turns, the crab at the outage, the current) are fitted on the
+    same leg they are judged on, the DVL's drift angle has none, so a model
+    that only matches it is noise fitted (on ``tokyo-bay``, before the crab was
+    judged held from each window's start, the model fitting the leg 1-6 %
+    better ended 630-770 m off where the DVL's drift angle ended 90-170 m off).
+    A leg too short to judge on keeps the models only with ``drift="model"``.
+    Used, the models stand in for the DVL only where it has no bottom lock
+    (:func:`nav.method1.position._dead_reckon_block`).
     """
+    forced = cfg["drift"] == "model"
     if fit is None:
         trace.event(outage_start_ns, "ship-model", "the GNSS leg is too short to check the ship drift model on "
-                    f"(two {cfg['ship_model_window_s']:g} s windows): used as configured", "warning")
-        return use_slip, True
-    forced = cfg["drift"] == "model"
-    w = f"{cfg['ship_model_window_s']:g} s"
+                    "(a 10 s window after the speed filter has settled): "
+                    + ("kept (drift=model)" if forced else "not used, dead reckoning with the gyro heading and the "
+                       "DVL's drift angle"), "warning")
+        return (use_slip, True) if forced else (False, False)
+    keep = 1.0 - float(cfg["ship_model_margin"])
+    w = f"{fit.get('window_s', cfg['ship_model_window_s']):g} s"
     if use_slip and not fit["slip_fits"]:
         text = (f"slip model does not fit the GNSS leg ({fit['model_rms_m']:.1f} m RMS error over {w} windows with "
-                f"it, {fit['no_slip_rms_m']:.1f} m without)")
+                f"it, {fit['no_slip_rms_m']:.1f} m without; it must be {100 * (1 - keep):g} % better)")
         trace.event(outage_start_ns, "slip", text + (": kept (drift=model)" if forced else ": slip correction off"),
                     "warning")
         use_slip = forced
     best = fit["model_rms_m"] if use_slip or fit["no_slip_rms_m"] is None else fit["no_slip_rms_m"]
     said = (f"ship drift model ({'slip, ' if use_slip else ''}{'current vector' if mode == 1 else 'crab angle'}) "
             f"on the GNSS leg: {best:.1f} m RMS error over {w} windows against {fit['dvl_rms_m']:.1f} m with the "
-            "DVL's own drift angle")
-    if best <= fit["dvl_rms_m"]:
+            f"DVL's own drift angle (it must be {100 * (1 - keep):g} % better)")
+    if best <= keep * fit["dvl_rms_m"]:
         trace.event(outage_start_ns, "ship-model", said + ": used")
         return use_slip, True
     if forced:
@@ -195,14 +207,87 @@ def _choose_ship_model(trace, fit, use_slip, mode, outage_start_ns, cfg) -> tupl
     return False, False
 
 
-def _leg_heading(r: State, t_ns: np.ndarray) -> np.ndarray:
-    """Heading at times ``t_ns`` before the outage: the aligned heading less the gyro's turn since then, rad."""
-    imu_t, wz, bias_pre, i0, heading0 = r.imu_t, r.wz, r.bias_imu_pre, r.i0, r.heading0
+def _leg_heading(r: State, t_ns: np.ndarray, heading0: float | None = None) -> np.ndarray:
+    """Heading at times ``t_ns`` before the outage: the aligned heading (``heading0``, default the state's) less
+    the gyro's turn since then, rad."""
+    imu_t, wz, bias_pre, i0 = r.imu_t, r.wz, r.bias_imu_pre, r.i0
+    heading0 = r.heading0 if heading0 is None else heading0
     outage_start_ns = int(imu_t[i0])
     tt = imu_t[:i0]
     dt = np.diff(tt, append=outage_start_ns) * 1e-9
     turned = np.cumsum(((wz[:i0] - bias_pre) * dt)[::-1])[::-1]   # angle turned from sample k to the outage
     return heading0 - np.interp(t_ns, tt, turned)
+
+
+def _leg_windows(r: State, heading0: float) -> dict | None:
+    """The GNSS leg's fixes cut into windows for :func:`_leg_rms`: each window's displacement by GNSS.
+
+    The fixes after the speed filter has settled (``gate_window_s`` from the first IMU sample), moved from the
+    antenna to the reference point with the heading carried back from ``heading0`` (a level vehicle). Windows
+    of ``ship_model_window_s`` (120 s; half the leg when the leg is shorter than two of them, none under 10 s)
+    start every 10 s. None when the leg holds no window.
+    """
+    cfg, gfix, imu_t, i0 = r.cfg, r.gfix, r.imu_t, r.i0
+    r_ant = device_mounting(r.trial, cfg["gnss_device"]).lever_arm_b
+    t_out = int(imu_t[i0])
+    q = np.asarray(gfix["quality"]) if "quality" in gfix else np.ones(len(gfix))
+    ok = (gfix.t_ns < t_out) & (q > 0) & np.isfinite(gfix["lat_rad"]) & np.isfinite(gfix["lon_rad"])
+    ok &= gfix.t_ns >= imu_t[0] + int(float(cfg["gate_window_s"]) * 1e9)   # the speed filter has settled
+    t_f = gfix.t_ns[ok]
+    if len(t_f) < 3:
+        return None
+    span_s = (t_f[-1] - t_f[0]) * 1e-9
+    window_s = min(float(cfg["ship_model_window_s"]), 0.5 * span_s)
+    if window_s < 10.0:
+        return None
+    lat, lon = np.asarray(gfix["lat_rad"], float)[ok], np.asarray(gfix["lon_rad"], float)[ok]
+    p_ant = lla_to_ned(lat, lon, np.zeros(len(t_f)), lat[0], lon[0], 0.0)[:, :2]
+    heading = _leg_heading(r, t_f, heading0)
+    c, s_ = np.cos(heading), np.sin(heading)
+    p_gnss = p_ant - np.column_stack([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1]])  # level vehicle
+    t_s = (t_f - t_f[0]) * 1e-9
+    starts = np.flatnonzero(np.diff(np.floor(t_s / 10.0), prepend=-1.0) > 0)          # one window start per 10 s
+    ends = np.searchsorted(t_s, t_s[starts] + window_s - 1e-6, "left")
+    keep = ends < len(t_f)
+    starts, ends = starts[keep], ends[keep]
+    if not len(starts):
+        return None
+    return {"t_f": t_f, "t_s": t_s, "heading": heading, "starts": starts, "ends": ends,
+            "d_gnss": p_gnss[ends] - p_gnss[starts], "kf_t": (r.kf_t - t_f[0]) * 1e-9, "window_s": window_s}
+
+
+def _leg_rms(w: dict, vel: np.ndarray, beta: np.ndarray, crab: np.ndarray, mode: int, cur: np.ndarray) -> float:
+    """RMS over the windows ``w`` (:func:`_leg_windows`) of the dead-reckoned displacement less the GNSS one, m:
+    the velocity ``vel`` (K, >=2) at the speed filter's steps, turned by ``mode`` (:func:`_dead_reckon_block`),
+    the model everywhere (also where the DVL has bottom lock: whether the model explains the motion)."""
+    ned = _dead_reckon(w["t_s"], w["kf_t"], np.ascontiguousarray(vel), w["heading"], beta, crab, mode, cur,
+                       np.zeros(len(vel), dtype=np.bool_))[2][:, :2]
+    e = (ned[w["ends"]] - ned[w["starts"]]) - w["d_gnss"]
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+
+
+def _leg_rms_held_crab(r: State, w: dict, vel: np.ndarray, beta: np.ndarray) -> float:
+    """:func:`_leg_rms` of the crab model with the crab read at each window's start and held over it (as the
+    outage holds the crab read at its start): the drift angle the velocity measures over the ``align_window_s``
+    before the start, less the slip there. A crab held through turns in a current is wrong by the current's
+    change of side; the outage's crab applied to the whole leg would hide that."""
+    kt_s, t_s = w["kf_t"], w["t_s"]
+    drift = np.arctan2(vel[:, 1], vel[:, 0])
+    cs, cc = np.concatenate([[0.0], np.cumsum(np.sin(drift))]), np.concatenate([[0.0], np.cumsum(np.cos(drift))])
+    win = float(r.cfg["align_window_s"])
+    errs = []
+    for a, b, dg in zip(w["starts"], w["ends"], w["d_gnss"]):
+        hi = int(np.searchsorted(kt_s, t_s[a], "right"))
+        lo = int(np.searchsorted(kt_s, t_s[a] - win, "right"))
+        lo = min(lo, hi - 1) if hi > 0 else 0
+        crab0 = float(np.arctan2(cs[hi] - cs[lo], cc[hi] - cc[lo])) - float(beta[a]) if hi > 0 else 0.0
+        sl = slice(a, b + 1)
+        n = b + 1 - a
+        ned = _dead_reckon(t_s[sl], kt_s, np.ascontiguousarray(vel), w["heading"][sl], np.ascontiguousarray(beta[sl]),
+                           np.full(n, crab0), 0, np.zeros((1, 2)), np.zeros(len(vel), dtype=np.bool_))[2]
+        errs.append(ned[-1, :2] - ned[0, :2] - dg)
+    e = np.asarray(errs)
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
 
 
 def _ship_model_fit(r: State, beta_leg: np.ndarray, mode: int) -> dict | None:
@@ -213,49 +298,36 @@ def _ship_model_fit(r: State, beta_leg: np.ndarray, mode: int) -> dict | None:
     with the heading carried back from the outage by the gyro: the ship model
     (``mode`` 0/1: crab, slip from the yaw rate, current) and the plain one
     (mode 2: the drift angle the DVL measures). Over every window of
-    ``ship_model_window_s`` (10 s apart) each track's displacement is held
-    against the GNSS fixes' (moved to the reference point); the model fits
-    when its RMS displacement error is no larger. None when the leg is
-    shorter than two windows. ``beta_leg`` (i0,) is the slip model's angle at
-    the IMU samples before the outage (zeros without slip), rad.
+    :func:`_leg_windows` each track's displacement is held against the GNSS
+    fixes' (moved to the reference point). None when the leg holds no
+    window. ``beta_leg`` (i0,) is the slip model's angle at the IMU samples
+    before the outage (zeros without slip), rad. The verdict is
+    :func:`_choose_ship_model`'s.
     """
-    cfg, gfix, imu_t, i0 = r.cfg, r.gfix, r.imu_t, r.i0
-    kf_t_ns, kf_x = r.kf_t, r.kf_xs.a
+    imu_t, i0 = r.imu_t, r.i0
+    vel = r.vel_xy
     current_n = None if r.current_g is None else r.current_g.a
     drift0, slip0 = r.drift0, (r.beta_g.a[0] if len(r.beta_g) else 0.0)
-    r_ant = device_mounting(r.trial, cfg["gnss_device"]).lever_arm_b
-    t_out = int(imu_t[i0])
-    q = np.asarray(gfix["quality"]) if "quality" in gfix else np.ones(len(gfix))
-    ok = (gfix.t_ns < t_out) & (q > 0) & np.isfinite(gfix["lat_rad"]) & np.isfinite(gfix["lon_rad"])
-    ok &= gfix.t_ns >= imu_t[0] + int(float(cfg["gate_window_s"]) * 1e9)   # the speed filter has settled
-    t_f = gfix.t_ns[ok]
-    window_s = float(cfg["ship_model_window_s"])
-    if len(t_f) < 3 or (t_f[-1] - t_f[0]) * 1e-9 < 2 * window_s:
+    w = _leg_windows(r, r.heading0)
+    if w is None:
         return None
-    lat, lon = np.asarray(gfix["lat_rad"], float)[ok], np.asarray(gfix["lon_rad"], float)[ok]
-    p_ant = lla_to_ned(lat, lon, np.zeros(len(t_f)), lat[0], lon[0], 0.0)[:, :2]
-    heading = _leg_heading(r, t_f)
-    c, s_ = np.cos(heading), np.sin(heading)
-    p_gnss = p_ant - np.column_stack([c * r_ant[0] - s_ * r_ant[1], s_ * r_ant[0] + c * r_ant[1]])  # level ship
+    t_f = w["t_f"]
     beta_f = beta_leg[np.clip(np.searchsorted(imu_t[:i0], t_f), 0, max(i0 - 1, 0))] if i0 else np.zeros(len(t_f))
-    t_s = (t_f - t_f[0]) * 1e-9
-    kf_t = (kf_t_ns - t_f[0]) * 1e-9
     cur = np.zeros((1, 2)) if current_n is None else current_n
-    starts = np.flatnonzero(np.diff(np.floor(t_s / 10.0), prepend=-1.0) > 0)          # one window start per 10 s
-    ends = np.searchsorted(t_s, t_s[starts] + window_s, "left")
-    keep = ends < len(t_f)
-    starts, ends = starts[keep], ends[keep]
-    d_gnss = p_gnss[ends] - p_gnss[starts]
     rms = {}
     for name, m, beta in (("model", mode, beta_f), ("model_no_slip", mode, np.zeros(len(t_f))), ("dvl", 2, beta_f)):
         if name == "model_no_slip" and not np.any(beta_f):
             continue
-        # the crab is the drift at the outage less the slip there (as in run)
+        if m == 0:
+            # the crab is held from the window's start as from the outage's (the drift there less the slip there):
+            # judged on the windows after it was read, as the outage will judge it
+            rms[name] = _leg_rms_held_crab(r, w, vel, beta)
+            continue
         crab = np.full(len(t_f), drift0 - (slip0 if beta is beta_f else 0.0))
-        ned = _dead_reckon(t_s, kf_t, kf_x, heading, beta, crab, m, cur)[2][:, :2]
-        e = (ned[ends] - ned[starts]) - d_gnss
-        rms[name] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
-    slip_fits = "model_no_slip" not in rms or rms["model"] <= rms["model_no_slip"]
+        rms[name] = _leg_rms(w, vel, beta, crab, m, cur)
+    keep = 1.0 - float(r.cfg["ship_model_margin"])
+    slip_fits = "model_no_slip" not in rms or rms["model"] <= keep * rms["model_no_slip"]
     best = rms["model"] if slip_fits else rms["model_no_slip"]
     return {"model_rms_m": rms["model"], "no_slip_rms_m": rms.get("model_no_slip"), "dvl_rms_m": rms["dvl"],
-            "slip_fits": slip_fits, "fits": best <= rms["dvl"], "windows": int(len(starts))}
+            "slip_fits": slip_fits, "fits": best <= keep * rms["dvl"], "windows": int(len(w["starts"])),
+            "window_s": w["window_s"]}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from nav import direction_kf, dzupt
+from nav.complementary import _run as _complementary_run
 from nav.dvl_mount import rate_at
 from nav.earth import wrap_pi
 from nav.method1.config import DEG
@@ -12,13 +13,47 @@ from nav.method1.state import State, _step_fill
 from nav.mounting import device_mounting
 
 
-def _direction_stage(r: State, imu_t: np.ndarray, omega_b: np.ndarray) -> None:
+def _yaw_rate(r: State, t_ns: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray) -> np.ndarray:
+    """The rate of the heading at IMU samples, rad/s: the body z rate (``yaw_rate="body_z"``, the paper's),
+    or the Euler yaw rate ``(omega_y sin(roll) + omega_z cos(roll)) / cos(pitch)`` (Groves Eq. 2.58,
+    ``"euler"``, the default).
+
+    A vehicle that pitches turns its heading with its y gyro too: an AUV with 4 deg of pitch and 2 deg of roll
+    integrates the body z rate into 6 deg of heading error in 200 s on a FOG (A-KIT section 7) where the Euler
+    rate gives 0.4. Roll and pitch come from a complementary filter on the IMU alone at its own rate
+    (:mod:`nav.complementary`, gain ``complementary_gain`` per 1/100 s, a 10 s time constant, resumed over the
+    blocks); its levelling is not corrected for the vehicle's acceleration (that needs the DVL, which lags): a
+    ship's 0.2 m/s^2 in a turn tilts it 1.2 deg, which changes the Euler rate by ``omega_y`` times 2 %.
+    """
+    omega_b = np.ascontiguousarray(omega_b, float)
+    if r.cfg["yaw_rate"] == "body_z" or not len(t_ns):
+        return omega_b[:, 2].copy()
+    f_b = np.ascontiguousarray(f_b, float)
+    t_s = (np.asarray(t_ns, np.int64) - r.yr_t0) * 1e-9
+    if r.yr_rp is None:
+        m = max(1, min(len(f_b), round(r.imu_rate)))
+        fm = f_b[:m].mean(axis=0)
+        r.yr_rp = np.array([np.arctan2(-fm[1], -fm[2]), np.arctan2(fm[0], np.hypot(fm[1], fm[2]))])
+        r.yr_t_prev = float(t_s[0])
+    gain = 1.0 - (1.0 - float(r.cfg["complementary_gain"])) ** (100.0 / r.imu_rate)
+    n = len(t_s)
+    rp = np.empty((n + 1, 2))
+    pad = np.zeros((1, 3))
+    _complementary_run(np.concatenate([[r.yr_t_prev], t_s]), np.vstack([pad, omega_b]), np.vstack([pad, f_b]),
+                       np.zeros((n + 1, 3)), gain, float(r.yr_rp[0]), float(r.yr_rp[1]), rp)
+    rp = rp[1:]
+    r.yr_rp, r.yr_t_prev = rp[-1].copy(), float(t_s[-1])
+    return (omega_b[:, 1] * np.sin(rp[:, 0]) + omega_b[:, 2] * np.cos(rp[:, 0])) / np.cos(rp[:, 1])
+
+
+def _direction_stage(r: State, imu_t: np.ndarray, omega_b: np.ndarray, yaw_rate: np.ndarray) -> None:
     """1. The direction filter on the GNSS leg (Eq. 1-11; ``imu_t`` (M,), ``omega_b`` (M, 3) the IMU before the
-    outage) and the yaw-rate bias at the outage."""
+    outage, ``yaw_rate`` (M,) the heading's rate, :func:`_yaw_rate`) and the yaw-rate bias at the outage."""
     cfg, trace, outage_start_ns = r.cfg, r.trace, r.outage_start_ns
     course, speed_g = _gnss_velocity_at_reference(r.trial, r.gvel, imu_t, omega_b, cfg)
     init_bias = cfg["initial_bias_rad_s"]
-    d = direction_kf.run_direction_kf(r.gvel.t_ns, course, speed_g, imu_t, omega_b[:, 2], cfg,
+    r.g_course, r.g_speed = course, speed_g
+    d = direction_kf.run_direction_kf(r.gvel.t_ns, course, speed_g, imu_t, yaw_rate, cfg,
                                       bias_init_rad_s=np.nan if init_bias is None else float(init_bias))
     bias0 = d.bias0_rad_s
     if not np.isfinite(bias0):
@@ -63,19 +98,93 @@ def _gnss_velocity_at_reference(trial, gvel, imu_t, omega_b, cfg):
 
 
 def _alignment(r: State) -> None:
-    """3. Heading at the outage: the direction carried to the outage by the gyro, less the DVL's drift angle."""
-    d, imu_t, i0, outage_start_ns = r.d, r.imu_t, r.i0, r.outage_start_ns
-    s_t, s_x = r.kf_t, r.kf_xs.a
+    """3. Heading at the outage, and the velocity the dead reckoning uses (``velocity``).
+
+    ``alignment="direction"`` (the paper's): the direction filter's course carried to the outage by the gyro,
+    less the drift angle at the outage (the mean over ``align_window_s``). The filter's direction follows
+    the gyro between GNSS epochs and the course only slowly (its time constant is about 100 epochs at
+    1 Hz), so in a turn with a changing sideslip it is neither the course nor the heading: on an AUV
+    that turns at 0.9 deg/s with its sideslip growing from +6 to -7 deg over a minute it ends 7 deg from
+    the course (A-KIT section 1), and the drift taken off then makes the heading 7 deg wrong.
+    ``"epochs"`` (default): every GNSS epoch of the last ``align_epochs_s`` gives the heading of its own
+    moment, its course over ground less the drift angle the velocity measures at that moment, carried to
+    the outage by the gyro (less the leg's bias); their circular mean is the heading. No zero-slip
+    assumption, and the course and the drift taken off are the same instant's.
+
+    ``velocity``: the speed filter's (``"kf"``, the paper's), the DVL's own at the reference point
+    (``"dvl"``), or ``"auto"`` (default): the one whose plain dead reckoning (gyro heading, the velocity's
+    drift angle) holds the GNSS leg's displacements better (:func:`nav.method1.drift._leg_windows`), each
+    with its own alignment; the speed filter only when it beats the DVL by ``ship_model_margin``, as the
+    accelerometers it adds are parameters fitted on the same leg (their offset). Said in an event.
+    """
+    from nav.method1.drift import _leg_rms, _leg_windows
+
+    cfg, d, imu_t, i0, outage_start_ns = r.cfg, r.d, r.imu_t, r.i0, r.outage_start_ns
     last_dir = int(np.flatnonzero(np.isfinite(d.x[:, 0]))[-1])
     j_dir = int(np.searchsorted(imu_t, int(d.t_ns[last_dir]), "right"))
     dt_imu = np.diff(imu_t[: i0 + 1], prepend=imu_t[0]) * 1e-9
-    r.direction0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((r.wz[j_dir:i0 + 1] - r.bias0) * dt_imu[j_dir:i0 + 1])))
+    direction_kf0 = float(wrap_pi(d.x[last_dir, 0] + np.sum((r.wz[j_dir:i0 + 1] - r.bias0) * dt_imu[j_dir:i0 + 1])))
+    candidates = ("kf", "dvl") if cfg["velocity"] == "auto" else (cfg["velocity"],)
+    aligned, rms = {}, {}
+    for v in candidates:
+        r.velocity_model = v
+        drift0 = _drift_at_outage(r)
+        heading0 = None if cfg["alignment"] == "direction" else _epoch_heading(r)
+        if heading0 is None:
+            heading0 = float(wrap_pi(direction_kf0 - drift0))
+            direction0 = direction_kf0
+        else:
+            direction0 = float(wrap_pi(heading0 + drift0))
+        aligned[v] = (direction0, drift0, heading0)
+        if len(candidates) > 1:
+            w = _leg_windows(r, heading0)
+            if w is not None:
+                n = len(w["t_f"])
+                rms[v] = _leg_rms(w, r.vel_xy, np.zeros(n), np.zeros(n), 2, np.zeros((1, 2)))
+    choice = candidates[0]
+    if len(candidates) > 1:
+        margin = float(cfg["ship_model_margin"])
+        if len(rms) == 2:
+            choice = "kf" if rms["kf"] < (1.0 - margin) * rms["dvl"] else "dvl"
+            said = (f"velocity: the speed filter's {rms['kf']:.2f} m RMS error over the GNSS leg's windows against the "
+                    f"DVL's own {rms['dvl']:.2f} m (the filter must be {100 * margin:g} % better): the "
+                    + ("speed filter's" if choice == "kf" else "DVL's") + " used")
+        else:
+            choice = "kf"
+            said = "velocity: the GNSS leg is too short to compare the speed filter with the DVL on: the speed filter's used"
+        r.trace.event(outage_start_ns, "velocity", said)
+        r.velocity_fit = {"kf_rms_m": rms.get("kf"), "dvl_rms_m": rms.get("dvl")}
+    r.velocity_model = choice
+    r.direction0, r.drift0, r.heading0 = aligned[choice]
+
+
+def _drift_at_outage(r: State) -> float:
+    """The drift angle the velocity in use measures at the outage: its circular mean over ``align_window_s``, rad."""
+    s_t, s_x = r.kf_t, r.vel_xy
+    outage_start_ns = r.outage_start_ns
     win = (s_t <= outage_start_ns) & (s_t > outage_start_ns - int(r.cfg["align_window_s"] * 1e9))
     if not win.any():
         win = s_t <= outage_start_ns
     drift_samples = np.arctan2(s_x[win, 1], s_x[win, 0])
-    r.drift0 = float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
-    r.heading0 = float(wrap_pi(r.direction0 - r.drift0))
+    return float(np.arctan2(np.mean(np.sin(drift_samples)), np.mean(np.cos(drift_samples))))
+
+
+def _epoch_heading(r: State) -> float | None:
+    """The heading at the outage from the GNSS epochs of the last ``align_epochs_s`` (see :func:`_alignment`), rad;
+    None without such an epoch (moving at ``min_speed_mps`` or more, inside the speed filter's steps)."""
+    from nav.method1.drift import _leg_heading
+
+    t_out = int(r.imu_t[r.i0])
+    gt = np.asarray(r.gvel.t_ns, np.int64)
+    kt, vel = r.kf_t, r.vel_xy
+    ok = ((gt < t_out) & (gt >= t_out - int(float(r.cfg["align_epochs_s"]) * 1e9)) & (gt >= kt[0])
+          & np.isfinite(r.g_course) & (r.g_speed >= float(r.cfg["min_speed_mps"])))
+    if not ok.any():
+        return None
+    tk = gt[ok]
+    drift = np.arctan2(np.interp(tk, kt, vel[:, 1]), np.interp(tk, kt, vel[:, 0]))
+    h = r.g_course[ok] - drift - _leg_heading(r, tk, 0.0)     # each epoch's heading, carried to the outage
+    return float(np.arctan2(np.mean(np.sin(h)), np.mean(np.cos(h))))
 
 
 def _heading(r: State) -> None:

@@ -130,6 +130,11 @@ def _summary(r: State) -> dict:
         "slip_gain_s": r.slip_gain,
         "slip_full_rate_deg_s": None if r.full_rate is None else r.full_rate / DEG,
         "drift_model": r.cfg["drift"],
+        "drift_model_used": _drift_model_used(r),
+        "velocity_model": r.velocity_model,
+        "velocity_leg_rms_m": r.velocity_fit,
+        "yaw_rate_model": r.cfg["yaw_rate"],
+        "alignment": r.cfg["alignment"],
         "ship_model_applied": bool(r.ship_applied),
         "ship_model_leg_rms_m": None if fit is None else fit["model_rms_m"],
         "no_slip_leg_rms_m": None if fit is None else fit["no_slip_rms_m"],
@@ -139,3 +144,12 @@ def _summary(r: State) -> dict:
         "temperature_reference_c": r.temp_ref,
         "temperature_max_change_c": float(np.nanmax(np.abs(tc))) if np.isfinite(tc).any() else None,
     }
+
+
+def _drift_model_used(r: State) -> str:
+    """What turned the heading into the direction of motion over the outage, in words (the GNSS leg's verdict)."""
+    if not r.ship_applied:
+        return "dvl drift angle"
+    parts = (["slip"] if r.use_slip else []) + (["current vector"] if r.mode == 1 else ["crab angle"])
+    where = "" if r.cfg["drift"] == "model" else " where the DVL has no bottom lock, its drift angle elsewhere"
+    return "ship model (" + ", ".join(parts) + ")" + where

@@ -26,7 +26,7 @@ def _dead_reckoning(r: State) -> None:
     t_s = (t_out[k0:k1] - t0) * 1e-9
     j0 = int(r.dr_sti[0])                  # the loops' step: only the steps from it on are passed
     kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
-    kf_x = r.kf_xs.a[j0:n_kf]
+    kf_x = r.vel_xy[j0:n_kf]
     heading = r.heading_g.a[k0:k1]
     beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
     crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
@@ -34,18 +34,28 @@ def _dead_reckoning(r: State) -> None:
     cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
     m = k1 - k0
     r.dr_sti[0] -= j0
-    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, r.mode, cur, r.dr_st, r.dr_sti,
+    measured = _measured(r, j0, n_kf)
+    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, r.mode, cur, measured, r.dr_st, r.dr_sti,
                        r.speed_g.claim(m), r.v_ne_g.claim(m), r.ned_g.claim(m))
     r.dr_sti[0] += j0
     if r.mode != 2:   # the plain baseline: the same heading, the DVL's own drift angle (no ship model)
         r.dr_plain_sti[0] -= j0
-        _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, 2, np.zeros((1, 2)), r.dr_plain_st, r.dr_plain_sti,
+        _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, 2, np.zeros((1, 2)), measured, r.dr_plain_st,
+                           r.dr_plain_sti,
                            np.empty(m), np.empty((m, 2)), r.ned_plain_g.claim(m))
         r.dr_plain_sti[0] += j0
 
 
+def _measured(r: State, j0: int, j1: int) -> np.ndarray:
+    """Steps j0:j1 where the ship models give way to the DVL's measured drift (``drift="auto"``): where it has
+    bottom lock (:func:`_dead_reckon_block`); none with ``drift="model"``, the paper's models everywhere."""
+    if r.cfg["drift"] == "model":
+        return np.zeros(j1 - j0, dtype=np.bool_)
+    return np.ascontiguousarray(r.measured_k.a[j0:j1])
+
+
 @njit(cache=True)
-def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, st, sti, speed, v_ne, ned):
+def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, measured, st, sti, speed, v_ne, ned):
     """Eq. 18-19 at the IMU rate: speed, velocity over ground (north, east) and the plane north/east.
 
     The speed filter's (Vx, Vy) is interpolated linearly to each IMU sample;
@@ -55,6 +65,9 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
     the water), c the current vector (given at the speed filter's steps) and
     u >= 0 such that ``|u d + c| = V``;
     mode 2: V along ``heading + atan2(Vy, Vx)`` (the drift the DVL measures).
+    Modes 0 and 1 turn to mode 2 at the steps where ``measured`` (K,) bool is true: where the DVL measures the
+    velocity over ground (bottom lock), its own drift angle holds the slip, the crab and the current, and the
+    models stand in for it only where it does not (all false: the models everywhere, the paper's).
 
     Resumable over blocks of samples: ``st`` [north, east, last sample time] and ``sti`` [speed-filter step,
     samples so far] are carried in and out in place. A sample needs the speed filter's step after it
@@ -79,7 +92,8 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
             vx = kf_x[j, 0]
             vy = kf_x[j, 1]
         v = np.sqrt(vx * vx + vy * vy)
-        if mode == 1:
+        m_k = 2 if measured[j] else mode
+        if m_k == 1:
             dn = np.cos(heading[k] + beta[k])
             de = np.sin(heading[k] + beta[k])
             cn = current_n[j, 0]       # held over the speed filter's step
@@ -91,7 +105,7 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
             ve = u * de + ce
             v = np.sqrt(vn * vn + ve * ve)
         else:
-            c = heading[k] + (np.arctan2(vy, vx) if mode == 2 else crab[k] + beta[k])
+            c = heading[k] + (np.arctan2(vy, vx) if m_k == 2 else crab[k] + beta[k])
             vn = v * np.cos(c)
             ve = v * np.sin(c)
         if seen + k > 0:
@@ -113,11 +127,11 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
 
 
 @njit(cache=True)
-def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n):
+def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, measured):
     """:func:`_dead_reckon_block` over all the samples at once."""
     n = t_s.shape[0]
     speed, v_ne, ned = np.empty(n), np.empty((n, 2)), np.zeros((n, 3))
-    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, np.zeros(3), np.zeros(2, np.int64),
+    _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, measured, np.zeros(3), np.zeros(2, np.int64),
                        speed, v_ne, ned[:, :2])
     return speed, v_ne, ned
 

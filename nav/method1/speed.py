@@ -108,6 +108,7 @@ def _dvl_at_steps(r: State) -> None:
     hold = (jp >= 0) & ((jq >= len(pt)) | (pt[np.minimum(jq, len(pt) - 1)] - pt[np.maximum(jp, 0)] > gap_ns))
     v[hold, :2] = pv[jp[hold], :2]
     r.v_k.extend(v, fresh=True)
+    r.measured_k.extend((jp >= 0) & ~hold)     # the step lies between two pings no more than the gap apart
 
 
 def _calibration_ready(r: State) -> bool:

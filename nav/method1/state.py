@@ -98,7 +98,10 @@ class State:
     calibrated: bool = False     # the leg's speed filter, alignment and ship-model verdict are done
     # the data so far
     imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
-    wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw z rate
+    wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw yaw rate (heading._yaw_rate)
+    yr_t0: int = 0                             # the yaw rate's levelling: time origin, ns; last roll, pitch; last time, s
+    yr_rp: np.ndarray | None = None
+    yr_t_prev: float = 0.0
     temp_part: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the temperatures of the second begun
     cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums (z less the leg's bias)
     cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
@@ -114,6 +117,8 @@ class State:
     d: direction_kf.DirectionResult | None = None
     bias0: float = 0.0
     bias_imu_pre: np.ndarray | None = None
+    g_course: np.ndarray | None = None         # course and speed over ground of the reference point at the GNSS epochs
+    g_speed: np.ndarray | None = None
     # 2. speed filter: the DVL at the reference point, the steps and their inputs, the filter
     C_bd: np.ndarray | None = None
     r_dvl: np.ndarray | None = None
@@ -126,6 +131,7 @@ class State:
     w_k: _Grow = field(default_factory=lambda: _Grow((3,)))
     f_k: _Grow = field(default_factory=lambda: _Grow((3,)))
     v_k: _Grow = field(default_factory=lambda: _Grow((3,)))
+    measured_k: _Grow = field(default_factory=lambda: _Grow((), bool))   # the DVL measures the velocity at the step
     a_k: _Grow = field(default_factory=lambda: _Grow((2,)))
     w_level_bias: np.ndarray | None = None
     roll_pitch: np.ndarray | None = None       # the complementary filter's [roll, pitch] after the last step
@@ -143,6 +149,8 @@ class State:
     kf_inno: _Grow = field(default_factory=lambda: _Grow((2,)))
     kf_S: _Grow = field(default_factory=lambda: _Grow((2, 2)))
     kf_used: _Grow = field(default_factory=lambda: _Grow((), bool))
+    velocity_model: str = "kf"                 # the velocity the dead reckoning uses (vel_xy)
+    velocity_fit: dict | None = None           # the GNSS leg's verdict on it
     # 3. alignment, rad
     direction0: float = 0.0
     drift0: float = 0.0
@@ -225,6 +233,12 @@ class State:
     @property
     def t_out(self) -> np.ndarray:
         return self.imu_t_g.a[self.i0:]
+
+    @property
+    def vel_xy(self) -> np.ndarray:
+        """The velocity the dead reckoning uses at the speed filter's steps so far, (K, >=2), m/s in b (columns 0, 1):
+        the speed filter's (``velocity_model`` "kf") or the DVL's at the reference point, interpolated ("dvl")."""
+        return self.kf_xs.a if self.velocity_model == "kf" else self.v_k.a[: len(self.kf_xs)]
 
     @property
     def kf_t(self) -> np.ndarray:
