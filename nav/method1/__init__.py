@@ -187,7 +187,8 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
         trace.event(outage_start_ns, "dvl", "the trial has no DVL: speed from the accelerometers alone", "warning")
         raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
     r.g = float(gravity(float(gfix["lat_rad"][-1]) if len(gfix) else 0.0, 0.0))
-    r.gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** r.per_step   # the same time constant at the step rate
+    # the gain is per 1/100 s (0.001: a 10 s time constant), the same time constant at the step rate whatever the IMU's
+    r.gain = 1.0 - (1.0 - float(cfg["complementary_gain"])) ** (100.0 / r.step_rate)
     r.lag = max(1, round(cfg["levelling_accel_s"] * r.step_rate)) if cfg["levelling_accel_s"] > 0 else 0
     r.lag_s = r.lag / r.step_rate if r.lag else 1.0
     r.smooth_w = _smoothing_window(imu_t, float(cfg["dzupt_smooth_s"]))
