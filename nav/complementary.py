@@ -19,27 +19,31 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _step(roll, pitch, p, q, r, fx, fy, fz, vx, vy, vz, dt, gain):
+    """One sample of the filter: (roll, pitch) propagated by the rates over dt and pulled toward the levelling."""
+    tp = np.tan(pitch)
+    sr, cr = np.sin(roll), np.cos(roll)
+    roll_g = roll + (p + sr * tp * q + cr * tp * r) * dt
+    pitch_g = pitch + (cr * q - sr * r) * dt
+    # specific force minus the centripetal part omega x v_b (a_b = f_b - g_b)
+    fx = fx - (q * vz - r * vy)
+    fy = fy - (r * vx - p * vz)
+    fz = fz - (p * vy - q * vx)
+    roll_a = np.arctan2(-fy, -fz)
+    pitch_a = np.arctan2(fx, np.sqrt(fy * fy + fz * fz))
+    d_roll = (roll_a - roll_g + np.pi) % (2.0 * np.pi) - np.pi
+    return roll_g + gain * d_roll, pitch_g + gain * (pitch_a - pitch_g)
+
+
 @njit(cache=True)
 def _run(t_s, omega_ib_b, f_ib_b, v_b, gain, roll0, pitch0, out):
     n = t_s.shape[0]
     roll, pitch = roll0, pitch0
     out[0, 0], out[0, 1] = roll, pitch
     for i in range(1, n):
-        dt = t_s[i] - t_s[i - 1]
-        p, q, r = omega_ib_b[i, 0], omega_ib_b[i, 1], omega_ib_b[i, 2]
-        tp = np.tan(pitch)
-        sr, cr = np.sin(roll), np.cos(roll)
-        roll_g = roll + (p + sr * tp * q + cr * tp * r) * dt
-        pitch_g = pitch + (cr * q - sr * r) * dt
-        # specific force minus the centripetal part omega x v_b (a_b = f_b - g_b)
-        fx = f_ib_b[i, 0] - (q * v_b[i, 2] - r * v_b[i, 1])
-        fy = f_ib_b[i, 1] - (r * v_b[i, 0] - p * v_b[i, 2])
-        fz = f_ib_b[i, 2] - (p * v_b[i, 1] - q * v_b[i, 0])
-        roll_a = np.arctan2(-fy, -fz)
-        pitch_a = np.arctan2(fx, np.sqrt(fy * fy + fz * fz))
-        d_roll = (roll_a - roll_g + np.pi) % (2.0 * np.pi) - np.pi
-        roll = roll_g + gain * d_roll
-        pitch = pitch_g + gain * (pitch_a - pitch_g)
+        roll, pitch = _step(roll, pitch, omega_ib_b[i, 0], omega_ib_b[i, 1], omega_ib_b[i, 2], f_ib_b[i, 0],
+                            f_ib_b[i, 1], f_ib_b[i, 2], v_b[i, 0], v_b[i, 1], v_b[i, 2], t_s[i] - t_s[i - 1], gain)
         out[i, 0], out[i, 1] = roll, pitch
 
 

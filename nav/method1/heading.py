@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from nav import direction_kf, dzupt
-from nav.complementary import _run as _complementary_run
+from nav.complementary import _step as _complementary_step
 from nav.dvl_mount import rate_at
 from nav.earth import wrap_pi
 from nav.method1.config import DEG
@@ -36,14 +37,26 @@ def _yaw_rate(r: State, t_ns: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray) 
         r.yr_rp = np.array([np.arctan2(-fm[1], -fm[2]), np.arctan2(fm[0], np.hypot(fm[1], fm[2]))])
         r.yr_t_prev = float(t_s[0])
     gain = 1.0 - (1.0 - float(r.cfg["complementary_gain"])) ** (100.0 / r.imu_rate)
-    n = len(t_s)
-    rp = np.empty((n + 1, 2))
-    pad = np.zeros((1, 3))
-    _complementary_run(np.concatenate([[r.yr_t_prev], t_s]), np.vstack([pad, omega_b]), np.vstack([pad, f_b]),
-                       np.zeros((n + 1, 3)), gain, float(r.yr_rp[0]), float(r.yr_rp[1]), rp)
-    rp = rp[1:]
-    r.yr_rp, r.yr_t_prev = rp[-1].copy(), float(t_s[-1])
-    return (omega_b[:, 1] * np.sin(rp[:, 0]) + omega_b[:, 2] * np.cos(rp[:, 0])) / np.cos(rp[:, 1])
+    out = np.empty(len(t_s))
+    st = np.array([r.yr_rp[0], r.yr_rp[1], r.yr_t_prev])
+    _euler_yaw_rate(t_s, omega_b, f_b, gain, st, out)
+    r.yr_rp, r.yr_t_prev = st[:2].copy(), float(st[2])
+    return out
+
+
+@njit(cache=True)
+def _euler_yaw_rate(t_s, omega_b, f_b, gain, st, out):
+    """:func:`_yaw_rate`'s loop: the complementary filter's sample (:func:`nav.complementary._step`, no
+    acceleration correction) and the Euler yaw rate with its roll and pitch; ``st`` [roll, pitch, last time]
+    carried in and out in place."""
+    roll, pitch, t_prev = st[0], st[1], st[2]
+    for i in range(t_s.shape[0]):
+        p, q, r = omega_b[i, 0], omega_b[i, 1], omega_b[i, 2]
+        roll, pitch = _complementary_step(roll, pitch, p, q, r, f_b[i, 0], f_b[i, 1], f_b[i, 2], 0.0, 0.0, 0.0,
+                                          t_s[i] - t_prev, gain)
+        t_prev = t_s[i]
+        out[i] = (q * np.sin(roll) + r * np.cos(roll)) / np.cos(pitch)     # Groves Eq. 2.58, the yaw row
+    st[0], st[1], st[2] = roll, pitch, t_prev
 
 
 def _direction_stage(r: State, imu_t: np.ndarray, omega_b: np.ndarray, yaw_rate: np.ndarray) -> None:
