@@ -53,21 +53,36 @@ The chain, with the paper's equation numbers:
    ``g sin(roll)`` (0.3 m/s^2 for 1.8 deg), five times the paper's 0.06 m/s^2:
    gravity is taken out with roll and pitch from the IMU's own complementary
    filter (:mod:`nav.complementary`, run at the speed filter's 10 Hz on the
-   averaged IMU samples; gain ``complementary_gain``, 0.001 per 100 Hz
-   sample, a 10 s time constant), whose levelling is fed the specific force
+   averaged IMU samples; gain ``complementary_gain``, 0.001 per 1/100 s,
+   a 10 s time constant), whose levelling is fed the specific force
    less the ship's own acceleration (the DVL velocity change over the last
    ``levelling_accel_s``, causal), so that the speed loss in a turn does not
    tilt it. The x, y gyro biases are their mean over the GNSS leg.
    ``gravity_compensation=False`` gives the bare accelerometers.
+   The velocity the dead reckoning uses (``velocity``): the speed filter's
+   (``"kf"``, the paper's), the DVL's own at the reference point (``"dvl"``),
+   or ``"auto"`` (default), the one whose plain dead reckoning holds the
+   GNSS leg's displacements better, the filter only when it is
+   ``ship_model_margin`` (10 %) better (:func:`nav.method1.heading._alignment`;
+   said in the ``velocity`` event and the summary).
 3. Heading alignment at the outage. The GNSS "direction" is course over
-   ground: on the straight leg it differs from the heading by the drift angle
-   (current crab, residual sideslip). The heading is set to
-   ``COG - atan2(Vy, Vx)``, the drift angle measured by the speed filter
-   (mean over the last ``align_window_s``).
+   ground: it differs from the heading by the drift angle (current crab,
+   sideslip). ``alignment="epochs"`` (default): each GNSS epoch of the last
+   ``align_epochs_s`` gives its course less the drift angle the velocity
+   measures at that moment, carried to the outage by the gyro; their circular
+   mean is the heading. ``"direction"`` (the paper's): the direction filter's
+   course at the outage less the drift angle ``atan2(Vy, Vx)`` (mean over the
+   last ``align_window_s``); the filter lags the course by about 100 epochs
+   at 1 Hz, 7 deg in an AUV's turn whose sideslip changes.
 4. Heading integration at 100 Hz with DZUPT bias updates on straight legs
    (Eq. 12-14, :mod:`nav.dzupt`; ``dzupt_average="leg"``, the default, takes
    the mean over all the leg's straight minutes, ``"window"`` each 60 s
-   window's own mean, Eq. 13 read literally).
+   window's own mean, Eq. 13 read literally). The heading's rate
+   (``yaw_rate``): the Euler yaw rate ``(omega_y sin(roll) + omega_z cos(roll))
+   / cos(pitch)`` with roll and pitch from a complementary filter on the IMU
+   alone (``"euler"``, default: a pitching vehicle turns its heading with its
+   y gyro too), or the body z rate (``"body_z"``, the paper's). The direction
+   filter, DZUPT and the leg's calibrations all use it.
 5. Slip angle from the yaw rate (:mod:`nav.slip`), switchable (``slip``).
 6. Position by Eq. 18-19 in the local plane at the outage position:
 
@@ -89,10 +104,16 @@ The chain, with the paper's equation numbers:
    ``drift="dvl"``: ``chi = heading + atan2(Vy, Vx)``, the drift angle the
    DVL's lateral velocity measures (no slip model: the DVL holds the slip).
    ``drift="auto"`` (default): the ship model where the GNSS leg supports it
-   (:func:`_ship_model_fit`: the leg dead-reckoned with the model, without
-   its slip, and with the DVL's drift angle, each held against the GNSS
-   fixes over ``ship_model_window_s`` windows), else ``"dvl"``; said in the
-   events and the summary.
+   (:func:`nav.method1.drift._ship_model_fit`: the leg dead-reckoned with the
+   model, without its slip, and with the DVL's drift angle, each held against
+   the GNSS fixes over ``ship_model_window_s`` windows, the crab read at each
+   window's start and held over it as the outage holds it; a model is kept
+   only when ``ship_model_margin`` (10 %) better, its parameters being fitted
+   on that leg), else ``"dvl"``; said in the events and the summary
+   (``drift_model_used``). Kept, the models stand in for the DVL only where
+   it has no bottom lock: where it measures the velocity over ground its own
+   drift angle holds the slip, the crab and the current. A leg too short to
+   judge on gives ``"dvl"``.
    The plane is converted back to latitude and longitude (exact inverse of
    :func:`nav.earth.lla_to_ned`).
 7. The IMU temperature is watched (:mod:`nav.temperature`,
