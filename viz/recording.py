@@ -10,6 +10,18 @@ Plots do not need more samples than a screen has pixels: series faster than
 first sample kept); the map gets 1 Hz, the 3D attitude ``max_rate_hz``. Boolean
 flags (e.g. DVL rejections) are never thinned: each True epoch is a marker.
 ``max_rate_hz=None`` keeps every sample.
+
+Long trials: a series that would still send more than :data:`POINT_BUDGET`
+rows at that rate (a 10 Hz series of more than 2.8 hours) is sent instead as
+its min/max envelope over :data:`ENVELOPE_BINS` equal-time bins of *every*
+sample (:func:`viz.decimate.envelope`): the bin means as the series, each
+column's bin minimum and maximum as two fainter, thinner lines (points for a
+point series) on the same plot, so a spike of one sample stays visible; a
+24-hour series keeps a point every 4.3 s. The 3D attitude is thinned to at
+most POINT_BUDGET poses. Series under the budget (any trial of an hour or
+two) are sent as before, sample for sample. A recording's rows are thus
+bounded by the number of series, not by the trial's length; its size is
+returned by :func:`write_rrd` (``replay --rrd`` prints it).
 """
 
 from __future__ import annotations
@@ -29,6 +41,12 @@ from viz.errors import NothingToDrawError, VizError
 
 DEFAULT_MAX_RATE_HZ = 10.0
 MAP_RATE_HZ = 1.0
+#: a series sending more rows than this (after the rate ceiling) is sent as its min/max envelope
+POINT_BUDGET = 100_000
+#: bins of such an envelope (each bin: mean, min, max of every sample in it)
+ENVELOPE_BINS = 20_000
+#: alpha of an envelope's min and max lines
+ENVELOPE_ALPHA = 110
 
 
 @dataclass
@@ -81,11 +99,15 @@ def _lines(plan: _Plan, path: str, t_ns, values, names, colors, widths=None, max
     v = np.asarray(values, dtype=np.float64)
     if t_ns.shape[0] == 0:
         return
-    k = stride_for(t_ns, max_rate_hz)
-    t_ns, v = t_ns[::k], v[::k]
     names = [names] if isinstance(names, str) else list(names)
     colors = [colors] if isinstance(colors[0], int) else list(colors)
-    style = rr.SeriesLines(names=names, colors=colors, widths=widths if widths is not None else [1.5] * len(names))
+    widths = list(widths) if widths is not None else [1.5] * len(names)
+    k = stride_for(t_ns, max_rate_hz)
+    if max_rate_hz is not None and _over_budget(t_ns.shape[0], k):
+        t_ns, v, names, colors, widths = _envelope_columns(t_ns, v, names, colors, widths)
+    else:
+        t_ns, v = t_ns[::k], v[::k]
+    style = rr.SeriesLines(names=names, colors=colors, widths=widths)
 
     def step(rec, path=path, t_ns=t_ns, v=v, style=style):
         rec.log(path, style, static=True)
@@ -102,7 +124,12 @@ def _points(plan: _Plan, path: str, t_ns, values, name: str, color, marker: str 
     if t_ns.shape[0] == 0:
         return
     v = np.asarray(values, dtype=np.float64)
-    style = rr.SeriesPoints(names=[name], colors=[color], markers=[marker], marker_sizes=[size])
+    if _over_budget(t_ns.shape[0], 1):
+        t_ns, v, names, colors, _ = _envelope_columns(t_ns, v, [name], [color], [size])
+        style = rr.SeriesPoints(names=names, colors=colors, markers=[marker] * 3,
+                                marker_sizes=[size, size * 0.6, size * 0.6])
+    else:
+        style = rr.SeriesPoints(names=[name], colors=[color], markers=[marker], marker_sizes=[size])
 
     def step(rec, path=path, t_ns=t_ns, v=v, style=style):
         rec.log(path, style, static=True)
@@ -110,6 +137,28 @@ def _points(plan: _Plan, path: str, t_ns, values, name: str, color, marker: str 
 
     plan.extent(path, v)
     plan.add(path, step, t_ns.shape[0])
+
+
+def _over_budget(n: int, k: int) -> bool:
+    """True when ``n`` samples sent every ``k``-th would exceed :data:`POINT_BUDGET` rows."""
+    return -(-n // k) > POINT_BUDGET
+
+
+def _faint(c) -> tuple[int, int, int, int]:
+    return (*(int(x) for x in tuple(c)[:3]), ENVELOPE_ALPHA)
+
+
+def _envelope_columns(t_ns, v, names, colors, widths):
+    """A long series as the bin means, then every column's bin minima, then its maxima (viz.decimate.envelope over
+    every sample): (bin centre times int64 ns, (B, 3K) values, names, colours, widths of the 3K lines)."""
+    from viz.decimate import envelope
+
+    env = envelope(t_ns, v, ENVELOPE_BINS)
+    cols = [np.reshape(a, (a.shape[0], -1)) for a in (env.mean, env.lo, env.hi)]
+    faint = [_faint(c) for c in colors]
+    thin = [max(0.5, 0.5 * w) for w in widths]
+    return (np.round(env.t).astype(np.int64), np.hstack(cols), list(names) + [f"{n} min" for n in names]
+            + [f"{n} max" for n in names], list(colors) + faint + faint, list(widths) + thin + thin)
 
 
 def _static(plan: _Plan, path: str, *archetypes) -> None:
@@ -240,6 +289,8 @@ def _plan_world(plan: _Plan, trial, traces, max_rate_hz) -> None:
     if source is not None:
         t_ns, q = source
         k = stride_for(t_ns, max_rate_hz)
+        if max_rate_hz is not None and _over_budget(t_ns.shape[0], k):  # a long trial: at most POINT_BUDGET poses
+            k = -(-t_ns.shape[0] // POINT_BUDGET)
         t_ns, q_xyzw = t_ns[::k], L.q_wxyz_to_xyzw(q[::k])
 
         def step(rec, t_ns=t_ns, q_xyzw=q_xyzw):
@@ -713,8 +764,8 @@ def send_plan(rec, plan: _Plan) -> None:
 
 
 def write_rrd(trial, traces, summary, path, *, outage_start_ns: int | None = None,
-              max_rate_hz: float | None = DEFAULT_MAX_RATE_HZ) -> None:
-    """Write one replay as a Rerun recording with its default blueprint embedded.
+              max_rate_hz: float | None = DEFAULT_MAX_RATE_HZ) -> int:
+    """Write one replay as a Rerun recording with its default blueprint embedded; its size in bytes.
 
     Parameters
     ----------
@@ -723,7 +774,11 @@ def write_rrd(trial, traces, summary, path, *, outage_start_ns: int | None = Non
     summary : the replay summary dict (``methods`` -> metrics), shown as ``/summary``
     path : the .rrd file to write (replaced if it exists)
     outage_start_ns : GNSS outage start, int ns UTC (default: the summary's, else the trial's mark)
-    max_rate_hz : plot rate ceiling (see the module docstring); None keeps every sample
+    max_rate_hz : plot rate ceiling (see the module docstring); None keeps every sample (and no envelope)
+
+    Returns
+    -------
+    int : the recording's size in bytes
 
     Raises
     ------
@@ -747,10 +802,12 @@ def write_rrd(trial, traces, summary, path, *, outage_start_ns: int | None = Non
             del rec
         if not tmp.is_file() or tmp.stat().st_size == 0:
             raise VizError(f"{path}: Rerun wrote nothing (disk full?)")
+        size = tmp.stat().st_size
         try:
             os.replace(tmp, path)
         except OSError as exc:
             raise VizError(f"{path}: {exc.strerror or exc}") from None
+        return size
     finally:
         if tmp.is_file():  # a failed write leaves no half recording behind
             tmp.unlink()

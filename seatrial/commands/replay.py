@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 from seatrial.replay_options import add_replay_options, method_configs
 from seatrial.commands._files import add_overwrite, refuse_file
@@ -82,7 +83,7 @@ def run(args) -> int:
     say_mounting(trial)
     say_warnings(traces)
     if args.rrd:
-        _write_rrd(trial, traces, summary, args.rrd)
+        summary["rrd_bytes"] = _write_rrd(trial, traces, summary, args.rrd)
         summary["rrd"] = str(args.rrd)
     if args.annotate:
         summary["annotations_written"] = _annotate(args.path, traces)
@@ -91,7 +92,9 @@ def run(args) -> int:
     else:
         _print_table(summary)
         if args.rrd:
-            print(f"recording: {args.rrd}   (open it: rerun {args.rrd}  or  seatrial view {args.rrd})")
+            size = summary.get("rrd_bytes")
+            print(f"recording: {args.rrd}{'' if size is None else f', {size / 1e6:.1f} MB'}   "
+                  f"(open it: rerun {args.rrd}  or  seatrial view {args.rrd})")
     return 0
 
 
@@ -138,7 +141,8 @@ def _check_rrd_path(path) -> None:
     check_rrd_path(path)
 
 
-def _write_rrd(trial, traces, summary, path) -> None:
+def _write_rrd(trial, traces, summary, path) -> int:
+    """The recording written; its size in bytes."""
     from nav.replay import ReplayError
 
     try:
@@ -150,7 +154,8 @@ def _write_rrd(trial, traces, summary, path) -> None:
         raise
     if not hasattr(recording, "write_rrd"):
         raise ReplayError("--rrd: viz.recording has no write_rrd in this version of seatrial")
-    recording.write_rrd(trial, traces, summary, path, outage_start_ns=summary["outage_start_ns"])
+    size = recording.write_rrd(trial, traces, summary, path, outage_start_ns=summary["outage_start_ns"])
+    return int(size) if size is not None else Path(path).stat().st_size
 
 
 def _jsonable(x):

@@ -43,7 +43,7 @@ def run(args) -> int:
     if args.rrd:
         from viz.recording import write_rrd
 
-        write_rrd(trial, traces, summary, args.rrd, outage_start_ns=summary["outage_start_ns"])
-        print(f"recording: {args.rrd}")
+        size = write_rrd(trial, traces, summary, args.rrd, outage_start_ns=summary["outage_start_ns"])
+        print(f"recording: {args.rrd}, {size / 1e6:.1f} MB")
     print(f"report: {files[-1]} ({len(files) - 1} figures beside it)")
     return 0

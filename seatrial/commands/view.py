@@ -123,8 +123,8 @@ def run(args) -> int:
         trial, traces, summary, missing = replay_available(args.path, args.method, args.outage_start, args)
         say_missing(missing)
         rrd = Path(args.rrd) if args.rrd else default_rrd_path(str(path))
-        write_rrd(trial, traces, summary, rrd, outage_start_ns=summary["outage_start_ns"])
-        print(f"recording: {rrd}")
+        size = write_rrd(trial, traces, summary, rrd, outage_start_ns=summary["outage_start_ns"])
+        print(f"recording: {rrd}, {size / 1e6:.1f} MB")
     if args.no_spawn:
         return 0
     proc = open_viewer(rrd, bind=args.bind)
