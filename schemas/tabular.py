@@ -429,9 +429,18 @@ def _store(c: Column):
     return []
 
 
+#: rows a table holds in memory before they are written out (export streams: memory stays flat in the trial's length)
+FLUSH_ROWS = 65_536
+
+
 @dataclass
 class _Sink:
-    """The columns of one table being exported."""
+    """One table being exported: up to :data:`FLUSH_ROWS` rows in typed columns, then written out to its file.
+
+    The table has a ``publish_time_ns`` column only when some row's publish
+    time differs from its time; rows written before the first such row are
+    rewritten once with the column added (their publish time is their time).
+    """
 
     file: str
     topic: str
@@ -443,16 +452,78 @@ class _Sink:
     log_times: array = field(default_factory=lambda: array("q"))
     publish_times: array = field(default_factory=lambda: array("q"))
     columns: list = field(default_factory=list)
+    count: int = 0                    # rows written out so far
+    with_publish: bool = False        # some row so far has publish time != time
+    path: pathlib.Path | None = None  # the table's file, once its first rows are written
+    fmt: str = "csv"
+    _out: Any = None                  # the open CSV file or Parquet writer
+    _csv: Any = None
 
     def __post_init__(self) -> None:
         self.columns = [_store(c) for c in self.layout.columns]
 
     def __len__(self) -> int:
-        return len(self.times)
+        return self.count + len(self.times)
 
     def add(self, row: list[Any]) -> None:
         for store, value in zip(self.columns, row):
             store.append(value)
+
+    def flush(self) -> None:
+        """Write the rows held to the table's file (opened at the first rows) and let them go."""
+        if not len(self.times):
+            return
+        publish = self.with_publish or any(p != t for p, t in zip(self.publish_times, self.times))
+        if publish and not self.with_publish and self._out is not None:
+            self._add_publish_column()
+        self.with_publish = publish
+        if self.fmt == "csv":
+            if self._out is None:
+                self._out = open(self.path, "w", newline="", encoding="utf-8")
+                self._csv = csv.writer(self._out, lineterminator="\n")
+                self._csv.writerow(_names(self.layout, publish))
+            _csv_rows(self._csv, self, publish)
+        else:
+            pa, pq = _pyarrow()
+            table = _arrow_table(self, publish)
+            if self._out is None:
+                self._out = pq.ParquetWriter(self.path, table.schema, compression="zstd")
+            self._out.write_table(table)
+        self.count += len(self.times)
+        self.times, self.log_times, self.publish_times = array("q"), array("q"), array("q")
+        self.columns = [_store(c) for c in self.layout.columns]
+
+    def close(self) -> None:
+        self.flush()
+        if self._out is not None:
+            self._out.close()
+            self._out = self._csv = None
+
+    def _add_publish_column(self) -> None:
+        """The rows written so far (their publish time is their time) rewritten with a publish_time_ns column."""
+        old = self.path.with_name(self.path.name + ".partial")
+        self._out.close()
+        os.replace(self.path, old)
+        if self.fmt == "csv":
+            with open(old, encoding="utf-8", newline="") as src, open(self.path, "w", encoding="utf-8", newline="") as dst:
+                t, lt, rest = next(src).split(",", 2)
+                dst.write(f"{t},{lt},publish_time_ns,{rest}")
+                for line in src:  # time_ns and log_time_ns are integers: the first two fields, never quoted
+                    t, lt, rest = line.split(",", 2)
+                    dst.write(f"{t},{lt},{t},{rest}")
+            self._out = open(self.path, "a", newline="", encoding="utf-8")
+            self._csv = csv.writer(self._out, lineterminator="\n")
+        else:
+            pa, pq = _pyarrow()
+            src = pq.ParquetFile(old)
+            self._out = None
+            for i in range(src.num_row_groups):
+                g = src.read_row_group(i)
+                g = g.add_column(2, "publish_time_ns", g.column("time_ns")).replace_schema_metadata(g.schema.metadata)
+                if self._out is None:
+                    self._out = pq.ParquetWriter(self.path, g.schema, compression="zstd")
+                self._out.write_table(g)
+        old.unlink()
 
 
 def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "csv",
@@ -483,6 +554,31 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
     attachments: list[Any] = []
     attachments_seen: set[tuple[str, bytes]] = set()
     topics_seen: set[str] = set()
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)  # the tables are written as the messages are read
+    try:
+        return _export(paths, source, out, fmt, progress, sinks, used_files, metadata, attachments, attachments_seen,
+                       topics_seen)
+    except BaseException:
+        for sink in sinks.values():  # a bad input (or an interrupt) leaves no half tables behind
+            try:
+                if sink._out is not None:
+                    sink._out.close()
+            finally:
+                for f in (sink.path, sink.path.with_name(sink.path.name + ".partial")):
+                    if f is not None and f.exists():
+                        f.unlink()
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+
+
+def _export(paths, source, out: pathlib.Path, fmt: str, progress, sinks, used_files, metadata, attachments,
+            attachments_seen, topics_seen) -> dict[str, Any]:
+    """export_dataset's reading and writing: each table's rows written out every FLUSH_ROWS (memory flat)."""
     from mcap.records import Attachment, Message, Metadata
 
     n = 0
@@ -506,7 +602,8 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
                         name, k = f"{stem}_{k}.{fmt}", k + 1
                     used_files.add(name)
                     sink = sinks[key] = by_id[record.channel_id] = _Sink(
-                        name, channel.topic, cls, layout(cls), cls.DESCRIPTOR.full_name, dict(channel.metadata))
+                        name, channel.topic, cls, layout(cls), cls.DESCRIPTOR.full_name, dict(channel.metadata),
+                        path=out / name, fmt=fmt)
                     topics_seen.add(channel.topic)
                 msg = sink.message_class()
                 try:
@@ -518,6 +615,8 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
                 sink.log_times.append(record.log_time)
                 sink.publish_times.append(record.publish_time)
                 sink.add(message_row(sink.layout, msg))
+                if len(sink.times) >= FLUSH_ROWS:
+                    sink.flush()
                 n += 1
                 if progress is not None and n % 10000 == 0:
                     progress(n)
@@ -531,7 +630,6 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
                     attachments.append(record)
 
     skip_location = FIX_TOPIC in topics_seen
-    out.mkdir(parents=True, exist_ok=True)
     channels = []
     for sink in sinks.values():
         mirrored = skip_location and sink.topic == LOCATION_TOPIC
@@ -544,8 +642,9 @@ def export_dataset(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str
         if sink.schema not in MESSAGE_TYPES:  # a schema from outside the contract travels with it
             entry["schema_b64"] = _schema_b64(reader, sink.schema)
         channels.append(entry)
-        if not mirrored:
-            _write_table(out / sink.file, sink, fmt)
+        sink.close()
+        if mirrored:  # the fix's mirror: rebuilt on import, not a table of its own
+            sink.path.unlink()
     att_entries = []
     for a in attachments:
         name = _safe_attachment_name(a.name, used_files)
@@ -585,24 +684,22 @@ def _safe_attachment_name(name: str, used: set[str]) -> str:
     return cand
 
 
-def _header(sink: _Sink) -> tuple[list[str], bool]:
-    with_publish = any(p != t for p, t in zip(sink.publish_times, sink.times))
-    names = ["time_ns", "log_time_ns"] + (["publish_time_ns"] if with_publish else []) + [c.name for c in sink.layout.columns]
-    return names, with_publish
+def _names(lay: Layout, with_publish: bool) -> list[str]:
+    return ["time_ns", "log_time_ns"] + (["publish_time_ns"] if with_publish else []) + [c.name for c in lay.columns]
 
 
-def _write_table(path: pathlib.Path, sink: _Sink, fmt: str) -> None:
-    names, with_publish = _header(sink)
+def _csv_rows(w, sink: _Sink, with_publish: bool) -> None:
+    """The rows a sink holds, as CSV rows."""
     lead = [sink.times, sink.log_times] + ([sink.publish_times] if with_publish else [])
-    if fmt == "csv":
-        formatters = [str] * len(lead) + [_CSV_FORMAT.get(c.kind, str) for c in sink.layout.columns]
-        with open(path, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f, lineterminator="\n")
-            w.writerow(names)
-            for row in zip(*lead, *sink.columns):
-                w.writerow([fmt_(v) for fmt_, v in zip(formatters, row)])
-        return
+    formatters = [str] * len(lead) + [_CSV_FORMAT.get(c.kind, str) for c in sink.layout.columns]
+    for row in zip(*lead, *sink.columns):
+        w.writerow([fmt_(v) for fmt_, v in zip(formatters, row)])
+
+
+def _arrow_table(sink: _Sink, with_publish: bool):
+    """The rows a sink holds, as a typed Arrow table (the topic and schema in its metadata)."""
     pa, pq = _pyarrow()
+    lead = [sink.times, sink.log_times] + ([sink.publish_times] if with_publish else [])
     arrays = [pa.array(a, pa.int64()) for a in lead]
     for c, values in zip(sink.layout.columns, sink.columns):
         if c.kind == "bool":
@@ -611,9 +708,8 @@ def _write_table(path: pathlib.Path, sink: _Sink, fmt: str) -> None:
             arrays.append(pa.array(values, pa.uint64()))
         else:
             arrays.append(pa.array(values, getattr(pa, c.arrow_type)()))
-    table = pa.Table.from_arrays(arrays, names=names)
-    table = table.replace_schema_metadata({"seatrial.topic": sink.topic, "seatrial.schema": sink.schema})
-    pq.write_table(table, path, compression="zstd")
+    table = pa.Table.from_arrays(arrays, names=_names(sink.layout, with_publish))
+    return table.replace_schema_metadata({"seatrial.topic": sink.topic, "seatrial.schema": sink.schema})
 
 
 _CSV_FORMAT = {
