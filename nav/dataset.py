@@ -148,6 +148,7 @@ class _Batch:
         self.base = 0  # messages decoded so far: the file-order index of the next batch's first message
         self.parts: dict[str, list[tuple[np.ndarray, dict]]] = {}
         self.classes: dict[int, Any] = {}
+        self.log_max: int | None = None  # the latest receive time decoded so far (ns)
 
     def channel(self, channel: Channel) -> None:
         """A channel as it is read: the class of a wanted one now, so that a channel on the wrong
@@ -168,6 +169,9 @@ class _Batch:
             return
         reader, block = self.reader, _concat(self.blocks)
         self.blocks, self.size = [], 0
+        if len(block):
+            last = int(block.log_time.max())
+            self.log_max = last if self.log_max is None else max(self.log_max, last)
         unknown = np.setdiff1d(np.unique(block.channel), np.array(sorted(reader.channels), np.int64))
         if len(unknown):
             raise CorruptDatasetError(reader.path, f"message on unknown channel {int(unknown[0])}")
@@ -376,3 +380,167 @@ def _load_one(path, streams, decoder: str) -> Trial:
         out[spec.group] = _sorted(s)
     annotations.sort(key=lambda a: a.start_ns)
     return Trial(streams=out, info=info, annotations=annotations, config_toml=config, path=str(path), card=card)
+
+
+#: how far a row's sensor time may lie before the receive times already read (ns): :class:`TrialBlocks` hands
+#: out the rows older than the latest receive time read less this (a minute: sensor latencies are milliseconds)
+STREAM_MARGIN_NS = 60_000_000_000
+
+
+class StreamOrderError(CorruptDatasetError):
+    """A row came later in the file than rows of its stream already handed out by :class:`TrialBlocks` with a
+    later sensor time (beyond :data:`STREAM_MARGIN_NS`): the file cannot be streamed; :func:`load` reads it whole."""
+
+
+class TrialBlocks:
+    """A dataset, or a rotated set as one trial, read as consecutive blocks of time, in flat memory.
+
+    ``for block in TrialBlocks(path): ...`` gives :class:`Trial` objects whose
+    streams hold the rows of one span of sensor time, the spans following
+    each other: every stream of ``STREAMS`` in every block (empty where it
+    has no rows then), each block starting where the last one ended. The
+    blocks joined stream by stream are, bit for bit, the arrays
+    :func:`load` gives (tests/test_dataset_stream.py). Memory is one batch
+    of message bytes (``_Batch.BATCH_BYTES``) and the rows of the last
+    :data:`STREAM_MARGIN_NS` of sensor time, however long the trial.
+
+    Blocks end at the latest receive time read less STREAM_MARGIN_NS; a row
+    whose sensor time lies before the end of a block already handed out
+    raises :class:`StreamOrderError` (such a file loads whole with :func:`load`).
+
+    ``info``, ``card``, ``config_toml`` and ``annotations`` are filled as the
+    records are read, as :func:`load` fills them (a set: its first member's
+    metadata and card, the first config, the annotations once each); the
+    outage mark is in them before the data reach it (an annotation's receive
+    time is its start).
+    """
+
+    def __init__(self, path, streams: tuple[str, ...] | None = None, *, decoder: str = "wire"):
+        if decoder not in ("wire", "protobuf"):
+            raise ValueError(f"decoder must be 'wire' or 'protobuf', not {decoder!r}")
+        from schemas import dataset_set
+
+        path = dataset_set.single(path)
+        self.is_set = dataset_set.is_set(path)
+        if self.is_set:
+            ds = dataset_set.DatasetSet.open(path)
+            self.paths, self.path, self.members = list(ds.paths), ds.name, list(ds.paths)
+        else:
+            self.paths, self.path, self.members = [path], str(path), []
+        self.wanted = set(STREAMS if streams is None else streams)
+        self.decoder = decoder
+        self.info: dict[str, Any] = {}
+        self.card: dict[str, Any] = {}
+        self.config_toml: str | None = None
+        self.annotations: list[Annotation] = []
+
+    def __iter__(self):
+        carry: dict[str, dict | None] = {spec.group: None for spec in STREAM_TABLE}
+        handed = None  # the end of the blocks handed out so far (ns)
+        seen_ann: set[tuple] = set()
+        for k, path in enumerate(self.paths):
+            reader = DatasetReader(path)
+            annotations: list[Annotation] = []
+            batch = _Batch(reader, self.wanted, self.decoder, annotations)
+            info: dict[str, Any] | None = None
+            card: dict[str, Any] = {}
+            config = None
+            loose: list[Message] = []
+            for record in reader.records(blocks=True):
+                if isinstance(record, MessageBlock):
+                    if loose:
+                        batch.add(MessageBlock.of(loose))
+                        loose = []
+                    batch.add(record)
+                elif isinstance(record, Message):
+                    loose.append(record)
+                    continue
+                elif isinstance(record, Channel):
+                    batch.channel(record)
+                elif isinstance(record, Metadata):
+                    if record.name == DATASET_METADATA:
+                        info = decode_metadata_values(dict(record.metadata), reader.path)
+                        if not self.is_set or k == 0:
+                            self.info = info
+                    elif record.name == CARD_METADATA:
+                        card = decode_card(dict(record.metadata))
+                        if not self.is_set:
+                            self.card = card
+                elif isinstance(record, Attachment):
+                    if record.name in ("config.toml", "trial.toml") and config is None:
+                        config = record.data.decode("utf-8", errors="replace")
+                        if self.config_toml is None:
+                            self.config_toml = config
+                self._take_annotations(annotations, seen_ann)
+                if batch.parts:
+                    block, handed = self._cut(batch, carry, handed, batch.log_max - STREAM_MARGIN_NS)
+                    if block is not None:
+                        yield block
+            if loose:
+                batch.add(MessageBlock.of(loose))
+            batch.decode()
+            self._take_annotations(annotations, seen_ann)
+            if self.is_set and card and not self.card:
+                self.card = card
+            if batch.parts:
+                block, handed = self._cut(batch, carry, handed, batch.log_max - STREAM_MARGIN_NS)
+                if block is not None:
+                    yield block
+        self.annotations.sort(key=lambda a: a.start_ns)
+        block, _ = self._cut(None, carry, handed, None)
+        if block is not None:
+            yield block
+
+    def _take_annotations(self, annotations: list, seen: set) -> None:
+        for a in annotations:
+            key = (a.start_ns, a.end_ns, a.label, a.text)
+            if self.is_set and key in seen:  # a set's members repeat them: once each, as load() gives them
+                continue
+            seen.add(key)
+            self.annotations.append(a)
+        annotations.clear()
+
+    def _cut(self, batch, carry: dict, handed, cut_ns):
+        """The rows of every stream before ``cut_ns`` (None: all) as one block; the rest carried to the next."""
+        parts = {} if batch is None else batch.parts
+        if batch is not None:
+            batch.parts = {}
+        out: dict[str, Stream] = {}
+        rows = 0
+        for spec in STREAM_TABLE:
+            g = spec.group
+            got = parts.get(g)
+            cols = carry[g]
+            if got:
+                if len(got) == 1:
+                    new = got[0][1]
+                else:  # several channels of one topic: back into file order
+                    index = np.concatenate([r for r, _ in got])
+                    new = {c: np.concatenate([p[c] for _, p in got]) for c in got[0][1]}
+                    if np.any(np.diff(index) < 0):
+                        order = np.argsort(index, kind="stable")
+                        new = {c: v[order] for c, v in new.items()}
+                if handed is not None and len(new["t_ns"]) and int(new["t_ns"].min()) < handed:
+                    late = (handed - int(new["t_ns"].min())) * 1e-9
+                    raise StreamOrderError(self.path, f"{spec.topic}: a row {late:.3f} s older than rows already "
+                                                      "handed out: this file cannot be streamed (load it whole)")
+                cols = new if cols is None else {c: np.concatenate([cols[c], new[c]]) for c in cols}
+                t = cols["t_ns"]
+                if np.any(np.diff(t) < 0):
+                    order = np.argsort(t, kind="stable")
+                    cols = {c: v[order] for c, v in cols.items()}
+            if cols is None:
+                out[g] = _empty(spec)
+                continue
+            t = cols["t_ns"]
+            n = len(t) if cut_ns is None else int(np.searchsorted(t, cut_ns, "left"))
+            block = {c: v[:n] for c, v in cols.items()}
+            carry[g] = None if n == len(t) else {c: v[n:].copy() for c, v in cols.items()}
+            out[g] = Stream({"t_ns": block["t_ns"], **{c: v for c, v in block.items() if c != "t_ns"}})
+            rows += n
+        if cut_ns is not None:
+            handed = cut_ns if handed is None else max(handed, cut_ns)
+        if not rows:
+            return None, handed
+        return Trial(streams=out, info=self.info, annotations=[], config_toml=self.config_toml, path=self.path,
+                     card=self.card, members=self.members), handed
