@@ -514,6 +514,7 @@ def finish(state: State) -> tuple[dict, Trace]:
     out = _advance(state)
     if not state.calibrated:
         raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    _release_sums(state)
     state.runtime_s += time.perf_counter() - t_start
     stage = ("trace", time.perf_counter())
     _assemble(state)
@@ -521,6 +522,14 @@ def finish(state: State) -> tuple[dict, Trace]:
     _stage(state.stages, stage, None)
     state.trace.summary.update({"runtime_s": state.runtime_s, "stage_times_s": state.stages, **_summary(state)})
     return out, state.trace
+
+
+def _release_sums(r: State) -> None:
+    """After the last advance: the running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``; 56 bytes an IMU
+    sample, 480 MB a day at 100 Hz) are read by no stage any more; let them go before the trace is built."""
+    for name in ("cs_omega", "cs_f", "cs_wz"):
+        old = getattr(r, name)
+        setattr(r, name, _Grow(old.a.shape[1:], old.a.dtype))
 
 
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
