@@ -262,6 +262,72 @@ class _Grow:
         return self.n
 
 
+class _Tail(_Grow):
+    """A :class:`_Grow` of running sums whose rows before ``base`` can be let go (:meth:`forget`).
+
+    Rows keep their index in the whole run: :meth:`at` and :meth:`rows` take
+    it; the storage holds rows ``base`` to ``n - 1``. Only the stages' next
+    reads need the rows after their cursors, so a run stepped block by block
+    holds the last block and a window, not the whole trial (``.a``, the whole
+    run's rows, exists only while nothing has been let go).
+    """
+
+    def __init__(self, tail: tuple = (), dtype=float):
+        super().__init__(tail, dtype)
+        self.base = 0
+
+    def _held(self) -> int:
+        return self.n - self.base
+
+    def extend(self, rows, fresh: bool = False) -> None:
+        n, self.n = self.n, self._held()
+        try:
+            super().extend(rows, fresh)
+        finally:
+            self.n = n + (self.n - (n - self.base))
+
+    def reserve(self, n: int) -> None:
+        held, self.n = self.n, self._held()
+        try:
+            super().reserve(n - self.base)
+        finally:
+            self.n = held
+
+    def cumsum_from(self, n: int) -> None:
+        lo = max(n - 1, 0)
+        if lo < self.base:
+            raise IndexError(f"row {lo} was let go (rows from {self.base} are held)")
+        h = self._a[lo - self.base: self._held()]
+        np.cumsum(h, axis=0, out=h)
+
+    def at(self, idx) -> np.ndarray:
+        """Rows by their index in the whole run (an int array, or an int)."""
+        idx = np.asarray(idx)
+        if idx.size and int(idx.min()) < self.base:
+            raise IndexError(f"row {int(idx.min())} was let go (rows from {self.base} are held)")
+        return self._a[: self._held()][idx - self.base]
+
+    def rows(self, lo: int) -> np.ndarray:
+        """Rows lo to the end (a view)."""
+        if lo < self.base:
+            raise IndexError(f"row {lo} was let go (rows from {self.base} are held)")
+        return self._a[lo - self.base: self._held()]
+
+    def forget(self, before: int) -> None:
+        """Let the rows before ``before`` go (the storage shrinks to the rows held)."""
+        before = min(int(before), self.n)
+        if before <= self.base:
+            return
+        self._a = self._a[before - self.base: self._held()].copy()
+        self.base = before
+
+    @property
+    def a(self) -> np.ndarray:
+        if self.base:
+            raise IndexError(f"rows before {self.base} were let go: use at() or rows()")
+        return self._a[: self.n]
+
+
 @dataclass
 class State:
     """Method 1 so far: what :func:`init` learnt on the GNSS leg, each stage's carried state, the data and outputs.
@@ -287,8 +353,8 @@ class State:
     imu_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     wz_g: _Grow = field(default_factory=lambda: _Grow(()))               # the raw z rate
     temp_part: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the temperatures of the second begun
-    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums (z less the leg's bias)
-    cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
+    cs_omega: _Tail = field(default_factory=lambda: _Tail((3,)))         # running sums (z less the leg's bias)
+    cs_f: _Tail = field(default_factory=lambda: _Tail((3,)))
     dvl_raw_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     dvl_raw_lock: _Grow = field(default_factory=lambda: _Grow((), bool))
     dvl_raw_v: _Grow = field(default_factory=lambda: _Grow((3,)))
@@ -336,7 +402,7 @@ class State:
     heading0: float = 0.0
     # 4. heading over the outage (DZUPT)
     smooth_w: int = 0                          # the yaw-rate smoothing window in samples (0: by time)
-    cs_wz: _Grow = field(default_factory=lambda: _Grow(()))
+    cs_wz: _Tail = field(default_factory=lambda: _Tail(()))           # indexed by outage sample
     dz_st: np.ndarray | None = None
     dz_sti: np.ndarray | None = None
     psi_g: _Grow = field(default_factory=lambda: _Grow(()))
@@ -498,6 +564,7 @@ def step(state: State, block: Trial) -> tuple[State, dict]:
             raise ValueError("method1: a block must follow the data already seen")
     _append(state, imu, dvl)
     out = _advance(state)
+    _forget(state)
     state.runtime_s += time.perf_counter() - t_start
     return state, out
 
@@ -524,12 +591,46 @@ def finish(state: State) -> tuple[dict, Trace]:
     return out, state.trace
 
 
+def _forget(r: State) -> None:
+    """Let go the running sums' rows no stage will read again (memory layout only: the values are unchanged).
+
+    ``cs_omega``, ``cs_f``: the next steps read from the last step's sample on
+    (:func:`_steps`), the body rate of a ping from 50 ms before the earliest
+    ping still waiting, or after the last ping seen (:func:`_rate_at`);
+    ``cs_wz``: the next trailing mean reads from one smoothing window before
+    the next sample to integrate (:func:`_heading`).
+    """
+    n = len(r.imu_t_g)
+    if not n:
+        return
+    keep = int(r.step_idx.a[-1]) if len(r.step_idx) else 0
+    t, imu_t = r.dvl_raw_t.a, r.imu_t
+    t_next = int(t[r.dvl_pending[0]]) if r.dvl_pending else (int(t[-1]) + 1 if len(t) else None)
+    if t_next is None:
+        keep = 0
+    else:
+        keep = min(keep, int(np.searchsorted(imu_t, t_next - _RATE_HALF_NS, "left")) - 1)
+    keep = max(0, min(keep, n - 1))   # the last row: the next block's running sums continue from it
+    r.cs_omega.forget(keep)
+    r.cs_f.forget(keep)
+    if r.i0 is None or not len(r.cs_wz) or r.smooth_w < 0:
+        return
+    k0 = len(r.psi_g)                 # the next outage sample to integrate
+    if r.smooth_w > 0:
+        lo = k0 + 1 - r.smooth_w
+    else:
+        window_ns = int(float(r.cfg["dzupt_smooth_s"]) * 1e9) + 1_000_000
+        t_k = imu_t[min(r.i0 + k0, n - 1)]
+        lo = int(np.searchsorted(imu_t, t_k - window_ns, "left")) - r.i0
+    r.cs_wz.forget(max(0, min(lo - 2, len(r.cs_wz) - 1)))
+
+
 def _release_sums(r: State) -> None:
     """After the last advance: the running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``; 56 bytes an IMU
     sample, 480 MB a day at 100 Hz) are read by no stage any more; let them go before the trace is built."""
     for name in ("cs_omega", "cs_f", "cs_wz"):
         old = getattr(r, name)
-        setattr(r, name, _Grow(old.a.shape[1:], old.a.dtype))
+        setattr(r, name, _Tail(old._a.shape[1:], old._a.dtype))
 
 
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
@@ -565,7 +666,7 @@ def _append(r: State, imu, dvl) -> None:
         r.wz_g.extend(omega[:, 2])
         _temperature_means(r, np.asarray(imu["temperature_c"], float))
         r.cs_omega.extend(omega)
-        r.cs_omega.a[n0:, 2] -= r.bias0            # the state's copy: the z rate less the leg's bias
+        r.cs_omega.rows(n0)[:, 2] -= r.bias0       # the state's copy: the z rate less the leg's bias
         r.cs_omega.cumsum_from(n0)
         r.cs_f.extend_cumsum(f)
         if r.i0 is None:
@@ -680,9 +781,8 @@ def _steps(r: State) -> None:
     prev = np.concatenate([[r.step_idx.a[-1] if done else -1], new[:-1]])
     cnt = (new - prev)[:, None]
     for cs, out in ((r.cs_omega, r.w_k), (r.cs_f, r.f_k)):
-        c = cs.a
-        lo = np.where((prev >= 0)[:, None], c[np.maximum(prev, 0)], 0.0)
-        out.extend((c[new] - lo) / cnt, fresh=True)
+        lo = np.where((prev >= 0)[:, None], cs.at(np.where(prev >= 0, prev, cs.base)), 0.0)
+        out.extend((cs.at(new) - lo) / cnt, fresh=True)
     r.step_idx.extend(new)
 
 
@@ -721,16 +821,19 @@ def _dvl_pings(r: State) -> None:
 def _rate_at(r: State, t_ns: np.ndarray) -> np.ndarray:
     """The bias-corrected body rate at times ``t_ns``: the mean over +/- 50 ms (the nearest sample if none there),
     from the running sums (:func:`nav.dvl_mount.rate_at` on the samples)."""
-    imu_t, cs = r.imu_t, r.cs_omega.a
+    imu_t, cs = r.imu_t, r.cs_omega
     lo = np.searchsorted(imu_t, t_ns - _RATE_HALF_NS, "left")
     hi = np.searchsorted(imu_t, t_ns + _RATE_HALF_NS, "right")
     near = np.clip(np.searchsorted(imu_t, t_ns), 0, len(imu_t) - 1)
 
-    def below(i):      # the sum of the samples before i
-        return np.where((i > 0)[:, None], cs[np.maximum(i - 1, 0)], 0.0)
     cnt = hi - lo
-    inside = (cs[np.maximum(hi - 1, 0)] - below(lo)) / np.maximum(cnt, 1)[:, None]
-    return np.where((cnt > 0)[:, None], inside, cs[near] - below(near))
+    used = cnt > 0     # the mean over the window; else the nearest sample (each read only where it is taken)
+
+    def below(i, where):      # the sum of the samples before i
+        take = where & (i > 0)
+        return np.where(take[:, None], cs.at(np.where(take, i - 1, cs.base)), 0.0)
+    inside = (cs.at(np.where(used, hi - 1, cs.base)) - below(lo, used)) / np.maximum(cnt, 1)[:, None]
+    return np.where(used[:, None], inside, cs.at(np.where(used, cs.base, near)) - below(near, ~used))
 
 
 def _dvl_at_steps(r: State) -> None:
@@ -883,7 +986,7 @@ def _heading(r: State) -> None:
     if r.smooth_w < 0:
         smooth = omega
     else:   # trailing mean over dzupt_smooth_s (direction_kf.trailing_mean, carried over the blocks)
-        cs = r.cs_wz.a                     # cs[i]: the sum of the outage's samples 0..i
+        cs = r.cs_wz                       # cs.at(i): the sum of the outage's samples 0..i
         idx = np.arange(k0 - i0 + 1, k1 - i0 + 1)
         if r.smooth_w > 0:
             lo = np.maximum(idx - r.smooth_w, 0)
@@ -892,7 +995,7 @@ def _heading(r: State) -> None:
             base = max(i0, int(np.searchsorted(r.imu_t, r.imu_t[k0] - int(window_s * 1e9) - 1_000_000, "left")))
             t_rel = (r.imu_t[base:k1] - r.imu_t[i0]) * 1e-9
             lo = base - i0 + np.searchsorted(t_rel, t_s - window_s, "right")
-        smooth = (cs[idx - 1] - np.where(lo > 0, cs[np.maximum(lo - 1, 0)], 0.0)) / (idx - lo)
+        smooth = (cs.at(idx - 1) - np.where(lo > 0, cs.at(np.where(lo > 0, lo - 1, cs.base)), 0.0)) / (idx - lo)
     psi, bias, rate, ws, we, wb, wp = dzupt._heading_loop(
         t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,
         float(cfg["dzupt_threshold_rad_s"]), float(cfg["dzupt_window_s"]), bool(cfg["dzupt_enabled"]),
