@@ -336,6 +336,9 @@ class State:
     The data seen are kept in growing arrays (IMU samples ``imu_*``, DVL
     pings ``dvl_*``); each stage below has a cursor into them and carries its
     own loop state, so a block is processed once, whatever the block size.
+    The running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``,
+    :class:`_Tail`) hold only the rows the stages will still read: each step
+    lets go the rest (:func:`_forget`), finish all of them.
     """
 
     cfg: dict
