@@ -26,6 +26,9 @@ def test_long_series_keeps_a_spike_short_series_full(tmp_path):
     tr = Trace("method1")
     tr.add("demo/long_m", t_long, y, "m")
     tr.add("demo/short_m", t_short, y_short, "m")
+    nis = rng.chisquare(2, n_long)
+    nis[spike] = 400.0
+    tr.add("demo/nis", t_long, nis, "", role="statistic")            # points: enveloped as points
     trial = Trial(streams={"gnss_fix": Stream(t_ns=t_long[::10000], lat_rad=np.full(22, 0.62), lon_rad=np.full(22, 2.44))})
     path = tmp_path / "long.rrd"
     size = write_rrd(trial, {"method1": tr}, {"methods": {"method1": {"max_horizontal_error_m": 1.0}}}, path)
@@ -41,6 +44,10 @@ def test_long_series_keeps_a_spike_short_series_full(tmp_path):
     assert abs(int(t[i]) - int(t_long[spike])) <= (t_long[-1] - t_long[0]) / recording.ENVELOPE_BINS  # in the bin of its time
     assert np.all(v[:, 1] <= v[:, 0]) and np.all(v[:, 0] <= v[:, 2])
     assert np.max(v[np.arange(len(v)) != i, 2]) < 0.1                # nowhere else
+
+    t_p, v_p = temporal(ents, "/method1/demo/nis", "Scalars:scalars")
+    assert len(t_p) <= recording.ENVELOPE_BINS and v_p.shape[1] == 3 and v_p[:, 2].max() == 400.0
+    assert len(static_value(ents, "/method1/demo/nis", "SeriesPoints:names")) == 3
 
     t_s, v_s = temporal(ents, "/method1/demo/short_m", "Scalars:scalars")
     np.testing.assert_array_equal(t_s, t_short)                     # every sample, as it was
