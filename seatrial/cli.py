@@ -11,6 +11,7 @@ MCAP file``) with a non-zero exit; ``--debug`` shows the traceback instead.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import pkgutil
@@ -89,6 +90,7 @@ def _say_warning(fallback):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; ``argv`` None: the program's own arguments (the ``seatrial`` entry point)."""
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # a mistyped option: the subcommand's usage, not the top level's
@@ -97,6 +99,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     debug = args.debug or bool(os.environ.get("SEATRIAL_DEBUG"))
+    try:
+        return _run(args, debug)
+    finally:
+        if argv is None:
+            # The program ends here, and everything alive now lives until its exit: the collector need
+            # not walk it again. Python's finalization otherwise collects over numba's typing objects
+            # (some 100k) several times, 0.3 s quiet and a second under load after every replay. Nothing
+            # is skipped: atexit handlers and file closing still run. (Not when called as a library,
+            # main([...]) in a test: that process goes on and must be able to collect.)
+            gc.freeze()
+
+
+def _run(args, debug: bool) -> int:
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _say_warning(warnings.showwarning)
