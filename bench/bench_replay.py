@@ -75,7 +75,18 @@ def refresh(self):
     return timed(_refresh, "numba_startup", counted=False)(self)
 base.BaseContext.refresh = refresh
 caching.Cache._load_overload = timed(caching.Cache._load_overload, "cache_load")
-disp._FunctionCompiler.compile = timed(disp._FunctionCompiler.compile, "compile")
+_outer_compile = timed(disp._FunctionCompiler.compile, "compile")  # the outermost compile: timed, counted
+_inner_compile = disp._FunctionCompiler.compile
+compiled, depth = [], [0]
+def compile_(self, *a, **k):  # each function's compile, its callees' compiles included
+    t0 = clock()
+    depth[0] += 1
+    try:
+        return (_outer_compile if depth[0] == 1 else _inner_compile)(self, *a, **k)
+    finally:
+        depth[0] -= 1
+        compiled.append((self.py_func.__module__ + "." + self.py_func.__qualname__, clock()[1] - t0[1], depth[0]))
+disp._FunctionCompiler.compile = compile_
 def outer(fn, key):
     def wrapper(*a, **k):
         t0, n0 = clock(), tuple(numba_time)
@@ -105,7 +116,7 @@ rc = cli.main()  # as the entry point calls it
 sys.stdout = sys.__stdout__
 add("total", T0)
 with open(os.environ["BENCH_REPLAY_OUT"], "w") as f:
-    json.dump({"timers": timers, "n": n, "methods": methods, "rc": rc}, f)
+    json.dump({"timers": timers, "n": n, "compiled": compiled, "methods": methods, "rc": rc}, f)
 """
 
 
@@ -164,9 +175,9 @@ def main() -> int:
         cli = ["replay", path, "--method", args.method]
         cmd = [sys.executable, "-m", "seatrial", *cli]
         print(f"{path}: seatrial {' '.join(cli[:1] + cli[2:])}")
-        if args.cold:
-            wall, cpu = _wall(cmd, env)
-            print(f"first run, empty numba cache:  {wall:6.2f} s wall {cpu:6.2f} s cpu   ({_load()})")
+        if args.cold:  # the breakdown is of the first run, which compiles
+            b = _breakdown(cli, env, tmp)
+            print(f"first run, empty numba cache:  {b['wall']:6.2f} s wall {b['cpu']:6.2f} s cpu   ({_load()})")
         else:
             _wall(cmd, env)  # a warm-up run: the cache is filled if it was not
         bare = [_wall([sys.executable, "-c", "pass"], env) for _ in range(3)]
@@ -176,15 +187,16 @@ def main() -> int:
               f"(min {min(walls):.2f}, max {max(walls):.2f}; bar 2 s), {statistics.median(cpus):6.2f} s cpu   ({_load()})")
         print(f"python -c pass:                {statistics.median(w for w, _ in bare):6.2f} s wall "
               f"{statistics.median(c for _, c in bare):6.2f} s cpu")
-        b = _breakdown(cli, env, tmp)
-        print(f"breakdown of one more run ({b['wall']:.2f} s wall, {b['cpu']:.2f} s cpu, {_load()}), wall / cpu:")
+        if not args.cold:
+            b = _breakdown(cli, env, tmp)
+        print(f"breakdown of {'the first' if args.cold else 'one more'} run ({b['wall']:.2f} s wall, {b['cpu']:.2f} s cpu, {_load()}), wall / cpu:")
         t = b["timers"]
         rows = [("interpreter start + exit", b["wall"] - t["total"][0], b["cpu"] - t["total"][1])]
         rows += [(label, *t[key]) for key, label in [
             ("imports", "imports (cli, nav.replay, methods)"),
             ("numba_startup", "numba start-up (its contexts)"),
             ("cache_load", f"numba cache loads ({b['n']['cache_load']} functions)"),
-            ("compile", f"numba compiles ({b['n']['compile']} functions)"),
+            ("compile", f"numba compiles ({len(b['compiled'])} functions)"),
             ("load", "file load, less numba")]]
         rows += [(f"{name} run, less numba", *t[name]) for name in b["methods"]]
         named = [k for k in t if k != "total"]
@@ -192,6 +204,10 @@ def main() -> int:
                      t["total"][1] - sum(t[k][1] for k in named)))
         for label, w, c in rows:
             print(f"  {label:<44} {w:6.2f} s {c:6.2f} s")
+        if b["compiled"]:
+            print("  slowest compiles (cpu s, callees included; indented: compiled as a callee):")
+            for name, c, d in sorted(b["compiled"], key=lambda x: -x[1])[:12]:
+                print(f"    {'  ' * d}{c:6.2f} s  {name}")
         for name, m in b["methods"].items():
             print(f"  {name}: runtime_s it reports {m['runtime_s'] or 0:.3f} s, compile_s {m['compile_s'] or 0:.3f} s")
     return 0

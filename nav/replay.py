@@ -28,12 +28,16 @@ The summary is one JSON-able dict::
      "methods": {"method1": {...metrics...}, "method2": {...}}}
 
 ``runtime_s`` of each method is its wall time in ``run`` after loading, as
-measured by the runner (a method may report a finer figure of its own in its
-trace summary as ``method_runtime_s``).
+measured by the runner, less ``compile_s``: the time numba spent compiling or
+loading the method's machine code from its cache in that run (the first run
+of a process; the larger of the method's own warm-up time and numba's time
+under its compiler lock). A method may report a finer figure of its own in
+its trace summary as ``method_runtime_s``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import importlib
 import os
@@ -186,6 +190,22 @@ def finite_inputs(trial: Trial) -> Trial:
     return trial
 
 
+@contextlib.contextmanager
+def _machine_code_time():
+    """Seconds numba spent compiling or loading machine code from its cache while the block ran.
+
+    Both happen under numba's compiler lock, whose start and end are events of
+    numba's public event API (``numba:compiler_lock``); a TimingListener
+    counts the outermost acquisitions only. Yields a function returning the
+    seconds so far (0.0 when nothing was compiled or loaded).
+    """
+    from numba.core import event
+
+    listener = event.TimingListener()
+    with event.install_listener("numba:compiler_lock", listener):
+        yield lambda: listener.duration if listener.done else 0.0
+
+
 def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str] = ("method1",),
            outage_start: str | float | None = None, config: Mapping[str, dict] | None = None,
            ) -> tuple[Trial, dict[str, Trace], dict]:
@@ -206,13 +226,18 @@ def replay(path_or_trial: str | os.PathLike | Trial, methods: str | Iterable[str
     metrics: dict[str, dict] = {}
     reference = None
     for n in names:
-        t0 = time.perf_counter()
-        trace = modules[n].run(seen, t_out, config.get(n))
-        wall = time.perf_counter() - t0 - float(trace.summary.get("compile_s", 0.0) or 0.0)  # never the compile
+        with _machine_code_time() as numba_s:
+            t0 = time.perf_counter()
+            trace = modules[n].run(seen, t_out, config.get(n))
+            wall = time.perf_counter() - t0
+        # never the compile: the method's own warm-up (which holds its numba time), or numba's time in the run
+        compile_s = max(float(trace.summary.get("compile_s", 0.0) or 0.0), numba_s())
         if "runtime_s" in trace.summary:
             trace.summary.setdefault("method_runtime_s", trace.summary["runtime_s"])
-        trace.summary["runtime_s"] = wall
+        trace.summary["runtime_s"] = wall - compile_s
+        trace.summary["compile_s"] = compile_s
         metrics[n] = evaluate(trace, trial, t_out)
+        metrics[n]["compile_s"] = compile_s
         # a method's own checks against the full trial (e.g. Method 2's NEES against truth)
         extra = getattr(modules[n], "evaluate_consistency", None)
         if callable(extra):

@@ -228,7 +228,10 @@ class Output:
         if dw is None:
             raise OutputError(self.current, "the output is closed")
         try:
-            write_message(dw, topic, message, log_time_ns)  # an invalid GNSS fix is not mirrored to the map
+            if topic == "/gnss/fix":
+                write_message(dw, topic, message, log_time_ns)  # an invalid GNSS fix is not mirrored to the map
+            else:  # everything else as write_message would (one call less a message: the recorder's hot path)
+                dw.write(topic, message, log_time_ns)
         except OSError as exc:
             raise self._fail(exc) from None
         self.messages += 1

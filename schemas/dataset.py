@@ -32,6 +32,7 @@ import struct
 import warnings
 import zlib
 from bisect import bisect_right
+from itertools import chain
 from array import array
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -372,6 +373,24 @@ class DatasetWriter:
         self.close()
 
 
+class _PackedMessageIndex(MessageIndex):
+    """mcap's MessageIndex record, its (log time, offset) entries packed by one struct call.
+
+    mcap's ``MessageIndex.write`` makes two ``write8`` calls per message (a
+    struct.pack and a buffer write each), which at chunks of one second of
+    data is a tenth of the recorder's writing cost. Same bytes: opcode,
+    channel id, the entries' byte length, then each entry as two uint64.
+    """
+
+    def write(self, stream) -> None:
+        n = len(self.records)
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(n * 16)
+        stream.write(struct.pack(f"<{2 * n}Q", *chain.from_iterable(self.records)))
+        stream.finish_record()
+
+
 class _MessageAdder:
     """``mcap.Writer.add_message`` in one call: the same bytes, a third of the time.
 
@@ -422,7 +441,7 @@ class _MessageAdder:
         buf = cb.record_writer._buffer
         index = cb.message_indices.get(cid)
         if index is None:
-            index = cb.message_indices[cid] = MessageIndex(channel_id=cid, records=[])
+            index = cb.message_indices[cid] = _PackedMessageIndex(channel_id=cid, records=[])
         index.records.append((log, buf.tell()))
         cb.num_messages += 1
         buf.write(self._HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log, pub))

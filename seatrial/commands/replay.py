@@ -186,6 +186,7 @@ ROWS = [
     ("imu_noise_used", "IMU noise model", "", "{}"),
     ("nees_mean", "mean NEES", "", "{:.2f}"),
     ("runtime_s", "runtime after loading", "s", "{:.3f}"),
+    ("compile_s", "machine code compile/load (apart)", "s", "{:.3f}"),
 ]
 
 
