@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 import sys
 import types
 
@@ -223,3 +224,30 @@ def test_a_trial_without_a_stream_reads_it_as_empty():
     assert t.shape == (0,) and speed.shape == (0,)
     with pytest.raises(AttributeError):
         trial.not_a_stream
+
+
+#: what `seatrial replay` never needs: viewers, plotting, data-frame and test toolchains
+NOT_IMPORTED_BY_REPLAY = ("rerun", "matplotlib", "pandas", "dask", "pyarrow", "allantools", "scipy.stats",
+                          "scipy.optimize", "scipy.spatial", "pytest", "sphinx")
+
+
+def test_replay_imports_no_viewer_plotting_or_dataframe_library(short_trial, tmp_path):
+    """`seatrial replay --method both` in a fresh process leaves rerun, matplotlib, pandas, ... unimported
+    (each is seconds of start-up a replay does not use; --rrd and the plots import theirs when asked)."""
+    import os
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    code = ("import json, sys\n"
+            "from seatrial.cli import main\n"
+            "rc = main(sys.argv[1:])\n"
+            f"print(json.dumps({{'rc': rc, 'modules': sorted(m for m in sys.modules if m.split('.')[0] in "
+            f"{sorted({n.split('.')[0] for n in NOT_IMPORTED_BY_REPLAY})!r})}}))\n")
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", code, "replay", str(short_trial), "--method", "both", "--json"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["rc"] == 0
+    loaded = [m for m in out["modules"] if any(m == n or m.startswith(n + ".") for n in NOT_IMPORTED_BY_REPLAY)]
+    assert loaded == []
