@@ -15,6 +15,8 @@ Tracking and Navigation", section 5.4 (NIS and NEES).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numba import njit
 
@@ -223,8 +225,13 @@ def correct_linear(x, P, z, H, R, gate=np.inf):
     return correct(x, np.asarray(P, dtype=float), z - H @ x, H, R, float(gate))
 
 
+@functools.lru_cache(maxsize=1024)
 def chi2_gate(dof: int, probability: float) -> float:
-    """Chi-square threshold for a gate that passes ``probability`` of consistent innovations."""
+    """Chi-square threshold for a gate that passes ``probability`` of consistent innovations.
+
+    Memoized: Method 2's innovation monitor asks it once per measurement (some 15,000 times a
+    replay) for a handful of (dof, probability) pairs.
+    """
     from scipy.special import gammaincinv  # scipy.stats.chi2.ppf's own formula, without importing scipy.stats (1 s)
 
     if not 0.0 < probability < 1.0:
