@@ -251,3 +251,31 @@ def test_replay_imports_no_viewer_plotting_or_dataframe_library(short_trial, tmp
     assert out["rc"] == 0
     loaded = [m for m in out["modules"] if any(m == n or m.startswith(n + ".") for n in NOT_IMPORTED_BY_REPLAY)]
     assert loaded == []
+
+
+def test_runtime_never_includes_numba_compiling(spy_method, monkeypatch):
+    """A method whose run compiles machine code (the first run of a process, an empty cache) has that
+    time reported as compile_s, apart from runtime_s; a later run compiles nothing and reports 0."""
+    from numba import njit
+
+    @njit(cache=False)
+    def kernel(x):
+        s = 0.0
+        for v in x:
+            s += v * v
+        return s
+
+    spy_run = sys.modules["tests_spy_method"].run
+
+    def run(trial, outage_start_ns, config=None):
+        kernel(trial.imu["omega_ib_b"][:, 0])  # compiled on the first call only
+        return spy_run(trial, outage_start_ns, config)
+
+    monkeypatch.setattr(sys.modules["tests_spy_method"], "run", run)
+    trial = make_trial(duration_s=700.0, outage_s=600.0)
+    _, traces, summary = replay.replay(trial, "1")
+    first = summary["methods"]["method1"]
+    assert first["compile_s"] > 0.0 and first["runtime_s"] >= 0.0
+    assert traces["method1"].summary["compile_s"] == first["compile_s"]
+    _, _, summary = replay.replay(trial, "1")
+    assert summary["methods"]["method1"]["compile_s"] == 0.0
