@@ -102,7 +102,7 @@ def load_method(name):
     class Timed:
         def run(self, *a, **k):
             tr = outer(m.run, name)(*a, **k)
-            methods[name] = {"runtime_s": tr.summary.get("runtime_s"), "compile_s": tr.summary.get("compile_s")}
+            methods[name] = tr.summary  # read at the end: the runner's runtime_s and compile_s
             return tr
         def __getattr__(self, k):
             return getattr(m, k)
@@ -115,6 +115,7 @@ sys.argv = ["seatrial", *sys.argv[1:]]
 rc = cli.main()  # as the entry point calls it
 sys.stdout = sys.__stdout__
 add("total", T0)
+methods = {k: {"runtime_s": v.get("runtime_s"), "compile_s": v.get("compile_s")} for k, v in methods.items()}
 with open(os.environ["BENCH_REPLAY_OUT"], "w") as f:
     json.dump({"timers": timers, "n": n, "compiled": compiled, "methods": methods, "rc": rc}, f)
 """
@@ -209,7 +210,7 @@ def main() -> int:
             for name, c, d in sorted(b["compiled"], key=lambda x: -x[1])[:12]:
                 print(f"    {'  ' * d}{c:6.2f} s  {name}")
         for name, m in b["methods"].items():
-            print(f"  {name}: runtime_s it reports {m['runtime_s'] or 0:.3f} s, compile_s {m['compile_s'] or 0:.3f} s")
+            print(f"  {name}: runtime_s reported {m['runtime_s'] or 0:.3f} s, compile_s (apart) {m['compile_s'] or 0:.3f} s")
     return 0
 
 
