@@ -43,8 +43,13 @@ def _run(t_s, omega_ib_b, f_ib_b, v_b, gain, roll0, pitch0, out):
         out[i, 0], out[i, 1] = roll, pitch
 
 
-def complementary_roll_pitch(t_s, omega_ib_b, f_ib_b, gain=0.01, v_b=None, n_level=100):
+def complementary_roll_pitch(t_s, omega_ib_b, f_ib_b, gain=0.01, v_b=None, n_level=100, start=None):
     """Roll and pitch (rad) at every IMU sample.
+
+    Causal: the value at a sample depends on the samples up to it only. To
+    continue a run over the next samples (live), pass the last sample of the
+    previous run as row 0 of the arrays and its output as ``start``: the
+    rows after it come out as one run over all would give them.
 
     Parameters
     ----------
@@ -54,6 +59,7 @@ def complementary_roll_pitch(t_s, omega_ib_b, f_ib_b, gain=0.01, v_b=None, n_lev
     gain : accelerometer gain per sample (paper: 0.01)
     v_b : (N, 3) body-frame velocity for the centripetal correction, m/s, or None
     n_level : samples averaged for the initial levelling
+    start : (roll, pitch) at row 0, rad, instead of the levelling (None: level)
 
     Returns
     -------
@@ -66,9 +72,12 @@ def complementary_roll_pitch(t_s, omega_ib_b, f_ib_b, gain=0.01, v_b=None, n_lev
     w = np.ascontiguousarray(omega_ib_b, float)
     f = np.ascontiguousarray(f_ib_b, float)
     vb = np.zeros((n, 3)) if v_b is None else np.ascontiguousarray(v_b, float)
-    fm = f[: max(1, min(n_level, n))].mean(axis=0)
-    roll0 = np.arctan2(-fm[1], -fm[2])
-    pitch0 = np.arctan2(fm[0], np.hypot(fm[1], fm[2]))
+    if start is None:
+        fm = f[: max(1, min(n_level, n))].mean(axis=0)
+        roll0 = np.arctan2(-fm[1], -fm[2])
+        pitch0 = np.arctan2(fm[0], np.hypot(fm[1], fm[2]))
+    else:
+        roll0, pitch0 = (float(a) for a in start)
     out = np.empty((n, 2))
     _run(t_s, w, f, vb, float(gain), roll0, pitch0, out)
     return out

@@ -61,6 +61,7 @@ class Alignment:
     kp0: int                # the GNSS fix the position came from
     h_ref: float            # the sea surface's height (mean GNSS height of the leg, at the IMU)
     waited_s: float = 0.0   # how long after the first GNSS epoch the alignment waited for a steady one
+    steady: bool = True     # a steady epoch (or a vessel at rest) was found; False: the steadiest of the wait
     yaw_rate_deg_s: float = 0.0   # the vertical turn rate around the alignment epoch
     sideslip_deg: float = 0.0     # the sideslip the DVL showed there (heading = course - sideslip)
 
@@ -97,9 +98,8 @@ def read_inputs(trial, cut_ns: int | None, config: Method2Config) -> Inputs:
         fix = fix.slice(np.asarray(fix["quality"]) > 0)
     if not fix or not vel:
         raise Method2Error(f"{trial.path or 'trial'}: Method 2 aligns on GNSS and found no GNSS fix and velocity before the outage")
-    gp_sd = np.column_stack([fix["sd_n_m"], fix["sd_e_m"], fix["sd_d_m"]]).astype(float)
-    gp_sd = np.where(np.isfinite(gp_sd), np.maximum(gp_sd, config.gnss_position_sd_min_m), 1.0)
-    gv_t = _rel(vel.t_ns, t0)
+    gp_t, gp_llh, gp_sd = gnss_fix_rows(fix, t0, config)
+    gv_t, gv_v, gv_sd = gnss_velocity_rows(vel, t0, config)
 
     r_dvl, mis_dvl = _device_mounting(trial, "dvl")
     r_ant, _ = _device_mounting(trial, "gnss")
@@ -110,18 +110,39 @@ def read_inputs(trial, cut_ns: int | None, config: Method2Config) -> Inputs:
     if config.gnss_lever_arm_m is not None:
         r_ant = np.asarray(config.gnss_lever_arm_m, float)
 
-    dvl = trial.streams.get("dvl")
-    if dvl:
-        dv_t = _rel(dvl.t_ns, t0)
-        dv_v = np.ascontiguousarray(dvl["v_d"], float)
-        dv_ok = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dv_v[:, : config.dvl_axes]).all(axis=1)
-    else:
-        dv_t, dv_v, dv_ok = np.zeros(0), np.zeros((0, 3)), np.zeros(0, bool)
-    return Inputs(t0, imu_t, imu_w, imu_f, dt_nom,
-                  _rel(fix.t_ns, t0), np.column_stack([fix["lat_rad"], fix["lon_rad"], fix["height_m"]]).astype(float),
-                  gp_sd, gv_t, np.ascontiguousarray(vel["v_n"], float),
-                  np.full((len(gv_t), 3), config.gnss_velocity_sd_mps),
+    dv_t, dv_v, dv_ok = dvl_rows(trial.streams.get("dvl"), t0, config)
+    return Inputs(t0, imu_t, imu_w, imu_f, dt_nom, gp_t, gp_llh, gp_sd, gv_t, gv_v, gv_sd,
                   dv_t, dv_v, dv_ok, r_dvl, mis_dvl, r_ant)
+
+
+# the rows of each measurement stream as Inputs holds them (read_inputs, and live feeding block by block)
+
+def gnss_fix_rows(fix, t0: int, config: Method2Config):
+    """(t s, llh (n, 3), sd (n, 3) m) of the fixes with quality > 0 (sd floored, unknown sd 1 m)."""
+    if fix:
+        fix = fix.slice(np.asarray(fix["quality"]) > 0)
+    if not fix:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+    gp_sd = np.column_stack([fix["sd_n_m"], fix["sd_e_m"], fix["sd_d_m"]]).astype(float)
+    gp_sd = np.where(np.isfinite(gp_sd), np.maximum(gp_sd, config.gnss_position_sd_min_m), 1.0)
+    return (_rel(fix.t_ns, t0), np.column_stack([fix["lat_rad"], fix["lon_rad"], fix["height_m"]]).astype(float), gp_sd)
+
+
+def gnss_velocity_rows(vel, t0: int, config: Method2Config):
+    """(t s, v_n (n, 3) m/s, sd (n, 3) m/s) of the GNSS velocities."""
+    if not vel:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+    gv_t = _rel(vel.t_ns, t0)
+    return gv_t, np.ascontiguousarray(vel["v_n"], float), np.full((len(gv_t), 3), config.gnss_velocity_sd_mps)
+
+
+def dvl_rows(dvl, t0: int, config: Method2Config):
+    """(t s, v_d (n, 3) m/s, ok (n,): bottom lock and the used axes finite) of the DVL pings."""
+    if not dvl:
+        return np.zeros(0), np.zeros((0, 3)), np.zeros(0, bool)
+    dv_v = np.ascontiguousarray(dvl["v_d"], float)
+    dv_ok = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dv_v[:, : config.dvl_axes]).all(axis=1)
+    return _rel(dvl.t_ns, t0), dv_v, dv_ok
 
 
 def _turn_rate(inp: Inputs, a: float, b: float) -> float:
@@ -134,14 +155,15 @@ def _turn_rate(inp: Inputs, a: float, b: float) -> float:
     return float(np.mean(np.abs(inp.imu_w[lo:hi] @ down)))
 
 
-def _steady_epoch(inp: Inputs, t_first: float, max_rate_rad_s: float, max_wait_s: float) -> float:
+def _steady_epoch(inp: Inputs, t_first: float, max_rate_rad_s: float, max_wait_s: float) -> tuple[float, bool]:
     """The first GNSS velocity epoch from ``t_first`` at which course and sideslip can be taken together.
 
     Usable: moving (over 0.5 m/s) and turning at most ``max_rate_rad_s`` from a
     second before the epoch to a second after the DVL ping it pairs with; a
     fast turn makes the course and the ping's sideslip belong to different
     headings. Waits at most ``max_wait_s`` (then the steadiest epoch seen); a
-    vessel not moving is left to the heading reference.
+    vessel not moving is left to the heading reference. Returns the epoch and
+    whether it is steady (False: the steadiest seen, the wait over or the data ended).
     """
     best, best_rate = t_first, np.inf
     for k in range(int(np.searchsorted(inp.gv_t, t_first)), len(inp.gv_t)):
@@ -150,23 +172,24 @@ def _steady_epoch(inp: Inputs, t_first: float, max_rate_rad_s: float, max_wait_s
             break
         if float(np.hypot(*inp.gv_v[k, :2])) <= 0.5:
             if k == int(np.searchsorted(inp.gv_t, t_first)):
-                return t_first     # not moving at the start: the heading reference aligns
+                return t_first, True     # not moving at the start: the heading reference aligns
             continue
         kd = int(np.searchsorted(inp.dv_t, t))
         t_ping = float(inp.dv_t[kd]) if kd < len(inp.dv_t) else t
         rate = _turn_rate(inp, t - 1.0, t_ping + 1.0)
         if rate <= max_rate_rad_s:
-            return t
+            return t, True
         if rate < best_rate:
             best, best_rate = t, rate
-    return best
+    return best, False
 
 
 def align(inp: Inputs, heading, max_turn_rate_deg_s: float = 2.0, max_wait_s: float = 60.0) -> Alignment:
     """The initial state at the first steady GNSS epoch (:func:`_steady_epoch`); ``heading`` the /heading stream or None."""
     imu_t = inp.imu_t
     t_first = max(inp.gp_t[0], inp.gv_t[0], imu_t[0] + 1.0)
-    t_start = max(t_first, _steady_epoch(inp, t_first, np.radians(max_turn_rate_deg_s), max_wait_s))
+    t_steady, steady = _steady_epoch(inp, t_first, np.radians(max_turn_rate_deg_s), max_wait_s)
+    t_start = max(t_first, t_steady)
     i0 = int(np.searchsorted(imu_t, t_start))
     if i0 >= len(imu_t) - 10:
         raise Method2Error("no IMU data after the first GNSS epoch: cannot align")
@@ -205,4 +228,4 @@ def align(inp: Inputs, heading, max_turn_rate_deg_s: float = 2.0, max_wait_s: fl
     h_ref = float(np.median(inp.gp_llh[:, 2]) + np.median(la[2])) if len(inp.gp_llh) else h0
     rate = _turn_rate(inp, t_start - 1.0, t_start + 1.0)
     return Alignment(i0, float(t_start), q0, v0, float(lat0), float(lon0), float(h0), yaw0, kp0, h_ref,
-                     float(t_start - t_first), float(np.degrees(rate)), float(np.degrees(slip)))
+                     float(t_start - t_first), steady, float(np.degrees(rate)), float(np.degrees(slip)))

@@ -18,11 +18,18 @@ Two ways to feed it:
   :mod:`.events`, on the IMU samples seen so far). A measurement whose
   closing sample is not in the block yet waits for a later one.
 
-Still taken from the whole trial in both modes (init reads it): the IMU and
-DVL noise resolution, the alignment (it may wait for a steady epoch), the
-sea-surface height, the DVL reopening count (median ping interval), the
-complementary filter (its DVL velocity is interpolated, i.e. looks ahead)
-and the trace (:func:`finish`: the smoother and the per-kind series).
+Causal in both modes, so that live navigation is what replay would do on
+the file up to that moment: the alignment is taken on the data up to a whole
+second (``INIT_GRID_S``) from the first IMU sample, the first at which it is
+settled (a steady epoch at least ``INIT_SETTLE_S`` back, or the wait for one
+over, :func:`_causal_alignment`); the sea-surface height, the nominal IMU
+interval and the DVL reopening count (median ping interval) come from that
+same prefix; the complementary filter holds the last valid DVL ping (it does
+not interpolate to the next). The noise resolution reads the metadata only.
+Live, the trace (:func:`finish`) is built from the trial the live runner
+holds at the end (the state's ``trial``, replaced by the caller).
+The caller of a live step brings the gyrocompass and complementary roll/pitch
+rows as init would decimate them (:mod:`nav.live` does not yet, and says so).
 """
 
 from __future__ import annotations
@@ -97,7 +104,73 @@ class Method2State:
     window_open_until: float | None = None          # a monitor window boundary the last block ended before
     live: bool = False                              # measurements come with the blocks (see the module docstring)
     kind_t: dict = field(default_factory=dict)      # live: kind -> the times of the rows the aids hold so far
-    imu_t_seen: np.ndarray | None = None            # live: the IMU times up to the last block's end
+    live_closed: dict = field(default_factory=dict)  # live: per slot the rows placed in the event table
+    live_last_i: dict = field(default_factory=dict)  # live: per slot the last closing sample
+    live_last_t: float = 0.0                         # live: the time of the last sample stepped (s)
+    cf_parts: list = field(default_factory=list)     # live: the complementary filter's rows, block by block
+    cf_last_w: np.ndarray | None = None              # live: the last IMU sample (the filter continues from it)
+    cf_last_f: np.ndarray | None = None
+
+
+#: the alignment is tried on the data up to each whole second of this from the first IMU sample (s)
+INIT_GRID_S = 1.0
+#: ... and taken at the first prefix whose steady epoch lies this far back (s): what it looks ahead at is in
+INIT_SETTLE_S = 10.0
+
+
+def _trial_until(trial, end_ns: int):
+    """The trial's rows at or before ``end_ns``, every stream."""
+    import dataclasses
+
+    return dataclasses.replace(trial, streams={n: s.between(None, end_ns + 1) for n, s in trial.streams.items()})
+
+
+def _causal_alignment(config: Method2Config, trial, cut_ns, inp: Inputs, horizon_ns: int | None):
+    """(inputs of the prefix, alignment) on the first settled prefix of the trial (module docstring).
+
+    ``inp``: the inputs of all of ``trial``. ``horizon_ns``: the data are
+    complete up to here (live); None when do not settle it (then None is
+    returned); None: the trial is whole (replay), and when no prefix settles
+    the alignment is taken on all of it.
+    """
+    t_first = max(inp.gp_t[0], inp.gv_t[0], inp.imu_t[0] + 1.0)
+    k = int(np.ceil((t_first + INIT_SETTLE_S) / INIT_GRID_S - 1e-9))
+    end_ns = int(trial.end_ns)
+    heading_all = trial.streams.get("heading")
+    while True:
+        t_ns = inp.t0 + round(k * INIT_GRID_S * 1e9)
+        if horizon_ns is not None and t_ns > horizon_ns:
+            return None
+        if t_ns >= end_ns:
+            break
+        part = _trial_until(trial, t_ns)
+        try:
+            inp_p = read_inputs(part, cut_ns, config)
+            al = align(inp_p, part.streams.get("heading"), config.alignment_max_turn_rate_deg_s,
+                       config.alignment_max_wait_s)
+        except Method2Error:
+            inp_p = al = None
+        T = k * INIT_GRID_S
+        if al is not None and ((al.steady and al.t_start + INIT_SETTLE_S <= T)
+                               or T >= t_first + config.alignment_max_wait_s + INIT_SETTLE_S):
+            return inp_p, al
+        k += 1
+    if horizon_ns is not None and horizon_ns < end_ns:
+        return None
+    return inp, align(inp, heading_all, config.alignment_max_turn_rate_deg_s, config.alignment_max_wait_s)
+
+
+def _dvl_held_b(imu_t: np.ndarray, dv_t: np.ndarray, dv_v: np.ndarray, dv_ok: np.ndarray, mis_dvl) -> np.ndarray:
+    """(n, 3) the last valid DVL ping's velocity in b at or before each IMU time, zero before the first (causal)."""
+    out = np.zeros((len(imu_t), 3))
+    if not (len(dv_t) and np.any(dv_ok)):
+        return out
+    C_bd, _ = misalignment_dcm(*mis_dvl)
+    vb = np.nan_to_num(dv_v[dv_ok] @ C_bd.T)
+    k = np.searchsorted(dv_t[dv_ok], imu_t, side="right") - 1
+    has = k >= 0
+    out[has] = vb[k[has]]
+    return out
 
 
 def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -119,11 +192,14 @@ def _config(config) -> Method2Config:
     return config
 
 
-def init(config, trial, outage_start_ns: int | None = None, live: bool = False) -> Method2State:
+def init(config, trial, outage_start_ns: int | None = None, live: bool = False,
+         horizon_ns: int | None = None) -> Method2State | None:
     """Align on the trial's GNSS and set the filter up; the state is at the alignment sample.
 
     ``live``: keep only the measurements up to the alignment sample; the rest
     comes with the blocks (:class:`Block` with :class:`Measurements`).
+    ``horizon_ns`` (live): the trial so far is complete up to this time; None
+    is returned while the alignment is not settled on it (try again later).
     """
     t_wall = time.perf_counter()
     config, imu_noise = resolve_imu_noise(_config(config), trial)
@@ -136,7 +212,11 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False) 
         cut_ns = config.gnss_until_ns if cut_ns is None else min(cut_ns, config.gnss_until_ns)
     inp = read_inputs(trial, cut_ns, config)
     heading = trial.streams.get("heading")
-    al = align(inp, heading, config.alignment_max_turn_rate_deg_s, config.alignment_max_wait_s)
+    found = _causal_alignment(config, trial, cut_ns, inp, horizon_ns if live else None)
+    if found is None:
+        return None
+    inp_p, al = found
+    inp.dt_nom = inp_p.dt_nom      # the nominal interval, as the prefix had it
     xe0 = np.zeros(9)
     xe0[8] = inp.mis_dvl[2]
     P0 = initial_covariance(config, inp.gp_sd[al.kp0])
@@ -152,12 +232,7 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False) 
         hd_t, hd_psi = ht[idx], np.asarray(heading["heading_rad"], float)[idx]
     else:
         hd_t, hd_psi = np.zeros(0), np.zeros(0)
-    vb_imu = np.zeros((len(inp.imu_t), 3))
-    if inp.dv_t.size and inp.dv_ok.any():
-        C_bd, _ = misalignment_dcm(*inp.mis_dvl)
-        vb_d = inp.dv_v[inp.dv_ok] @ C_bd.T
-        for j in range(3):
-            vb_imu[:, j] = np.interp(inp.imu_t, inp.dv_t[inp.dv_ok], np.nan_to_num(vb_d[:, j]))
+    vb_imu = _dvl_held_b(inp.imu_t, inp.dv_t, inp.dv_v, inp.dv_ok, inp.mis_dvl)
     cf = complementary_roll_pitch(inp.imu_t, inp.imu_w, inp.imu_f, config.complementary_gain, v_b=vb_imu)
     if config.roll_pitch == "complementary":
         idx = _decimate(inp.imu_t, config.complementary_rate_hz)
@@ -167,8 +242,8 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False) 
         at_t, at_rp = np.zeros(0), np.zeros((0, 2))
 
     reopen_n = 0
-    if config.dvl_gate_reopen_s > 0 and len(inp.dv_t) > 1:
-        reopen_n = max(1, int(round(config.dvl_gate_reopen_s / float(np.median(np.diff(inp.dv_t))))))
+    if config.dvl_gate_reopen_s > 0 and len(inp_p.dv_t) > 1:   # the ping interval of the alignment's prefix
+        reopen_n = max(1, int(round(config.dvl_gate_reopen_s / float(np.median(np.diff(inp_p.dv_t))))))
     gate = np.full(N_KINDS, np.inf)
     gate[GNSS_POSITION] = gate[GNSS_VELOCITY] = chi2_gate(3, config.gnss_gate_probability)
     gate[DVL] = chi2_gate(config.dvl_axes, config.dvl_gate_probability)
@@ -219,21 +294,80 @@ def _keep_up_to_alignment(state: Method2State) -> None:
     cut = {f: np.ascontiguousarray(getattr(state.aids, f)[:n[k]]) for f, k in rows.items()}
     state.aids = state.aids._replace(**cut)
     state.kind_t = {k: np.asarray(t[:n[k]], float) for k, t in times.items()}
-    state.imu_t_seen = np.asarray(inp.imu_t[:i0 + 1], float)
-    state.events = _table(state)
+    imu_t = np.asarray(inp.imu_t[:i0 + 1], float)
+    state.events = _table(state, imu_t)
+    # where the incremental table stands (:func:`_close`): per slot (a kind; the sea surface on the DVL's rows)
+    # the rows placed (the leading rows before the alignment sample are skipped) and the last closing sample
+    state.live_closed = {k: int(np.sum(np.logical_and.accumulate(state.kind_t[_ROWS_OF.get(k, k)] < t_al)))
+                         for k in _slots(state)}
+    state.live_last_i = {k: -1 for k in _slots(state)}
+    state.live_last_t = t_al
+    # the complementary filter up to the alignment sample, continued block by block
+    state.cf_parts = [state.complementary[:i0 + 1]]
+    state.cf_last_w, state.cf_last_f = inp.imu_w[i0:i0 + 1], inp.imu_f[i0:i0 + 1]
+    state.complementary = None
 
 
-def _table(state: Method2State) -> events_table.Events:
-    """Live: the event table of the rows held so far on the IMU samples seen so far (the rule of :mod:`.events`)."""
+#: a slot whose rows are another kind's (the sea-surface constraint goes with each DVL ping)
+_ROWS_OF = {SURFACE: DVL}
+
+
+def _slots(state: Method2State) -> tuple[int, ...]:
+    base = (GNSS_POSITION, GNSS_VELOCITY, DVL, HEADING, ATTITUDE)
+    return base + (SURFACE,) if state.config.surface_constraint else base
+
+
+def _table(state: Method2State, imu_t: np.ndarray) -> events_table.Events:
+    """Live: the event table of the rows held so far on the IMU samples ``imu_t`` (the rule of :mod:`.events`)."""
     kt, surface = state.kind_t, state.config.surface_constraint
     kinds = [(k, kt[k]) for k in (GNSS_POSITION, GNSS_VELOCITY, DVL, HEADING, ATTITUDE)]
     if surface:
         kinds.append((SURFACE, kt[DVL]))
-    return events_table.build(state.imu_t_seen, state.al.i0, kinds, SURFACE if surface else DVL)
+    return events_table.build(imu_t, state.al.i0, kinds, SURFACE if surface else DVL)
+
+
+def _close(state: Method2State, imu: ImuBlock) -> events_table.Events:
+    """Live: the events the block's samples close, placed as :func:`events_table.build` on all would place them.
+
+    A kind's rows are taken in order, each at the first sample the filter
+    steps over (``dt > 0``) at or after its time, never before the row
+    before it; only the rows not placed yet are looked at (a block's cost
+    does not grow with the trial).
+    """
+    never = np.iinfo(np.int64).max
+    stepped = np.nonzero(np.diff(np.concatenate([[state.live_last_t], imu.t])) > 0.0)[0]  # offsets in the block
+    s_t = imu.t[stepped]
+    cols = {"t": [], "i": [], "kind": [], "row": []}
+    for kind in _slots(state):
+        placed = state.live_closed[kind]
+        t = state.kind_t[_ROWS_OF.get(kind, kind)][placed:]
+        if not len(t) or not len(s_t):
+            continue
+        j = np.searchsorted(s_t, t, side="left")
+        i = np.where(j < len(s_t), imu.i_first + stepped[np.minimum(j, len(s_t) - 1)], never)
+        i = np.maximum.accumulate(np.maximum(i, state.live_last_i[kind]))
+        n_new = int(np.sum(i < never))
+        if not n_new:
+            continue
+        cols["t"].append(t[:n_new])
+        cols["i"].append(i[:n_new])
+        cols["kind"].append(np.full(n_new, kind, np.int64))
+        cols["row"].append(np.arange(placed, placed + n_new, dtype=np.int64))
+        state.live_closed[kind] = placed + n_new
+        state.live_last_i[kind] = int(i[n_new - 1])
+    state.live_last_t = float(imu.t[-1])
+    if not cols["t"]:
+        return events_table.Events(np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                   np.zeros(0, bool))
+    t, i, kind, row = (np.concatenate(cols[c]) for c in ("t", "i", "kind", "row"))
+    order = np.array([k.order for k in KINDS], np.int64)[kind]
+    o = np.lexsort((kind, row, order, i))
+    snap = SURFACE if state.config.surface_constraint else DVL
+    return events_table.Events(np.ascontiguousarray(t[o]), i[o], kind[o], row[o], kind[o] == snap)
 
 
 def _take(state: Method2State, imu: ImuBlock, meas: Measurements) -> events_table.Events:
-    """Live: append a block's measurements to the aids and its IMU times; the events the block's samples close."""
+    """Live: append a block's measurements to the aids, run the complementary filter on; the events the block closes."""
     a = state.aids
     new = {m: np.asarray(getattr(meas, m)).reshape((-1,) + getattr(a, f).shape[1:]) for m, f in _APPEND}
     n_t = {f: len(np.asarray(getattr(meas, f))) for _, f in _TIMES}
@@ -252,9 +386,17 @@ def _take(state: Method2State, imu: ImuBlock, meas: Measurements) -> events_tabl
     state.aids = a._replace(**grown)
     for kind, f in _TIMES:
         state.kind_t[kind] = np.concatenate([state.kind_t[kind], np.asarray(getattr(meas, f), float)])
-    state.imu_t_seen = np.concatenate([state.imu_t_seen, imu.t])
-    state.events = _table(state)
-    return events_table.between(state.events, imu.i_first, imu.i_first + len(imu.t) - 1)
+    # the complementary filter over the block (from the last sample), the DVL held as init holds it
+    last = state.cf_parts[-1][-1]
+    t_prev = state.live_last_t
+    vb = _dvl_held_b(np.concatenate([[t_prev], imu.t]), state.kind_t[DVL], state.aids.dv_v, state.aids.dv_ok,
+                     state.inp.mis_dvl)
+    cf = complementary_roll_pitch(np.concatenate([[t_prev], imu.t]), np.vstack([state.cf_last_w, imu.w]),
+                                  np.vstack([state.cf_last_f, imu.f]), state.config.complementary_gain, v_b=vb,
+                                  start=last)
+    state.cf_parts.append(cf[1:])
+    state.cf_last_w, state.cf_last_f = imu.w[-1:], imu.f[-1:]
+    return _close(state, imu)
 
 
 def _allocate(n_samples: int, ev: events_table.Events, sched: Schedule) -> Outputs:
@@ -367,6 +509,20 @@ def finish(state: Method2State):
     """The :class:`nav.trace.Trace` of the run so far (after the last step)."""
     from nav.method2.trace import build
 
+    if state.live:
+        # the trace's per-kind series and inputs from the trial the live runner holds (it replaced state.trial):
+        # the same rows, in the same order, as were appended block by block
+        cut = state.outage_start_ns
+        if state.config.gnss_until_ns is not None:
+            cut = state.config.gnss_until_ns if cut is None else min(cut, state.config.gnss_until_ns)
+        dt_nom = state.inp.dt_nom
+        state.inp = read_inputs(state.trial, cut, state.config)
+        state.inp.dt_nom = dt_nom
+        cf = np.concatenate(state.cf_parts)
+        n = len(cf)
+        if len(state.inp.imu_t) != n:
+            raise Method2Error(f"finish: the live run stepped {n} IMU samples, the trial holds {len(state.inp.imu_t)}")
+        state.complementary = cf
     if len(state.outputs) == 1:
         return build(state, state.block_events[0], state.outputs[0])
     ev = events_table.Events(*(np.concatenate([getattr(e, f) for e in state.block_events])
