@@ -126,6 +126,22 @@ class DeviceConfig:
         return f"file {o.get('path')}"
 
 
+#: the NMEA sentences live navigation can give out
+NMEA_SENTENCES = ("GGA", "RMC", "VTG", "HDT")
+
+
+@dataclass(frozen=True)
+class NmeaOutputConfig:
+    """``[output.nmea]``: the live navigation solution out as NMEA 0183 (recorder/nmea_out.py)."""
+
+    transport: str = "udp://127.0.0.1:10110"   # udp://HOST:PORT, or serial:// + a port (pyserial name or URL)
+    baudrate: int = 4800
+    sentences: tuple[str, ...] = NMEA_SENTENCES
+    rate_hz: float = 1.0
+    method: str = ""                           # "method1" | "method2"; "" = Method 2 when it runs, else Method 1
+    talker: str = "IN"                         # integrated navigation
+
+
 @dataclass(frozen=True)
 class OutputConfig:
     fsync: bool = True
@@ -133,6 +149,19 @@ class OutputConfig:
     rotate_size_bytes: int = 0
     rotate_duration_s: float = 0.0
     diagnostics_interval_s: float = 1.0
+    nmea: NmeaOutputConfig | None = None
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    """``[nav]``: live navigation (``seatrial record --nav``, nav/live.py)."""
+
+    gnss_until: str | float | None = None     # the live outage start: s from the first data, or a UTC time
+    holdback_s: float = 0.2
+    checkpoint_s: float = 10.0
+    keep_s: float = 300.0
+    method1: dict = field(default_factory=dict)
+    method2: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -151,6 +180,7 @@ class TrialConfig:
     devices: tuple[DeviceConfig, ...]
     output: OutputConfig = OutputConfig()
     clock: ClockConfig = ClockConfig()
+    nav: NavConfig = NavConfig()
     vessel: str = ""
     notes: str = ""
     source_text: str = ""       # the TOML text, attached to every output file
@@ -319,7 +349,7 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
     except RecursionError:  # tomllib recurses into nested arrays and inline tables
         raise ConfigError(path, "not a trial config: arrays or tables nest deeper than TOML readers can follow") from None
-    unknown = sorted(set(data) - {"trial", "output", "clock", "devices"})
+    unknown = sorted(set(data) - {"trial", "output", "clock", "devices", "nav"})
     if unknown:
         raise ConfigError(path, f"unknown table {unknown[0]!r}")
     trial = data.get("trial", {})
@@ -339,7 +369,8 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
     o = data.get("output", {})
     if not isinstance(o, dict):
         raise ConfigError(path, "output: expected a table")
-    bad = sorted(set(o) - {"fsync", "flush_interval_s", "rotate_size_mb", "rotate_duration_s", "diagnostics_interval_s"})
+    bad = sorted(set(o) - {"fsync", "flush_interval_s", "rotate_size_mb", "rotate_duration_s", "diagnostics_interval_s",
+                           "nmea"})
     if bad:
         raise ConfigError(path, f"output: unknown key {bad[0]!r}")
     output = OutputConfig(
@@ -348,7 +379,9 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
         rotate_size_bytes=int(_num("output.rotate_size_mb", o.get("rotate_size_mb", 0), lo=0, path=path) * 1e6),
         rotate_duration_s=_num("output.rotate_duration_s", o.get("rotate_duration_s", 0), lo=0, path=path),
         diagnostics_interval_s=_num("output.diagnostics_interval_s", o.get("diagnostics_interval_s", 1.0), lo=0.05, hi=60, path=path),
+        nmea=_nmea(o["nmea"], path) if "nmea" in o else None,
     )
+    nav = _nav(data.get("nav", {}), path)
     c = data.get("clock", {})
     if not isinstance(c, dict):
         raise ConfigError(path, "clock: expected a table")
@@ -369,8 +402,62 @@ def parse_config(text: str, path: str | None = None) -> TrialConfig:
                                 f"source ({sources}): the clock needs GNSS time")
     return TrialConfig(
         name=str(trial.get("name", "")), vessel=str(trial.get("vessel", "")), notes=str(trial.get("notes", "")),
-        devices=devices, output=output, clock=clock, source_text=text, path=path,
+        devices=devices, output=output, clock=clock, nav=nav, source_text=text, path=path,
     )
+
+
+def _nmea(t: Any, path) -> NmeaOutputConfig:
+    if not isinstance(t, dict):
+        raise ConfigError(path, "output.nmea: expected a table")
+    bad = sorted(set(t) - {"transport", "baudrate", "sentences", "rate_hz", "method", "talker"})
+    if bad:
+        raise ConfigError(path, f"output.nmea: unknown key {bad[0]!r}")
+    d = NmeaOutputConfig()
+    transport = _str("output.nmea.transport", t.get("transport", d.transport), path)
+    if transport.startswith("udp://"):
+        host, _, port = transport[len("udp://"):].rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(path, f"output.nmea.transport: {transport!r}: give udp://HOST:PORT (udp://127.0.0.1:10110)")
+    elif not transport.startswith("serial://") or len(transport) == len("serial://"):
+        raise ConfigError(path, f"output.nmea.transport: {transport!r}: give udp://HOST:PORT or serial://PORT "
+                                "(serial:///dev/ttyUSB0)")
+    sentences = t.get("sentences", list(d.sentences))
+    if (not isinstance(sentences, list) or not sentences
+            or any(not isinstance(x, str) or x.upper() not in NMEA_SENTENCES for x in sentences)):
+        raise ConfigError(path, f"output.nmea.sentences: {sentences!r}: a list of {', '.join(NMEA_SENTENCES)}")
+    method = _str("output.nmea.method", t.get("method", ""), path)
+    if method not in ("", "method1", "method2", "1", "2"):
+        raise ConfigError(path, f"output.nmea.method: {method!r}: method1 or method2")
+    talker = _str("output.nmea.talker", t.get("talker", d.talker), path)
+    if len(talker) != 2 or not talker.isalpha() or not talker.isupper():
+        raise ConfigError(path, f"output.nmea.talker: {talker!r}: two capital letters (IN, GP, II)")
+    return NmeaOutputConfig(
+        transport=transport,
+        baudrate=int(_num("output.nmea.baudrate", t.get("baudrate", d.baudrate), lo=50, hi=4e6, path=path)),
+        sentences=tuple(x.upper() for x in sentences),
+        rate_hz=_num("output.nmea.rate_hz", t.get("rate_hz", d.rate_hz), lo=0.01, hi=50, path=path),
+        method={"1": "method1", "2": "method2"}.get(method, method), talker=talker)
+
+
+def _nav(t: Any, path) -> NavConfig:
+    if not isinstance(t, dict):
+        raise ConfigError(path, "nav: expected a table")
+    bad = sorted(set(t) - {"gnss_until", "holdback_s", "checkpoint_s", "keep_s", "method1", "method2"})
+    if bad:
+        raise ConfigError(path, f"nav: unknown key {bad[0]!r}")
+    until = t.get("gnss_until")
+    if until is not None and (isinstance(until, bool) or not isinstance(until, (str, int, float))):
+        raise ConfigError(path, f"nav.gnss_until: {until!r}: seconds from the first data (900, \"15min\") or a UTC time")
+    for m in ("method1", "method2"):
+        if not isinstance(t.get(m, {}), dict):
+            raise ConfigError(path, f"nav.{m}: expected a table of that method's settings")
+    d = NavConfig()
+    return NavConfig(
+        gnss_until=until,
+        holdback_s=_num("nav.holdback_s", t.get("holdback_s", d.holdback_s), lo=0, hi=60, path=path),
+        checkpoint_s=_num("nav.checkpoint_s", t.get("checkpoint_s", d.checkpoint_s), lo=0.1, hi=3600, path=path),
+        keep_s=_num("nav.keep_s", t.get("keep_s", d.keep_s), lo=0, hi=86400, path=path),
+        method1=dict(t.get("method1", {})), method2=dict(t.get("method2", {})))
 
 
 def load_config(path: str | pathlib.Path) -> TrialConfig:
@@ -385,4 +472,5 @@ def load_config(path: str | pathlib.Path) -> TrialConfig:
     return parse_config(text, str(p))
 
 
-__all__ = ["ClockConfig", "DeviceConfig", "Mounting", "OutputConfig", "TrialConfig", "load_config", "parse_config"]
+__all__ = ["ClockConfig", "DeviceConfig", "Mounting", "NavConfig", "NmeaOutputConfig", "OutputConfig", "TrialConfig",
+           "load_config", "parse_config"]

@@ -1,0 +1,634 @@
+"""Live navigation: Method 1 and Method 2 run on the messages as they arrive, the steps replay runs.
+
+The recorder hands every parsed message to :meth:`LiveNav.add` and calls
+:meth:`LiveNav.poll` from its writer loop; ``poll`` steps the methods up to
+the **horizon** (the newest IMU sample less ``holdback_s``: the data of every
+stream are taken as complete up to there, a message that arrives later than
+that is counted in ``late`` and breaks the equality with replay) and returns
+the new solution rows as ``(topic, NavSolution)``.
+
+What the live run is, stated so that ``replay`` of the recorded file gives
+the same positions:
+
+* the messages become the same arrays ``nav.dataset.load`` makes of the file
+  (each message serialized and decoded by the contract's layout, the stream
+  sorted by time of validity the same way), ``info`` the dataset metadata;
+* GNSS is used until the **live outage start**: ``gnss_until_ns`` (the trial
+  config's ``[nav] gnss_until``) or the time given to :meth:`cut_gnss_from`,
+  the earlier; none of either: GNSS throughout. The start is written as the
+  ``gnss-outage-start`` annotation (:attr:`annotations`), so that ``replay``
+  of the file cuts GNSS at the same moment;
+* Method 2 (``nav.method2.runner``) aligns on the first settled whole-second
+  prefix of the data (as replay does), then runs as INS/GNSS/DVL and from the
+  outage start as INS/DVL; its solution is the forward filter at
+  ``output_hz`` (the smoother, if configured, only in the final trace);
+* Method 1 (``nav.method1``) is an outage method: it has no solution before
+  the outage start. When the horizon passes the start it is initialised on
+  the GNSS leg (all the data before it) and stepped from there; its rows come
+  out with the method's latency (:func:`nav.method1.latency_ns`, the wait for
+  the next DVL ping).
+
+For the integrity monitor (issue 17): ``on_block(block)`` is called at each
+poll with a :class:`LiveBlock` (the rows that became complete, every stream,
+and the live states); the monitor may call :meth:`cut_gnss_from` with a time
+up to ``keep_s`` in the past. Method 2 keeps a checkpoint of its state every
+``checkpoint_s`` of data, rewinds to the last one before the cut and re-runs
+the kept data with GNSS removed from the cut (further back than the kept
+checkpoints: from its initialisation); Method 1 is initialised at the cut.
+Solution rows already given out are not given again: the corrected past is in
+:meth:`finish`'s traces (and in replay).
+
+A method that fails is said once (:attr:`errors`, :attr:`failures`) and
+stopped; the other goes on, and so does the recording.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from collections import namedtuple
+
+import numpy as np
+
+from nav.dataset import Stream, Trial
+from schemas.messages import OUTAGE_START_LABEL, Annotation, NavSolution
+from schemas.streams import BY_TOPIC, STREAMS as STREAM_TABLE, columns_of
+
+#: what a monitor is given at each poll: the rows that became complete in (start_ns, end_ns], every stream
+#: (a Trial of them), and the live Method 2 state (None before it aligned) and Method 1 state (None before the outage)
+LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
+
+#: the stream groups live navigation takes (no truth: a live run never sees it)
+GROUPS = tuple(s.group for s in STREAM_TABLE if not s.group.startswith("truth"))
+_TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
+
+
+class LiveNavError(Exception):
+    """Live navigation cannot be set up as asked (unknown method, a configuration it cannot run live)."""
+
+
+class _Column:
+    """A growing array (capacity doubling): ``a`` is the filled part."""
+
+    def __init__(self, first: np.ndarray):
+        self.buf = np.empty((max(1024, 2 * len(first)),) + first.shape[1:], first.dtype)
+        self.n = 0
+        self.extend(first)
+
+    def extend(self, rows: np.ndarray) -> None:
+        m = self.n + len(rows)
+        if m > len(self.buf):
+            buf = np.empty((max(m, 2 * len(self.buf)),) + self.buf.shape[1:], self.buf.dtype)
+            buf[:self.n] = self.buf[:self.n]
+            self.buf = buf
+        self.buf[self.n:m] = rows
+        self.n = m
+
+    @property
+    def a(self) -> np.ndarray:
+        return self.buf[:self.n]
+
+
+class _Store:
+    """The streams received so far as the arrays ``nav.dataset.load`` makes of the file."""
+
+    def __init__(self):
+        self.pending: dict[str, list] = {}           # topic -> [(bytes, publish_ns, log_ns)]
+        self.cols: dict[str, dict[str, _Column]] = {}
+        self.late = 0                                # rows that arrived before rows already processed
+
+    def add(self, topic: str, message, log_time_ns: int) -> None:
+        publish = int(getattr(message, "time_ns", 0) or log_time_ns)
+        self.pending.setdefault(topic, []).append((message.SerializeToString(), publish, int(log_time_ns)))
+
+    def take(self, done_ns: int) -> None:
+        """Decode what is pending into the columns; ``done_ns``: rows at or before it were processed."""
+        for topic, items in self.pending.items():
+            if not items:
+                continue
+            spec = BY_TOPIC[topic]
+            lay = spec.layout
+            data = b"".join(d for d, _, _ in items)
+            lengths = np.array([len(d) for d, _, _ in items], np.int64)
+            starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+            buf = np.frombuffer(data, np.uint8) if data else np.zeros(1, np.uint8)
+            F, I, P, unusual = lay.decode(buf, starts, lengths)
+            for i in np.flatnonzero(unusual).tolist():
+                msg = spec.message()
+                msg.ParseFromString(data[starts[i]:starts[i] + lengths[i]])
+                lay.fill_from(i, msg, F, I, P)
+            publish = np.array([p for _, p, _ in items], np.int64)
+            log = np.array([g for _, _, g in items], np.int64)
+            cols = columns_of(spec, lay, F, I, P, publish, log)
+            items.clear()
+            self._append(spec.group, cols, done_ns)
+
+    def _append(self, group: str, cols: dict, done_ns: int) -> None:
+        if not len(cols["t_ns"]):
+            return
+        self.late += int(np.sum(cols["t_ns"] <= done_ns))   # the horizon already passed them
+        have = self.cols.get(group)
+        if have is None:
+            t = cols["t_ns"]
+            if np.any(np.diff(t) < 0):
+                o = np.argsort(t, kind="stable")
+                cols = {k: v[o] for k, v in cols.items()}
+            self.cols[group] = {k: _Column(np.asarray(v)) for k, v in cols.items()}
+            return
+        t_have = have["t_ns"].a
+        t_new = cols["t_ns"]
+        for k, v in cols.items():
+            have[k].extend(np.asarray(v))
+        if t_new[0] < t_have[-1] or np.any(np.diff(t_new) < 0):
+            # out of order: a stable sort of the tail from the first row the new ones precede (as load sorts)
+            n_all = have["t_ns"].n
+            a = int(np.searchsorted(have["t_ns"].a[:n_all - len(t_new)], t_new.min(), side="right"))
+            o = a + np.argsort(have["t_ns"].a[a:], kind="stable")
+            for c in have.values():
+                c.buf[a:c.n] = c.buf[o]
+
+    def stream(self, group: str) -> Stream:
+        have = self.cols.get(group)
+        if have is None:
+            return Stream(t_ns=np.zeros(0, np.int64))
+        return Stream({k: c.a for k, c in have.items()})
+
+    def trial(self, info: dict, annotations: list, gnss_before_ns: int | None = None) -> Trial:
+        streams = {g: self.stream(g) for g in GROUPS if g in self.cols}
+        if gnss_before_ns is not None:
+            for g in ("gnss_fix", "gnss_vel"):
+                if g in streams:
+                    streams[g] = streams[g].between(None, gnss_before_ns)
+        return Trial(streams=streams, info=info, annotations=list(annotations), path="live")
+
+
+def _ns_after(t_ns: np.ndarray, t0: int, t_end_s: float) -> int:
+    """How many rows of sorted ``t_ns`` are at or before ``t_end_s`` s from ``t0`` (compared as the runner compares)."""
+    return int(np.searchsorted((t_ns - t0).astype(float) * 1e-9, t_end_s, side="right"))
+
+
+class _Method2:
+    """Method 2 fed block by block (``nav.method2.runner`` live mode), with checkpoints for a rewind."""
+
+    NAME = "method2"
+
+    def __init__(self, config: dict | None):
+        from nav.method2.config import Method2Config
+
+        cfg = Method2Config.from_dict(dict(config or {})) if not isinstance(config, Method2Config) else config
+        cfg.validate()
+        if cfg.heading_aid != "none" or cfg.roll_pitch != "ekf":
+            raise LiveNavError("live Method 2 takes neither the gyrocompass heading aid nor the complementary "
+                               "roll/pitch yet: set heading_aid = \"none\" and roll_pitch = \"ekf\" (replay takes both)")
+        self.config = cfg
+        self.state = None
+        self.fed: dict[str, int] = {}       # group -> store rows fed
+        self.imu_row = 0                    # store IMU rows fed
+        self.checkpoints: list = []         # (data time ns of the last sample, state copy, fed, imu_row)
+        self.next_checkpoint_ns = None
+        self.last_try_ns = None
+        self.waiting = "no data yet"        # why there is no state yet
+
+    # ---- state copies
+
+    @staticmethod
+    def _copy(state):
+        from nav.method2.kernel import FilterState
+        from nav.method2.models import Aids
+
+        c = copy.copy(state)
+        c.filt = FilterState(*(np.array(a, copy=True) for a in state.filt))
+        c.aids = Aids(*(np.array(a, copy=True) if isinstance(a, np.ndarray) else a for a in state.aids))
+        c.monitor = copy.deepcopy(state.monitor)
+        for f in ("kind_t", "live_closed", "live_last_i"):
+            setattr(c, f, dict(getattr(state, f)))
+        for f in ("cf_parts", "outputs", "block_events"):
+            setattr(c, f, list(getattr(state, f)))
+        return c
+
+    def checkpoint(self, t_ns: int, keep_ns: int) -> None:
+        self.checkpoints.append((t_ns, self._copy(self.state), dict(self.fed), self.imu_row))
+        while len(self.checkpoints) > 2 and self.checkpoints[1][0] < t_ns - keep_ns:
+            self.checkpoints.pop(0)
+
+    def rewind(self, cut_ns: int) -> bool:
+        """Back to the last checkpoint strictly before ``cut_ns`` (True), or to nothing: re-initialise (False)."""
+        for t_ns, st, fed, row in reversed(self.checkpoints):
+            if t_ns < cut_ns:
+                self.state, self.fed, self.imu_row = self._copy(st), dict(fed), row
+                self.checkpoints = [c for c in self.checkpoints if c[0] <= t_ns]
+                self.state.outage_start_ns = cut_ns
+                return True
+        self.state, self.fed, self.imu_row, self.checkpoints = None, {}, 0, []
+        self.last_try_ns = None
+        return False
+
+    # ---- running
+
+    def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
+        """Step up to the horizon; returns the Outputs of the steps (a list)."""
+        from nav.method2 import runner
+        from nav.method2.kernel import ImuBlock
+
+        if self.state is None:
+            grid = int(runner.INIT_GRID_S * 1e9)
+            if not final and self.last_try_ns is not None and horizon_ns // grid == self.last_try_ns // grid:
+                return []     # the alignment is tried once a new grid second is complete
+            self.last_try_ns = horizon_ns
+            from nav.method2.config import Method2Error
+
+            trial = store.trial(info, annotations)
+            try:
+                st = runner.init(self.config, trial, cut_ns, live=True, horizon_ns=None if final else horizon_ns)
+            except Method2Error as exc:
+                if final:
+                    raise
+                self.waiting = str(exc)     # too little data yet (no GNSS, too few samples): tried again later
+                return []
+            if st is None:
+                self.waiting = "aligning"
+                return []
+            self.waiting = ""
+            self.state = st
+            t0, t_al = st.inp.t0, float(st.inp.imu_t[st.al.i0])
+            # what init holds: the rows at or before the alignment sample; the IMU up to it
+            self.fed = {g: _ns_after(store.stream(g).t_ns, t0, t_al) for g in ("gnss_fix", "gnss_vel", "dvl")}
+            imu = store.stream("imu")
+            good = np.isfinite(imu["omega_ib_b"]).all(axis=1) & np.isfinite(imu["f_ib_b"]).all(axis=1)
+            self.imu_row = int(np.searchsorted(np.cumsum(good), st.al.i0 + 1)) + 1
+        st = self.state
+        st.outage_start_ns = cut_ns
+        imu = store.stream("imu")
+        t0 = st.inp.t0
+        # the last sample is left for the final block (the kernel closes the run on it, as replay's last block)
+        end = len(imu) if final else min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
+        if end <= self.imu_row:
+            return []
+        rows = slice(self.imu_row, end)
+        w, f = np.asarray(imu["omega_ib_b"][rows], float), np.asarray(imu["f_ib_b"][rows], float)
+        good = np.isfinite(w).all(axis=1) & np.isfinite(f).all(axis=1)
+        t = ((imu.t_ns[rows] - t0).astype(float) * 1e-9)[good]
+        self.imu_row = end
+        if not len(t):
+            return []
+        block = ImuBlock(t, np.ascontiguousarray(w[good]), np.ascontiguousarray(f[good]), st.next_sample, final)
+        meas = self._measurements(store, t0, float(t[-1]), cut_ns)
+        st, out = runner.step(st, runner.Block(block, meas))
+        self.state = st
+        return [out]
+
+    def _measurements(self, store: _Store, t0: int, t_end_s: float, cut_ns):
+        from nav.method2.alignment import dvl_rows, gnss_fix_rows, gnss_velocity_rows
+        from nav.method2.runner import Measurements
+
+        cfg = self.config
+        got = {}
+        for g in ("gnss_fix", "gnss_vel", "dvl"):
+            s = store.stream(g)
+            a = self.fed.get(g, 0)
+            b = max(a, _ns_after(s.t_ns, t0, t_end_s))
+            part = s.slice(slice(a, b))
+            self.fed[g] = b
+            if g != "dvl" and cut_ns is not None and len(part):
+                part = part.between(None, cut_ns)
+            got[g] = part
+        gp_t, gp_llh, gp_sd = gnss_fix_rows(got["gnss_fix"], t0, cfg)
+        gv_t, gv_v, gv_sd = gnss_velocity_rows(got["gnss_vel"], t0, cfg)
+        dv_t, dv_v, dv_ok = dvl_rows(got["dvl"], t0, cfg)
+        return Measurements(gp_t, gp_llh, gp_sd, gv_t, gv_v, gv_sd, dv_t, dv_v, dv_ok,
+                            np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 2)))
+
+    def solutions(self, outs, cut_ns) -> list[NavSolution]:
+        if not outs:
+            return []
+        t0 = self.state.inp.t0
+        msgs = []
+        for out in outs:
+            for k in range(len(out.t)):
+                nav = out.nav[k]
+                t_ns = int(t0 + round(float(out.t[k]) * 1e9))
+                msgs.append(NavSolution(
+                    time_ns=t_ns, method=self.NAME, latitude_deg=float(np.degrees(nav[0])),
+                    longitude_deg=float(np.degrees(nav[1])), height_m=float(nav[2]),
+                    roll_rad=float(nav[6]), pitch_rad=float(nav[7]), yaw_rad=float(np.mod(nav[8], 2 * np.pi)),
+                    sd_north_m=float(np.sqrt(max(out.pd[k, 6], 0.0))), sd_east_m=float(np.sqrt(max(out.pd[k, 7], 0.0))),
+                    gnss_denied=cut_ns is not None and t_ns >= cut_ns))
+                msgs[-1].v_n.x, msgs[-1].v_n.y, msgs[-1].v_n.z = (float(v) for v in nav[3:6])
+        return msgs
+
+    def finish(self, store: _Store, info, annotations, cut_ns):
+        from nav.method2 import runner
+
+        if self.state is None:
+            return None
+        self.state.trial = store.trial(info, annotations)
+        return runner.finish(self.state)
+
+
+class _Method1:
+    """Method 1 from the outage start: init on the GNSS leg, then a step per poll."""
+
+    NAME = "method1"
+
+    def __init__(self, config: dict | None):
+        from nav import method1
+
+        method1._config(config)     # a bad key is said now, not at the outage
+        self.config = config
+        self.state = None
+        self.fed_ns = None          # the IMU and DVL rows before this were stepped
+        self.t_out = None
+
+    def rewind(self, cut_ns: int) -> None:
+        if self.t_out is None or cut_ns < self.t_out:
+            self.state, self.fed_ns, self.t_out = None, None, None
+
+    def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
+        from nav import method1
+
+        if cut_ns is None:
+            return []
+        imu = store.stream("imu")
+        if not len(imu):
+            return []
+        if self.state is None:
+            if not final and horizon_ns < cut_ns:
+                return []
+            leg = store.trial(info, annotations, gnss_before_ns=cut_ns)
+            self.state = method1.init(self.config, leg, cut_ns)
+            self.fed_ns, self.t_out = cut_ns, cut_ns
+        trial = store.trial(info, annotations)
+        end = int(imu.t_ns[-1]) + 1 if final else horizon_ns + 1
+        if self.fed_ns is None:
+            return []
+        outs = []
+        if end > self.fed_ns:
+            self.state, out = method1.step(self.state, method1.after(trial, self.fed_ns, end))
+            self.fed_ns = end
+            outs.append(out)
+        if final:
+            out, self.trace = method1.finish(self.state)
+            outs.append(out)
+        return outs
+
+    def solutions(self, outs, cut_ns) -> list[NavSolution]:
+        msgs = []
+        for out in outs:
+            for k in range(len(out["t_ns"])):
+                course, speed = float(out["course_rad"][k]), float(out["speed_mps"][k])
+                m = NavSolution(time_ns=int(out["t_ns"][k]), method=self.NAME,
+                                latitude_deg=float(np.degrees(out["lat_rad"][k])),
+                                longitude_deg=float(np.degrees(out["lon_rad"][k])), height_m=float("nan"),
+                                roll_rad=float("nan"), pitch_rad=float("nan"),
+                                yaw_rad=float(np.mod(out["heading_rad"][k], 2 * np.pi)),
+                                sd_north_m=float("nan"), sd_east_m=float("nan"), gnss_denied=True)
+                m.v_n.x, m.v_n.y, m.v_n.z = speed * np.cos(course), speed * np.sin(course), 0.0
+                msgs.append(m)
+        return msgs
+
+    def finish(self, store, info, annotations, cut_ns):
+        """The trace (after the final advance); None without an outage."""
+        return getattr(self, "trace", None)
+
+
+_RUNNERS = {"method1": _Method1, "method2": _Method2}
+
+
+class LiveNav:
+    """Navigate live on the messages of a recording (module docstring).
+
+    Parameters
+    ----------
+    methods : "1", "2", "both", or a list of method names
+    info : the dataset metadata (``seatrial.dataset``), as the file will hold it
+    config : mapping method name -> that method's config dict
+    gnss_until : the live outage start: int ns since the epoch, or a spec as ``replay --outage-start``
+        reads it (seconds or a duration from the first IMU sample, "15min"; or a UTC time); None: GNSS
+        throughout unless cut
+    holdback_s : data time the horizon stays behind the newest IMU sample (s)
+    checkpoint_s : data time between Method 2's checkpoints (s)
+    keep_s : how far back a cut may reach through the checkpoints (s); further back Method 2 re-runs from its start
+    on_block : callable(LiveBlock) for a monitor, or None
+    """
+
+    def __init__(self, methods, info: dict | None = None, config: dict | None = None, *,
+                 gnss_until=None, holdback_s: float = 0.2, checkpoint_s: float = 10.0,
+                 keep_s: float = 300.0, on_block=None):
+        from nav.replay import ReplayError, method_names
+
+        try:
+            names = method_names(methods)
+        except ReplayError as exc:
+            raise LiveNavError(f"--nav: {exc}") from None
+        config = dict(config or {})
+        for k in config:
+            if k not in _RUNNERS:
+                raise LiveNavError(f"nav config for unknown method {k!r}")
+        if holdback_s < 0 or checkpoint_s <= 0 or keep_s < 0:
+            raise LiveNavError("holdback_s and keep_s must be >= 0, checkpoint_s > 0")
+        self.info = _as_read(dict(info or {}))
+        self.runners = {n: _RUNNERS[n](config.get(n)) for n in names}
+        self.cut_ns = None
+        self._until = gnss_until
+        if gnss_until is not None and not isinstance(gnss_until, (int, np.integer)):
+            from nav.replay import ReplayError, parse_time
+
+            try:
+                parse_time(gnss_until, 0, "[nav] gnss_until")
+            except ReplayError as exc:
+                raise LiveNavError(str(exc)) from None
+        self.holdback_ns = int(holdback_s * 1e9)
+        self.checkpoint_ns = int(checkpoint_s * 1e9)
+        self.keep_ns = int(keep_s * 1e9)
+        self.on_block = on_block
+        self.store = _Store()
+        self.annotations: list = []        # the outage-start annotations given out (also returned by poll)
+        self._new_annotations: list = []
+        self.horizon_ns: int | None = None
+        self.newest_imu_ns: int | None = None
+        self.errors: dict[str, str] = {}   # method -> the error that stopped it
+        self.failures = 0                  # errors caught (navigation or monitor), each said once
+        self.monitor_error = ""
+        self._pending_cut: int | None = None
+        self.solutions = 0
+        self.cpu_s = 0.0
+        self.rewinds = 0
+        self.traces: dict = {}             # method -> its Trace, after finish (None: it has none)
+        if isinstance(gnss_until, (int, np.integer)):
+            self._set_until(int(gnss_until))
+
+    def _set_until(self, t_ns: int) -> None:
+        self._until = None
+        self.cut_ns = t_ns
+        self._annotate(t_ns, "live navigation: GNSS not used from here ([nav] gnss_until)")
+
+    # ---- input
+
+    def add(self, topic: str, message, log_time_ns: int) -> None:
+        """One parsed message (the recorder's on_message); streams live navigation does not use are ignored."""
+        if topic not in _TOPIC_GROUP:
+            return
+        self.store.add(topic, message, log_time_ns)
+        if topic == "/imu":
+            t = int(getattr(message, "time_ns", 0) or log_time_ns)
+            if self.newest_imu_ns is None:
+                if self._until is not None:   # a time from the first IMU sample
+                    from nav.replay import parse_time
+
+                    self._set_until(parse_time(self._until, t, "[nav] gnss_until"))
+            if self.newest_imu_ns is None or t > self.newest_imu_ns:
+                self.newest_imu_ns = t
+
+    __call__ = add
+
+    def cut_gnss_from(self, t_ns: int, text: str = "") -> None:
+        """Stop using GNSS from ``t_ns`` (it may be in the past); taken at the next poll. The earliest cut holds."""
+        t_ns = int(t_ns)
+        if self.cut_ns is not None and t_ns >= self.cut_ns:
+            return
+        if self._pending_cut is None or t_ns < self._pending_cut:
+            self._pending_cut = t_ns
+            self._cut_text = text or "live navigation: GNSS not used from here (cut)"
+
+    # ---- running
+
+    def poll(self, final: bool = False) -> list[tuple[str, object]]:
+        """Step the methods up to the horizon; the new messages to write: ``(topic, NavSolution | Annotation)``."""
+        c0 = time.process_time()
+        try:
+            return self._poll(final)
+        finally:
+            self.cpu_s += time.process_time() - c0
+
+    def _poll(self, final: bool) -> list:
+        done = self.horizon_ns if self.horizon_ns is not None else -(2**62)
+        self.store.take(done)
+        out: list = []
+        if self.newest_imu_ns is None:
+            return out
+        horizon = self.newest_imu_ns - self.holdback_ns
+        start = self.horizon_ns
+        if self.horizon_ns is not None and horizon < self.horizon_ns:
+            horizon = self.horizon_ns
+        self.horizon_ns = horizon
+        if self._pending_cut is not None:
+            self._apply_cut()
+        if self.on_block is not None and (start is None or horizon > start):
+            self._monitor(start, horizon)
+            if self._pending_cut is not None:
+                self._apply_cut()
+        for name, r in self.runners.items():
+            if name in self.errors:
+                continue
+            try:
+                outs = r.advance(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
+                if r.NAME == "method2" and r.state is not None:
+                    self._checkpoint(r)
+                msgs = r.solutions(outs, self.cut_ns)
+            except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
+                self.errors[name] = f"{type(exc).__name__}: {exc}"
+                self.failures += 1
+                continue
+            self.solutions += len(msgs)
+            out += [(f"/nav/{name}/solution", m) for m in msgs]
+        out = [("/annotations", a) for a in self._new_annotations] + out
+        self._new_annotations = []
+        return out
+
+    def _monitor(self, start, end) -> None:
+        rows = {}
+        for g in GROUPS:
+            s = self.store.stream(g)
+            if len(s):
+                rows[g] = s.between(None if start is None else start + 1, end + 1)
+        m2, m1 = self.runners.get("method2"), self.runners.get("method1")
+        block = LiveBlock(start, end, Trial(streams=rows, info=self.info, path="live"),
+                          None if m2 is None else m2.state, None if m1 is None else m1.state)
+        try:
+            self.on_block(block)
+        except Exception as exc:  # noqa: BLE001 - a monitor never stops the navigation nor the recording
+            self.monitor_error = f"{type(exc).__name__}: {exc}"
+            self.failures += 1
+            self.on_block = None
+
+    def _checkpoint(self, r: _Method2) -> None:
+        st = r.state
+        t_ns = int(st.inp.t0 + round(float(st.live_last_t) * 1e9))
+        if r.next_checkpoint_ns is None or t_ns >= r.next_checkpoint_ns:
+            r.checkpoint(t_ns, self.keep_ns)
+            r.next_checkpoint_ns = (t_ns // self.checkpoint_ns + 1) * self.checkpoint_ns
+
+    def _apply_cut(self) -> None:
+        t_ns, self._pending_cut = self._pending_cut, None
+        if self.cut_ns is not None and t_ns >= self.cut_ns:
+            return
+        self.cut_ns = t_ns
+        self.rewinds += 1
+        self._annotate(t_ns, self._cut_text)
+        for r in self.runners.values():
+            r.rewind(t_ns)
+            if isinstance(r, _Method2):
+                r.next_checkpoint_ns = None
+
+    def _annotate(self, t_ns: int, text: str) -> None:
+        a = Annotation(start_ns=int(t_ns), end_ns=int(t_ns), label=OUTAGE_START_LABEL, text=text,
+                       author="seatrial live navigation")
+        self.annotations = [x for x in self.annotations if x.start_ns <= t_ns] + [_annotation(a)]
+        self._new_annotations.append(a)
+
+    def finish(self) -> list[tuple[str, object]]:
+        """The data have ended: step every method to the end; the last messages. The traces go to :attr:`traces`."""
+        c0 = time.process_time()
+        out = self._poll(False) if self.newest_imu_ns is not None else []
+        self.store.take(self.horizon_ns or 0)
+        if self._pending_cut is not None:
+            self._apply_cut()
+        for name, r in self.runners.items():
+            self.traces[name] = None
+            if name in self.errors:
+                continue
+            try:
+                outs = r.advance(self.store, self.info, self.annotations, self.newest_imu_ns or 0, self.cut_ns,
+                                 final=True)
+                msgs = r.solutions(outs, self.cut_ns) if r.state is not None else []
+                self.traces[name] = r.finish(self.store, self.info, self.annotations, self.cut_ns)
+            except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
+                self.errors[name] = f"{type(exc).__name__}: {exc}"
+                self.failures += 1
+                continue
+            self.solutions += len(msgs)
+            out += [(f"/nav/{name}/solution", m) for m in msgs]
+        out += [("/annotations", a) for a in self._new_annotations]
+        self._new_annotations = []
+        self.cpu_s += time.process_time() - c0
+        return out
+
+    @property
+    def lag_ns(self) -> int | None:
+        """How far the data Method 2 (else Method 1) has stepped stand behind the newest IMU sample, ns."""
+        if self.newest_imu_ns is None:
+            return None
+        m2 = self.runners.get("method2")
+        if m2 is not None and m2.state is not None:
+            return int(self.newest_imu_ns - (m2.state.inp.t0 + round(m2.state.live_last_t * 1e9)))
+        m1 = self.runners.get("method1")
+        if m1 is not None and m1.fed_ns is not None:
+            return int(self.newest_imu_ns - m1.fed_ns + 1)
+        return None
+
+
+def _annotation(a: Annotation):
+    from nav.dataset import Annotation as Ann
+
+    return Ann(a.start_ns, a.end_ns, a.label, a.text)
+
+
+def _as_read(info: dict) -> dict:
+    """The metadata as the reader gives it back (values JSON-encoded by the writer, decoded by the reader)."""
+    from schemas.dataset import _meta_value, decode_metadata_values
+
+    return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
+
+
+__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError"]
