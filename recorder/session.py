@@ -83,14 +83,24 @@ class Recorder:
     on_alert : optional callable(text) for the person (the CLI prints it on stderr): a device that
         cannot be opened, is lost or silent, and when it is back; once per change, never per retry
     overwrite : replace existing output files (default: refuse)
+    nav : optional ``nav.live.LiveNav``: live navigation on the parsed messages, stepped by the writer
+        loop; its solutions (``/nav/<method>/solution``) and live outage start (``/annotations``) are
+        written to the recording, handed to on_message and to the ``[output.nmea]`` output. A
+        navigation or output failure is said once and counted; the recording goes on.
     chunk_seconds : close a chunk after this much data time (s), besides the wall-clock flushes
     """
 
     def __init__(self, config: TrialConfig, output, *, duration_s: float | None = None,
                  rotate_bytes: int | None = None, rotate_seconds: float | None = None, fsync: bool | None = None,
                  monotonic=time.monotonic_ns, wall=time.time_ns, on_message=None, on_status=None,
-                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None, mark_socket: str | None = None):
+                 overwrite: bool = False, chunk_seconds: float = 1.0, on_alert=None, mark_socket: str | None = None,
+                 nav=None):
         self.config = config
+        self.nav = nav
+        self.nmea = None
+        self._viewer = on_message
+        if nav is not None:
+            on_message = self._feed_nav
         #: where ``seatrial mark`` reaches this recording (recorder/marks.py); None: no marks
         self.mark_socket = mark_socket
         self.marks = None
@@ -136,6 +146,71 @@ class Recorder:
         self.dropped_bytes = [0] * len(config.devices)
         #: monotonic ns of each device's last read, as its reader got it (silence is judged on these)
         self._last_rx: list[int | None] = [None] * len(config.devices)
+        #: live navigation: the methods' errors said so far, the lag of each poll behind the newest IMU sample (ns)
+        self._nav_said: set[str] = set()
+        self.nav_lags: list[int] = []
+        if nav is not None and config.output.nmea is not None:
+            from recorder.nmea_out import NmeaOutput
+
+            self.nmea = NmeaOutput(config.output.nmea, config.path, self._alert, monotonic)
+
+    # ---- live navigation
+
+    def _feed_nav(self, topic, message, log_time_ns) -> None:
+        """The processor's on_message: the message to the navigation, then to the viewer; neither stops the other."""
+        nav = self.nav
+        if nav is not None:
+            try:
+                nav.add(topic, message, log_time_ns)
+            except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
+                self._nav_failed(exc)
+        if self._viewer is not None:
+            try:
+                self._viewer(topic, message, log_time_ns)
+            except Exception as exc:  # noqa: BLE001 - a viewer never stops the recording nor the navigation
+                self._viewer = None
+                self.processor.note(f"live viewer stopped: {exc}", None)
+
+    def _nav_failed(self, exc: Exception) -> None:
+        self.nav = None
+        text = f"live navigation stopped: {type(exc).__name__}: {exc} (the recording goes on)"
+        self.processor.note(text, None)
+        self._alert(text)
+
+    def _navigate(self, now: int, final: bool = False) -> None:
+        """Step the live navigation; write what it gives, show it, send it as NMEA."""
+        nav = self.nav
+        if nav is None:
+            return
+        try:
+            out = nav.finish() if final else nav.poll()
+        except Exception as exc:  # noqa: BLE001 - a bug in the live runner itself
+            self._nav_failed(exc)
+            return
+        lag = nav.lag_ns
+        if lag is not None and not final:
+            self.nav_lags.append(lag)
+        for name, err in nav.errors.items():
+            if name not in self._nav_said:
+                self._nav_said.add(name)
+                text = f"live navigation: {name} stopped: {err} (the recording goes on)"
+                self.processor.note(text, now)
+                self._alert(text)
+        if not out:
+            return
+        t_log = self.clock.to_utc(now)
+        pick = self.config.output.nmea.method if self.nmea is not None else ""
+        if self.nmea is not None and not pick:
+            pick = "method2" if "method2" in nav.runners else "method1"
+        for topic, message in out:
+            self.output.write(topic, message, t_log)
+            if self._viewer is not None:
+                try:
+                    self._viewer(topic, message, t_log)
+                except Exception:  # noqa: BLE001 - a viewer never stops the recording
+                    self._viewer = None
+            if self.nmea is not None and topic == f"/nav/{pick}/solution":
+                self.nmea.send(message)
 
     # ---- files
 
@@ -276,6 +351,7 @@ class Recorder:
                 self._drain(finished, first_timeout=0.05)
                 self._take_marks()
                 now = self._mono()
+                self._navigate(now)
                 self.processor.tick(now, self._received())
                 if now - last_flush >= flush_ns:
                     self.output.flush()
@@ -306,6 +382,9 @@ class Recorder:
                 self.marks.close()
             self._take_marks()
             self.processor.close(self._mono())
+            self._navigate(self._mono(), final=True)
+            if self.nmea is not None:
+                self.nmea.close()
             self.output.close()
             ok = True
         except OutputError:

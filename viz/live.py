@@ -181,6 +181,8 @@ class LiveLogger:
         self._track_t: list[int] = []
         self._track: list[tuple[float, float]] = []
         self._track_logged_ns = 0
+        self._nav_tracks: dict[str, list] = {}   # method -> [[(t_ns, lat_deg, lon_deg)], last drawn t_ns]
+        self._denied: set[str] = set()
         self._closed = False
         self.rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
         blueprint = live_blueprint()
@@ -306,6 +308,31 @@ class LiveLogger:
             self.rec.log(f"{L.MAP}/gnss_leg", rr.GeoLineStrings(lat_lon=[np.asarray(self._track)],
                                                                  radii=rr.Radius.ui_points(3.0), colors=[L.GNSS_COLOR]))
 
+    def nav_solution(self, t_ns: int, method: str, lat_rad: float, lon_rad: float, heading_rad: float,
+                     speed_mps: float, gnss_denied: bool) -> None:
+        """A live navigation solution (``seatrial record --nav``): its position on the map (the track
+        re-drawn as the GNSS leg's), heading and speed beside the sensors', and the moment GNSS stops being used."""
+        import rerun as rr
+
+        self._at(t_ns)
+        color = L.method_color(["method1", "method2"], method)
+        ll = [float(np.rad2deg(lat_rad)), float(np.rad2deg(lon_rad))]
+        self.rec.log(f"{L.MAP}/{method}/position", rr.GeoPoints(lat_lon=[ll], radii=rr.Radius.ui_points(6.0),
+                                                                colors=[color]))
+        track = self._nav_tracks.setdefault(method, [[], 0])
+        if not track[0] or t_ns - track[0][-1][0] >= 1e9 / TRACK_RATE_HZ:
+            track[0].append((t_ns, ll[0], ll[1]))
+        if len(track[0]) >= 2 and t_ns - track[1] >= TRACK_EVERY_S * 1e9:
+            track[1] = t_ns
+            self.rec.log(f"{L.MAP}/{method}", rr.GeoLineStrings(lat_lon=[np.asarray(track[0])[:, 1:]],
+                                                                radii=rr.Radius.ui_points(3.0), colors=[color]))
+        if np.isfinite(heading_rad):
+            self.rec.log(f"{L.ATTITUDE}/heading/{method}", rr.Scalars(float(np.rad2deg(heading_rad) % 360.0)))
+        self.rec.log(f"{L.SPEED}/{method}", rr.Scalars(float(speed_mps)))
+        if gnss_denied and method not in self._denied:
+            self._denied.add(method)
+            self.event(t_ns, "outage-start", f"{method}: GNSS no longer used, dead reckoning from here", "warn")
+
     def gnss_velocity(self, t_ns: int, speed_mps: float) -> None:
         import rerun as rr
 
@@ -369,6 +396,9 @@ class LiveLogger:
                 self.heading(t, m.heading_rad)
         elif topic.endswith("/attitude/reference"):
             self.attitude(t, m.roll_rad, m.pitch_rad)
+        elif topic.startswith("/nav/") and topic.endswith("/solution"):
+            self.nav_solution(t, m.method or topic.split("/")[2], np.deg2rad(m.latitude_deg), np.deg2rad(m.longitude_deg),
+                              m.yaw_rad, float(np.hypot(m.v_n.x, m.v_n.y)), bool(m.gnss_denied))
         elif topic.endswith("/annotations"):
             self.event(int(m.start_ns or t), m.label or "annotation", m.text)
 

@@ -31,6 +31,10 @@ def add_arguments(p) -> None:
     g.add_argument("--status", dest="status", action="store_true", default=None, help="always draw the status line")
     g.add_argument("--no-status", dest="status", action="store_false", help="never draw the status line")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary at the end")
+    p.add_argument("--nav", metavar="1|2|both", default=None,
+                   help="navigate live while recording (Method 1, Method 2 or both; [nav] in the config, "
+                        "see docs/recorder.md): solutions on /nav/<method>/solution, in the Rerun view, "
+                        "and as NMEA when [output.nmea] is set")
     p.add_argument("--mark-socket", metavar="PATH", default=None,
                    help="where `seatrial mark` reaches this recording (default: a private per-user socket; 'off': none)")
 
@@ -101,6 +105,10 @@ def run(args) -> int:
         else:
             print(line, file=sys.stderr, flush=True)
 
+    nav = _live_nav(args.nav, config) if args.nav else None
+    if nav is None and config.output.nmea is not None:
+        print(f"seatrial: {config.path}: [output.nmea] is set but --nav is not given: no NMEA output", file=sys.stderr)
+
     from recorder.transports import check_captures
 
     check_captures(config.devices)  # a capture file that is not there: one line, not a retry loop
@@ -109,7 +117,7 @@ def run(args) -> int:
         rotate_bytes=None if args.rotate_size is None else int(args.rotate_size * 1e6),
         rotate_seconds=args.rotate_duration, fsync=False if args.no_fsync else None,
         on_message=on_message, on_status=status, overwrite=args.overwrite, on_alert=alert,
-        mark_socket=_mark_socket(args.mark_socket),
+        mark_socket=_mark_socket(args.mark_socket), nav=nav,
     )
 
     def _stop(signum, _frame):
@@ -152,12 +160,50 @@ def run(args) -> int:
             print(f"  {name}: {d['messages']} messages, {d['bytes']} bytes, {errs} bad sentences/frames, "
                   f"{d['garbage_bytes']} garbage bytes, {d['reconnects']} reconnects, {d['dropped']} dropped by the device"
                   + (f", {d['dropped_bytes']} bytes dropped (the writer could not keep up)" if d.get("dropped_bytes") else ""))
+    if nav is not None and not args.quiet:
+        print(_nav_summary(nav, rec))
     silent = result.silent_devices
     if silent:
         why = "; ".join(f"{n}: {_why_nothing(result.devices[n])}" for n in silent)
         print(f"seatrial: no data from {', '.join(silent)} during the whole recording ({why})", file=sys.stderr)
         return EXIT_NO_DATA
     return 0
+
+
+def _live_nav(spec: str, config):
+    """The --nav runner (nav.live), from the config's [nav] table; a bad setting is one line naming the config."""
+    from nav.live import LiveNav, LiveNavError
+    from recorder.errors import ConfigError
+
+    n = config.nav
+    try:
+        return LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
+                       gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s)
+    except (LiveNavError, ValueError) as exc:
+        raise ConfigError(config.path, f"--nav {spec}: {exc}") from None
+
+
+def _nav_summary(nav, rec) -> str:
+    import numpy as np
+
+    lags = np.array(rec.nav_lags, float) / 1e9
+    lag = (f"lag behind the newest IMU sample median {np.median(lags):.2f} s, max {lags.max():.2f} s"
+           if len(lags) else "no IMU data")
+    parts = [f"live navigation: {nav.solutions} solutions, {lag}, {nav.cpu_s:.1f} s CPU"]
+    if nav.cut_ns is not None:
+        from schemas.annotations import utc
+
+        parts.append(f"GNSS not used from {utc(nav.cut_ns)}")
+    if nav.store.late:
+        parts.append(f"{nav.store.late} rows arrived after the horizon passed them (replay may differ there)")
+    for name, err in nav.errors.items():
+        parts.append(f"{name} stopped: {err}")
+    for name, r in nav.runners.items():
+        if name not in nav.errors and r.state is None:
+            parts.append(f"{name}: no solution ({getattr(r, 'waiting', '') or 'no outage start: Method 1 dead-reckons from one'})")
+    if rec.nmea is not None:
+        parts.append(f"NMEA: {rec.nmea.sent} sends to {rec.nmea.config.transport}, {rec.nmea.errors} failures")
+    return "; ".join(parts)
 
 
 def _why_nothing(d: dict) -> str:
