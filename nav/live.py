@@ -454,6 +454,7 @@ class LiveNav:
         self.solutions = 0
         self.cpu_s = 0.0
         self.rewinds = 0
+        self._last_given: dict[str, int] = {}
         self.traces: dict = {}             # method -> its Trace, after finish (None: it has none)
         if isinstance(gnss_until, (int, np.integer)):
             self._set_until(int(gnss_until))
@@ -530,11 +531,20 @@ class LiveNav:
                 self.errors[name] = f"{type(exc).__name__}: {exc}"
                 self.failures += 1
                 continue
-            self.solutions += len(msgs)
-            out += [(f"/nav/{name}/solution", m) for m in msgs]
+            out += self._given(name, msgs)
         out = [("/annotations", a) for a in self._new_annotations] + out
         self._new_annotations = []
         return out
+
+    def _given(self, name: str, msgs: list) -> list:
+        """The rows after the last one given out (a rewind re-runs rows already given: not given again)."""
+        last = self._last_given.get(name)
+        if last is not None:
+            msgs = [m for m in msgs if m.time_ns > last]
+        if msgs:
+            self._last_given[name] = msgs[-1].time_ns
+        self.solutions += len(msgs)
+        return [(f"/nav/{name}/solution", m) for m in msgs]
 
     def _monitor(self, start, end) -> None:
         rows = {}
@@ -597,8 +607,7 @@ class LiveNav:
                 self.errors[name] = f"{type(exc).__name__}: {exc}"
                 self.failures += 1
                 continue
-            self.solutions += len(msgs)
-            out += [(f"/nav/{name}/solution", m) for m in msgs]
+            out += self._given(name, msgs)
         out += [("/annotations", a) for a in self._new_annotations]
         self._new_annotations = []
         self.cpu_s += time.process_time() - c0

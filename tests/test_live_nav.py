@@ -1,0 +1,148 @@
+"""nav.live: a cut of GNSS in the past (the integrity monitor's way in) rewinds to what replay gives; failures.
+
+The simulated trial's file is fed to :class:`nav.live.LiveNav` message by
+message, in file order, as the recorder hands them over; a monitor callback
+cuts GNSS 50 s in the past. Method 2 rewinds to its checkpoint before the cut
+(or, with ``keep_s`` shorter than the reach back, re-runs from its
+initialisation), Method 1 starts at the cut; both then give what ``replay``
+of the file with the outage at the cut gives, to 1 mm. The rows given out
+before the cut are those replay gives too.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import _recorder_streams as S
+
+import sim
+from nav import replay
+from nav.dataset import load
+from nav.live import LiveNav, LiveNavError
+from recorder.config import parse_config
+from recorder.errors import ConfigError
+from recorder.session import Recorder
+from schemas.dataset import DatasetReader
+
+R_EARTH = 6.371e6
+CUT_S, CUT_AT_S = 150.0, 200.0      # GNSS cut from 150 s of the trial, when the data reach 200 s
+
+
+@pytest.fixture(scope="module")
+def trial_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("livenav") / "t.mcap"
+    sim.write_trial(sim.simulate("tokyo-bay-clean", seed=4, duration_s=260.0), path)
+    return path
+
+
+def _feed(path, nav, poll_every_ns=100_000_000):
+    out, last = [], None
+    for topic, m, raw in DatasetReader(path).decoded():
+        nav.add(topic, m, raw.log_time)
+        if topic == "/imu" and (last is None or m.time_ns - last >= poll_every_ns):
+            last = m.time_ns
+            out += nav.poll()
+    return out + nav.finish()
+
+
+def _distance_m(lat_a, lon_a, lat_b, lon_b):
+    return np.hypot((lat_a - lat_b) * R_EARTH, (lon_a - lon_b) * R_EARTH * np.cos(lat_b))
+
+
+@pytest.mark.parametrize("keep_s", [300.0, 20.0])
+def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, keep_s):
+    trial = load(trial_file)
+    t_cut = trial.start_ns + int(CUT_S * 1e9)
+    seen = {"imu": 0}
+    nav = None
+
+    def monitor(block):
+        seen["imu"] += len(block.rows.streams.get("imu", ()))
+        if block.end_ns >= trial.start_ns + CUT_AT_S * 1e9 and nav.cut_ns is None:
+            assert block.method2 is not None        # the monitor sees the live filter
+            nav.cut_gnss_from(t_cut, "integrity: test")
+
+    nav = LiveNav("both", trial.info, keep_s=keep_s, on_block=monitor)
+    msgs = _feed(trial_file, nav)
+    assert not nav.errors and nav.store.late == 0 and nav.rewinds == 1 and nav.cut_ns == t_cut
+    assert seen["imu"] >= len(trial.imu) - 1000        # every row went past the monitor (all but the holdback)
+    marks = [m for topic, m in msgs if topic == "/annotations"]
+    assert [(m.start_ns, m.label) for m in marks] == [(t_cut, "gnss-outage-start")]
+    _, traces, _ = replay.replay(trial_file, "both", outage_start=CUT_S)
+    for name in ("method1", "method2"):
+        ref, live = traces[name], nav.traces[name]
+        T = ref["solution/lat_rad"].t_ns
+        assert np.array_equal(T, live["solution/lat_rad"].t_ns), name
+        d = _distance_m(live["solution/lat_rad"].values, live["solution/lon_rad"].values,
+                        ref["solution/lat_rad"].values, ref["solution/lon_rad"].values)
+        assert d.max() < 1e-3, (name, float(d.max()))
+    # the live channel: before the cut and after the rewind as replay; between, what was given out with GNSS
+    rows = [m for topic, m in msgs if topic == "/nav/method2/solution"]
+    t = np.array([m.time_ns for m in rows])
+    assert np.all(np.diff(t) > 0)                       # given out once each, in order
+    ref = traces["method2"]
+    k = np.searchsorted(ref["solution/lat_rad"].t_ns, t)
+    d = _distance_m(np.radians([m.latitude_deg for m in rows]), np.radians([m.longitude_deg for m in rows]),
+                    ref["solution/lat_rad"].values[k], ref["solution/lon_rad"].values[k])
+    before, after = t < t_cut, t > trial.start_ns + (CUT_AT_S + 1.0) * 1e9
+    assert before.sum() > 500 and after.sum() > 300
+    assert d[before].max() < 1e-3 and d[after].max() < 1e-3
+    assert not np.any(np.array([m.gnss_denied for m in rows])[before])
+    m1 = [m for topic, m in msgs if topic == "/nav/method1/solution"]
+    assert m1 and all(m.gnss_denied for m in m1) and m1[0].time_ns >= t_cut
+
+
+def test_bad_live_settings_are_one_line():
+    with pytest.raises(LiveNavError, match="choose 1, 2 or both"):
+        LiveNav("3")
+    with pytest.raises(LiveNavError, match="gyrocompass heading aid"):
+        LiveNav("2", config={"method2": {"heading_aid": "gyrocompass"}})
+    with pytest.raises(LiveNavError, match="gnss_until"):
+        LiveNav("2", gnss_until="soon")
+    with pytest.raises(ConfigError, match=r"t\.toml: output\.nmea\.transport: 'tcp://x:1'"):
+        parse_config('[output.nmea]\ntransport = "tcp://x:1"\n[devices.a]\ntransport = "udp"\nport = 1\n', "t.toml")
+    with pytest.raises(ConfigError, match=r"t\.toml: nav: unknown key 'gnss_untill'"):
+        parse_config('[nav]\ngnss_untill = 5\n[devices.a]\ntransport = "udp"\nport = 1\n', "t.toml")
+
+
+def test_a_navigation_failure_and_a_missing_nmea_port_do_not_stop_the_recording(tmp_path, monkeypatch):
+    from nav.method2 import runner
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(runner, "init", broken)
+    (tmp_path / "gnss.cap").write_bytes(b"".join(S.gnss_stream(20.0).payloads))
+    imu = S.imu_stream(20.0)
+    (tmp_path / "imu.cap").write_bytes(b"".join(imu.payloads))
+    cfg = parse_config(f"""
+[output.nmea]
+transport = "serial://{tmp_path / 'no-such-port'}"
+[devices.gnss]
+transport = "file"
+path = "{tmp_path / 'gnss.cap'}"
+bytes_per_s = 60000
+[devices.imu]
+transport = "file"
+path = "{tmp_path / 'imu.cap'}"
+bytes_per_s = 150000
+protocol = "imu-frame"
+""", "trial.toml")
+    alerts = []
+    nav = LiveNav("2", cfg.dataset_info())
+    rec = Recorder(cfg, tmp_path / "rec.mcap", duration_s=30.0, fsync=False, on_alert=alerts.append, nav=nav)
+    result = rec.run()
+    assert result.stopped_by == "every capture file replayed"
+    n_imu = sum(1 for _ in DatasetReader(tmp_path / "rec.mcap").messages(["/imu"]))
+    assert n_imu == len(imu.payloads)                  # every IMU frame recorded
+    said = [a for a in alerts if "live navigation" in a]
+    assert said == ["live navigation: method2 stopped: RuntimeError: boom (the recording goes on)"]
+    nmea = [a for a in alerts if "[output.nmea]" in a]
+    assert len(nmea) == 1 and nmea[0].startswith(f"trial.toml: [output.nmea] serial://{tmp_path / 'no-such-port'}: "
+                                                 "cannot open"), nmea
+    assert nav.failures == 1 and nav.errors["method2"] == "RuntimeError: boom"
