@@ -613,18 +613,54 @@ class LiveNav:
         self.cpu_s += time.process_time() - c0
         return out
 
+    def taken_ns(self, name: str) -> int | None:
+        """The data time a method has stepped to (ns), None before it runs."""
+        r = self.runners[name]
+        if isinstance(r, _Method2):
+            return None if r.state is None else int(r.state.inp.t0 + round(r.state.live_last_t * 1e9))
+        return None if r.fed_ns is None else int(r.fed_ns - 1)
+
     @property
     def lag_ns(self) -> int | None:
         """How far the data Method 2 (else Method 1) has stepped stand behind the newest IMU sample, ns."""
         if self.newest_imu_ns is None:
             return None
-        m2 = self.runners.get("method2")
-        if m2 is not None and m2.state is not None:
-            return int(self.newest_imu_ns - (m2.state.inp.t0 + round(m2.state.live_last_t * 1e9)))
-        m1 = self.runners.get("method1")
-        if m1 is not None and m1.fed_ns is not None:
-            return int(self.newest_imu_ns - m1.fed_ns + 1)
+        for name in ("method2", "method1"):
+            if name in self.runners:
+                t = self.taken_ns(name)
+                if t is not None:
+                    return int(self.newest_imu_ns - t)
         return None
+
+
+def warm_up(methods) -> float:
+    """Load (or compile) the methods' machine code before the data come, so that the first steps do not lag.
+
+    Method 2: :func:`nav.method2.warm_up`. Method 1: a run over a short
+    simulated trial (2.5 minutes, outage at 90 s; the first call of its
+    direction filter costs 2 s otherwise, at the outage start). Returns the
+    seconds it took.
+    """
+    from nav.replay import method_names
+
+    t = time.perf_counter()
+    names = method_names(methods)
+    if "method2" in names:
+        from nav import method2
+
+        method2.warm_up()
+    if "method1" in names:
+        import sim
+        from nav import method1
+        from nav.replay import blind
+
+        trial = sim.simulate("tokyo-bay-clean", seed=1, duration_s=150.0).as_trial()
+        t_out = int(trial.imu.t_ns[0]) + 90 * 10**9
+        seen = blind(trial, t_out)
+        state = method1.init(None, seen, t_out)
+        state, _ = method1.step(state, method1.after(seen, t_out))
+        method1.finish(state)
+    return time.perf_counter() - t
 
 
 def _annotation(a: Annotation):
@@ -640,4 +676,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError"]
+__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError", "warm_up"]

@@ -26,7 +26,27 @@ def status_text(rec) -> str:
         clock = "clock host (no GNSS time yet)"
     size = rec.output.size() / 1e6
     warn = f" | {rec.warning}" if rec.warning else ""
-    return " | ".join(parts) + f" | {clock} | {size:.1f} MB {rec.output.current}{warn}"
+    return " | ".join(parts) + f" | {clock} | {size:.1f} MB {rec.output.current}{nav_text(rec)}{warn}"
+
+
+def nav_text(rec) -> str:
+    """`` | nav ...`` for a recording with live navigation (``--nav``): each method's state, GNSS in use or not."""
+    nav = getattr(rec, "nav", None)
+    if nav is None:
+        return ""
+    parts = []
+    for name, r in nav.runners.items():
+        short = name.replace("method", "M")
+        if name in nav.errors:
+            parts.append(f"{short} FAILED")
+        elif r.state is None:
+            parts.append(f"{short} " + ("aligning" if name == "method2" else "waits for the outage"))
+        else:
+            taken = nav.taken_ns(name)
+            lag = "" if taken is None or nav.newest_imu_ns is None else f" {(nav.newest_imu_ns - taken) / 1e9:.2f}s"
+            parts.append(f"{short}{lag}")
+    gnss = "GNSS in use" if nav.cut_ns is None or (nav.horizon_ns or 0) < nav.cut_ns else "DEAD RECKONING"
+    return " | nav " + " ".join(parts) + f" {gnss}"
 
 
 class StatusLine:

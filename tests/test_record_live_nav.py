@@ -120,7 +120,7 @@ misalignment_deg = [0.0, 0.0, 2.6]
     out = tmp / "trial.mcap"
     proc = start_recorder(config, out, "--nav", "both")
     try:
-        wait_connected(out, set(DEVICES), proc)
+        wait_connected(out, set(DEVICES), proc, timeout=120.0)   # the recorder warms the methods up first
         start_all(devs.values(), 0.2)
         for d in devs.values():
             assert d.wait(DURATION_S / SPEED + 30)

@@ -106,6 +106,10 @@ def run(args) -> int:
             print(line, file=sys.stderr, flush=True)
 
     nav = _live_nav(args.nav, config) if args.nav else None
+    if nav is not None:
+        from nav.live import warm_up
+
+        warm_up(list(nav.runners))   # the methods' machine code loaded now, not at the first step or the outage
     if nav is None and config.output.nmea is not None:
         print(f"seatrial: {config.path}: [output.nmea] is set but --nav is not given: no NMEA output", file=sys.stderr)
 

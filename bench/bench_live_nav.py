@@ -1,0 +1,117 @@
+"""Benchmark: live navigation (``seatrial record --nav both``) on a 100 Hz trial: lag and CPU.
+
+    python bench/bench_live_nav.py [--duration 1800] [--outage 900] [--seed 1] [--nav both] [--cut-back 60]
+
+The simulated tokyo-bay-clean trial is written to MCAP and its messages are
+handed to :class:`nav.live.LiveNav` in file order, as the recorder's writer
+loop hands them over, with a poll every ``--poll`` s of data (the writer loop
+looks up about every 50 ms). GNSS stops being used at ``--outage`` s
+(``[nav] gnss_until``); with ``--cut-back S`` it is instead cut by
+``cut_gnss_from`` S seconds in the past when the data reach ``--outage`` s
+(the integrity monitor's way: a rewind and a re-run).
+
+Lag of a method after each poll, behind the newest IMU sample handed over:
+the newest IMU time less the newest solution time given out (and, "data
+taken", less the data time the method has stepped to), plus the poll's wall
+time (the newest sample waits that long while the methods run). This
+holds while the methods keep up with real time: the CPU figure, the methods'
+CPU seconds per second of data, says they do by how much. Method 1 gives no
+solution before the outage start, and its rows wait for the next DVL ping
+(its stated latency, ``nav.method1.latency_ns``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import tempfile
+import time
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=1800.0)
+    p.add_argument("--outage", type=float, default=900.0)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--nav", default="both")
+    p.add_argument("--poll", type=float, default=0.05, help="data seconds between polls")
+    p.add_argument("--holdback", type=float, default=0.2)
+    p.add_argument("--cut-back", type=float, default=None)
+    args = p.parse_args()
+
+    import numpy as np
+
+    import sim
+    from nav.dataset import load
+    from nav.live import LiveNav, warm_up
+    from schemas.dataset import DatasetReader
+
+    t = time.perf_counter()
+    result = sim.simulate("tokyo-bay-clean", args.seed, duration_s=args.duration)
+    path = pathlib.Path(tempfile.mkdtemp()) / "bench_live.mcap"
+    sim.write_trial(result, path)
+    print(f"simulated and wrote {args.duration / 60:.0f} min (seed {args.seed}) in {time.perf_counter() - t:.1f} s")
+    print(f"warm-up (as seatrial record --nav does before recording): {warm_up(args.nav):.1f} s")
+    messages = list(DatasetReader(path).decoded())
+    t0 = messages[0][1].time_ns if messages[0][0] == "/imu" else next(m.time_ns for tp, m, _ in messages if tp == "/imu")
+    until = None if args.cut_back else float(args.outage)
+    cut = {"done": False}
+    nav = None
+
+    def monitor(block):
+        if args.cut_back and not cut["done"] and block.end_ns >= t0 + args.outage * 1e9:
+            cut["done"] = True
+            nav.cut_gnss_from(int(block.end_ns - args.cut_back * 1e9))
+
+    nav = LiveNav(args.nav, load(path, streams=("imu",)).info, gnss_until=until, holdback_s=args.holdback,
+                  on_block=monitor if args.cut_back else None)
+    lags: dict[str, list] = {n: [] for n in nav.runners}
+    taken: dict[str, list] = {n: [] for n in nav.runners}
+    newest_sol: dict[str, int] = {}
+    polls, poll_wall = 0, []
+    step = int(args.poll * 1e9)
+    last = None
+    wall0 = time.perf_counter()
+    for topic, m, raw in messages:
+        nav.add(topic, m, raw.log_time)
+        if topic != "/imu" or (last is not None and m.time_ns - last < step):
+            continue
+        last = m.time_ns
+        w = time.perf_counter()
+        out = nav.poll()
+        dw = time.perf_counter() - w
+        poll_wall.append(dw)
+        polls += 1
+        for tp, msg in out:
+            if tp.startswith("/nav/"):
+                newest_sol[tp.split("/")[2]] = msg.time_ns
+        for name in lags:
+            t_taken = nav.taken_ns(name)
+            if t_taken is not None:
+                taken[name].append((nav.newest_imu_ns - t_taken) / 1e9 + dw)
+            if name in newest_sol:
+                lags[name].append((nav.newest_imu_ns - newest_sol[name]) / 1e9 + dw)
+    nav.finish()
+    wall = time.perf_counter() - wall0
+    data_s = (nav.newest_imu_ns - t0) / 1e9
+    print(f"{polls} polls over {data_s:.0f} s of data ({len(messages)} messages), holdback {args.holdback:g} s, "
+          f"poll every {args.poll:g} s of data")
+    for name, v in lags.items():
+        if not v:
+            print(f"  {name}: no solution")
+            continue
+        v, k = np.array(v), np.array(taken[name])
+        print(f"  {name}: solution lag behind the newest IMU sample: median {np.median(v):.3f} s, p99 "
+              f"{np.percentile(v, 99):.3f} s, max {v.max():.3f} s ({len(v)} polls with a solution); "
+              f"data taken: median {np.median(k):.3f} s, p99 {np.percentile(k, 99):.3f} s, max {k.max():.3f} s")
+    pw = np.array(poll_wall)
+    print(f"  poll wall time: median {np.median(pw) * 1e3:.2f} ms, p99 {np.percentile(pw, 99) * 1e3:.1f} ms, "
+          f"max {pw.max() * 1e3:.0f} ms")
+    print(f"  CPU of the navigation: {nav.cpu_s:.1f} s for {data_s:.0f} s of data = {100 * nav.cpu_s / data_s:.1f} % "
+          f"of one core at real time (the whole loop, decoding the file included: {wall:.1f} s wall)")
+    print(f"  errors: {nav.errors or 'none'}; late rows: {nav.store.late}; rewinds: {nav.rewinds}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
