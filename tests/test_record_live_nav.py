@@ -173,6 +173,17 @@ def test_live_solutions_are_the_replay_of_the_file(recording):
     assert _solution_rows(topics, "method2")[0][0] < t_out - 30e9
 
 
+def test_readers_take_the_live_solution_channels(recording, capsys):
+    from seatrial.cli import main
+
+    out = recording[0]
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "/nav/method1/solution" in text and "/nav/method2/solution" in text
+    assert main(["export", str(out), "--format", "csv", "-o", str(out.parent / "csv")]) == 0
+    assert (out.parent / "csv").is_dir() and any("nav" in p.name for p in (out.parent / "csv").iterdir())
+
+
 def test_nmea_out_on_udp_parses_and_says_dead_reckoning(recording):
     out, stdout, _, data = recording
     lines = [ln for d in data for ln in d.decode("ascii").split("\r\n") if ln]
