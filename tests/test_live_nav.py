@@ -146,3 +146,15 @@ protocol = "imu-frame"
     assert len(nmea) == 1 and nmea[0].startswith(f"trial.toml: [output.nmea] serial://{tmp_path / 'no-such-port'}: "
                                                  "cannot open"), nmea
     assert nav.failures == 1 and nav.errors["method2"] == "RuntimeError: boom"
+
+
+def test_record_with_a_bad_nav_setting_is_one_line_naming_the_config(tmp_path, capsys):
+    from seatrial.cli import main
+
+    cfg = tmp_path / "trial.toml"
+    cfg.write_text('[nav.method2]\nheading_aid = "sextant"\n[devices.a]\ntransport = "udp"\nport = 1\n')
+    rc = main(["record", str(cfg), "-o", str(tmp_path / "x.mcap"), "--nav", "both", "--no-status"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1, err
+    assert err[0].startswith(f"seatrial: {cfg}: --nav both: ") and "heading_aid" in err[0], err
+    assert not (tmp_path / "x.mcap").exists()

@@ -177,13 +177,14 @@ def run(args) -> int:
 def _live_nav(spec: str, config):
     """The --nav runner (nav.live), from the config's [nav] table; a bad setting is one line naming the config."""
     from nav.live import LiveNav, LiveNavError
+    from nav.method2.config import Method2Error
     from recorder.errors import ConfigError
 
     n = config.nav
     try:
         return LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
                        gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s)
-    except (LiveNavError, ValueError) as exc:
+    except (LiveNavError, Method2Error, ValueError) as exc:
         raise ConfigError(config.path, f"--nav {spec}: {exc}") from None
 
 
