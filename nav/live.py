@@ -195,11 +195,11 @@ class _Method2:
     @staticmethod
     def _copy(state):
         from nav.method2.kernel import FilterState
-        from nav.method2.models import Aids
 
         c = copy.copy(state)
+        # the kernel writes the filter state in place: copied; the aids and the kind times are never written
+        # in place (a step appends by making new arrays, the monitor scales into new arrays): shared
         c.filt = FilterState(*(np.array(a, copy=True) for a in state.filt))
-        c.aids = Aids(*(np.array(a, copy=True) if isinstance(a, np.ndarray) else a for a in state.aids))
         c.monitor = copy.deepcopy(state.monitor)
         for f in ("kind_t", "live_closed", "live_last_i"):
             setattr(c, f, dict(getattr(state, f)))
