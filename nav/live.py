@@ -34,7 +34,8 @@ and the live states); the monitor may call :meth:`cut_gnss_from` with a time
 up to ``keep_s`` in the past. Method 2 keeps a checkpoint of its state every
 ``checkpoint_s`` of data, rewinds to the last one before the cut and re-runs
 the kept data with GNSS removed from the cut (further back than the kept
-checkpoints: from its initialisation); Method 1 is initialised at the cut.
+checkpoints: from its initialisation; at most ``CATCH_UP_NS`` of data per
+poll); Method 1 is initialised at the cut.
 Solution rows already given out are not given again: the corrected past is in
 :meth:`finish`'s traces (and in replay).
 
@@ -61,6 +62,8 @@ LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
 
 #: the stream groups live navigation takes (no truth: a live run never sees it)
 GROUPS = tuple(s.group for s in STREAM_TABLE if not s.group.startswith("truth"))
+#: most data Method 2 steps over in one poll (ns): a re-run after a rewind is spread over polls
+CATCH_UP_NS = 10 * 10**9
 _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
 
 
@@ -263,6 +266,8 @@ class _Method2:
         t0 = st.inp.t0
         # the last sample is left for the final block (the kernel closes the run on it, as replay's last block)
         end = len(imu) if final else min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
+        if not final and end > self.imu_row:    # a catch-up (after a rewind) in pieces: the writer loop goes on between
+            end = min(end, int(np.searchsorted(imu.t_ns, imu.t_ns[self.imu_row] + CATCH_UP_NS, side="left")) + 1)
         if end <= self.imu_row:
             return []
         rows = slice(self.imu_row, end)

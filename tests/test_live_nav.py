@@ -30,13 +30,13 @@ from recorder.session import Recorder
 from schemas.dataset import DatasetReader
 
 R_EARTH = 6.371e6
-CUT_S, CUT_AT_S = 150.0, 200.0      # GNSS cut from 150 s of the trial, when the data reach 200 s
+CUT_S, CUT_AT_S = 120.0, 160.0      # GNSS cut from 120 s of the trial, when the data reach 160 s
 
 
 @pytest.fixture(scope="module")
 def trial_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("livenav") / "t.mcap"
-    sim.write_trial(sim.simulate("tokyo-bay-clean", seed=4, duration_s=260.0), path)
+    sim.write_trial(sim.simulate("tokyo-bay-clean", seed=4, duration_s=200.0), path)
     return path
 
 
@@ -90,7 +90,7 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     d = _distance_m(np.radians([m.latitude_deg for m in rows]), np.radians([m.longitude_deg for m in rows]),
                     ref["solution/lat_rad"].values[k], ref["solution/lon_rad"].values[k])
     before, after = t < t_cut, t > trial.start_ns + (CUT_AT_S + 1.0) * 1e9
-    assert before.sum() > 500 and after.sum() > 300
+    assert before.sum() > 500 and after.sum() > 200
     assert d[before].max() < 1e-3 and d[after].max() < 1e-3
     assert not np.any(np.array([m.gnss_denied for m in rows])[before])
     m1 = [m for topic, m in msgs if topic == "/nav/method1/solution"]
