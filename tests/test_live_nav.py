@@ -2,7 +2,7 @@
 
 The simulated trial's file is fed to :class:`nav.live.LiveNav` message by
 message, in file order, as the recorder hands them over; a monitor callback
-cuts GNSS 50 s in the past. Method 2 rewinds to its checkpoint before the cut
+cuts GNSS 40 s in the past. Method 2 rewinds to its checkpoint before the cut
 (or, with ``keep_s`` shorter than the reach back, re-runs from its
 initialisation), Method 1 starts at the cut; both then give what ``replay``
 of the file with the outage at the cut gives, to 1 mm. The rows given out
@@ -146,6 +146,9 @@ protocol = "imu-frame"
     assert len(nmea) == 1 and nmea[0].startswith(f"trial.toml: [output.nmea] serial://{tmp_path / 'no-such-port'}: "
                                                  "cannot open"), nmea
     assert nav.failures == 1 and nav.errors["method2"] == "RuntimeError: boom"
+    from recorder.status import status_text
+
+    assert "nav M2 FAILED GNSS in use" in status_text(rec)
 
 
 def test_record_with_a_bad_nav_setting_is_one_line_naming_the_config(tmp_path, capsys):
@@ -158,3 +161,31 @@ def test_record_with_a_bad_nav_setting_is_one_line_naming_the_config(tmp_path, c
     assert rc != 0 and len(err) == 1, err
     assert err[0].startswith(f"seatrial: {cfg}: --nav both: ") and "heading_aid" in err[0], err
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_live_solutions_in_the_rerun_view(tmp_path):
+    from schemas.messages import NavSolution
+    from tests.test_viz_recording import read_rrd, temporal
+    from viz.live import LiveLogger
+
+    t0 = 1_750_000_000_000_000_000
+    path = tmp_path / "live.rrd"
+    with LiveLogger(str(path)) as live:
+        for k in range(300):                          # 30 s at 10 Hz, GNSS cut at 20 s
+            m = NavSolution(time_ns=t0 + k * 100_000_000, method="method2", latitude_deg=35.0 + k * 1e-6,
+                            longitude_deg=139.8, yaw_rad=np.radians(90.0), gnss_denied=k >= 200)
+            m.v_n.x, m.v_n.y = 3.0, 4.0
+            live.on_message("/nav/method2/solution", m, m.time_ns)
+    assert live.errors == 0, live.last_error
+    ents, _ = read_rrd(path)
+    t, _ = temporal(ents, "/map/method2/position", "GeoPoints:positions")
+    assert len(t) == 300 and t[0] == t0
+    _, hd = temporal(ents, "/attitude/heading/method2", "Scalars:scalars")
+    _, sp = temporal(ents, "/speed/method2", "Scalars:scalars")
+    np.testing.assert_allclose(hd[:, 0], 90.0)
+    np.testing.assert_allclose(sp[:, 0], 5.0)
+    assert "/map/method2" in ents                     # the track, re-drawn every 10 s
+    t, _ = temporal(ents, "/events/recorder", "TextLog:text")
+    texts = [x[0] for b in ents["/events/recorder"]["temporal"] for x in b.column("TextLog:text").to_pylist()]
+    assert texts == ["outage-start: method2: GNSS no longer used, dead reckoning from here"]
+    assert list(t) == [t0 + 200 * 100_000_000]        # once, at the first row without GNSS
