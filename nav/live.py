@@ -56,8 +56,9 @@ from nav.dataset import Stream, Trial
 from schemas.messages import OUTAGE_START_LABEL, Annotation, NavSolution
 from schemas.streams import BY_TOPIC, STREAMS as STREAM_TABLE, columns_of
 
-#: what a monitor is given at each poll: the rows that became complete in (start_ns, end_ns], every stream
-#: (a Trial of them), and the live Method 2 state (None before it aligned) and Method 1 state (None before the outage)
+#: what a monitor is given at each poll: the rows that became complete in (start_ns, end_ns] (start None: from
+#: the first), every stream, GNSS after a cut included (a Trial of them), and the live Method 2 state (None before
+#: it aligned) and Method 1 state (None before the outage) as they stand before stepping over these rows
 LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
 
 #: the stream groups live navigation takes (no truth: a live run never sees it)
