@@ -182,9 +182,9 @@ class _Method2:
 
         cfg = Method2Config.from_dict(dict(config or {})) if not isinstance(config, Method2Config) else config
         cfg.validate()
-        if cfg.heading_aid != "none" or cfg.roll_pitch != "ekf":
-            raise LiveNavError("live Method 2 takes neither the gyrocompass heading aid nor the complementary "
-                               "roll/pitch yet: set heading_aid = \"none\" and roll_pitch = \"ekf\" (replay takes both)")
+        if cfg.roll_pitch != "ekf":
+            raise LiveNavError("live Method 2 does not take the complementary roll/pitch measurement yet: "
+                               "set roll_pitch = \"ekf\" (replay takes it)")
         self.config = cfg
         self.state = None
         self.fed: dict[str, int] = {}       # group -> store rows fed
@@ -257,7 +257,8 @@ class _Method2:
             self.state = st
             t0, t_al = st.inp.t0, float(st.inp.imu_t[st.al.i0])
             # what init holds: the rows at or before the alignment sample; the IMU up to it
-            self.fed = {g: _ns_after(store.stream(g).t_ns, t0, t_al) for g in ("gnss_fix", "gnss_vel", "dvl")}
+            self.fed = {g: _ns_after(store.stream(g).t_ns, t0, t_al)
+                        for g in ("gnss_fix", "gnss_vel", "dvl", "heading")}
             imu = store.stream("imu")
             good = np.isfinite(imu["omega_ib_b"]).all(axis=1) & np.isfinite(imu["f_ib_b"]).all(axis=1)
             self.imu_row = int(np.searchsorted(np.cumsum(good), st.al.i0 + 1)) + 1
@@ -302,8 +303,33 @@ class _Method2:
         gp_t, gp_llh, gp_sd = gnss_fix_rows(got["gnss_fix"], t0, cfg)
         gv_t, gv_v, gv_sd = gnss_velocity_rows(got["gnss_vel"], t0, cfg)
         dv_t, dv_v, dv_ok = dvl_rows(got["dvl"], t0, cfg)
+        hd_t, hd_psi = self._gyrocompass(store, t0, t_end_s)
         return Measurements(gp_t, gp_llh, gp_sd, gv_t, gv_v, gv_sd, dv_t, dv_v, dv_ok,
-                            np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 2)))
+                            hd_t, hd_psi, np.zeros(0), np.zeros((0, 2)))
+
+    def _gyrocompass(self, store: _Store, t0: int, t_end_s: float):
+        """The gyrocompass rows as init decimates them (the first sample of each 1/rate bin, then the valid ones):
+        a sample's fate depends on the one before it only, so the rows of a block are those of the whole."""
+        from nav.method2.runner import _decimate
+
+        none = np.zeros(0), np.zeros(0)
+        if self.config.heading_aid != "gyrocompass":
+            return none
+        s = store.stream("heading")
+        a = self.fed.get("heading", 0)
+        b = max(a, _ns_after(s.t_ns, t0, t_end_s))
+        self.fed["heading"] = b
+        if b == a:
+            return none
+        lo = max(0, a - 1)
+        t = (s.t_ns[lo:b] - t0).astype(float) * 1e-9
+        keep = np.zeros(len(t), bool)
+        keep[_decimate(t, self.config.gyrocompass_rate_hz)] = True
+        psi = np.asarray(s["heading_rad"][lo:b], float)
+        keep &= np.asarray(s["valid"][lo:b], bool) & np.isfinite(psi)
+        if a > 0:
+            t, psi, keep = t[1:], psi[1:], keep[1:]
+        return t[keep], psi[keep]
 
     def solutions(self, outs, cut_ns) -> list[NavSolution]:
         if not outs:

@@ -29,7 +29,8 @@ not interpolate to the next). The noise resolution reads the metadata only.
 Live, the trace (:func:`finish`) is built from the trial the live runner
 holds at the end (the state's ``trial``, replaced by the caller).
 The caller of a live step brings the gyrocompass and complementary roll/pitch
-rows as init would decimate them (:mod:`nav.live` does not yet, and says so).
+rows as init would decimate them (:mod:`nav.live` brings the gyrocompass's,
+not yet the complementary roll/pitch, and says so).
 """
 
 from __future__ import annotations
@@ -523,6 +524,7 @@ def finish(state: Method2State):
         if len(state.inp.imu_t) != n:
             raise Method2Error(f"finish: the live run stepped {n} IMU samples, the trial holds {len(state.inp.imu_t)}")
         state.complementary = cf
+        state.hd_t, state.at_t = state.kind_t[HEADING], state.kind_t[ATTITUDE]   # the rows taken
     if len(state.outputs) == 1:
         return build(state, state.block_events[0], state.outputs[0])
     ev = events_table.Events(*(np.concatenate([getattr(e, f) for e in state.block_events])
