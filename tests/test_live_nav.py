@@ -176,6 +176,9 @@ def test_record_with_a_bad_nav_setting_is_one_line_naming_the_config(tmp_path, c
     assert rc != 0 and len(err) == 1, err
     assert err[0].startswith(f"seatrial: {cfg}: --nav both: ") and "heading_aid" in err[0], err
     assert not (tmp_path / "x.mcap").exists()
+    cfg.write_text('[output.nmea]\nmethod = "method1"\n[devices.a]\ntransport = "udp"\nport = 1\n')
+    assert main(["record", str(cfg), "-o", str(tmp_path / "x.mcap"), "--nav", "2", "--no-status"]) != 0
+    assert capsys.readouterr().err.strip() == f"seatrial: {cfg}: output.nmea.method: method1 is not run by --nav 2"
 
 
 def test_live_solutions_in_the_rerun_view(tmp_path):

@@ -182,10 +182,14 @@ def _live_nav(spec: str, config):
 
     n = config.nav
     try:
-        return LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
-                       gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s)
+        nav = LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
+                      gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s)
     except (LiveNavError, Method2Error, ValueError) as exc:
         raise ConfigError(config.path, f"--nav {spec}: {exc}") from None
+    nmea = config.output.nmea
+    if nmea is not None and nmea.method and nmea.method not in nav.runners:
+        raise ConfigError(config.path, f"output.nmea.method: {nmea.method} is not run by --nav {spec}")
+    return nav
 
 
 def _nav_summary(nav, rec) -> str:
