@@ -69,7 +69,7 @@ _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
 
 
 class LiveNavError(Exception):
-    """Live navigation cannot be set up as asked (unknown method, a configuration it cannot run live)."""
+    """Live navigation cannot be set up as asked (unknown method, a bad setting)."""
 
 
 class _Column:
@@ -182,9 +182,6 @@ class _Method2:
 
         cfg = Method2Config.from_dict(dict(config or {})) if not isinstance(config, Method2Config) else config
         cfg.validate()
-        if cfg.roll_pitch != "ekf":
-            raise LiveNavError("live Method 2 does not take the complementary roll/pitch measurement yet: "
-                               "set roll_pitch = \"ekf\" (replay takes it)")
         self.config = cfg
         self.state = None
         self.fed: dict[str, int] = {}       # group -> store rows fed
@@ -254,6 +251,7 @@ class _Method2:
                 self.waiting = "aligning"
                 return []
             self.waiting = ""
+            st.derive_attitude = True    # the complementary roll/pitch rows from the step's own filter
             self.state = st
             t0, t_al = st.inp.t0, float(st.inp.imu_t[st.al.i0])
             # what init holds: the rows at or before the alignment sample; the IMU up to it

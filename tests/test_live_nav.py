@@ -97,17 +97,21 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     assert m1 and all(m.gnss_denied for m in m1) and m1[0].time_ns >= t_cut
 
 
-def test_live_method2_with_the_gyrocompass_aid_is_the_replay(trial_file):
+def test_live_method2_with_every_aid_is_the_replay(trial_file):
     trial = load(trial_file)
-    config = {"method2": {"heading_aid": "gyrocompass", "smooth": True}}
+    config = {"method2": {"heading_aid": "gyrocompass", "roll_pitch": "complementary", "smooth": True}}
     nav = LiveNav("2", trial.info, config, gnss_until=trial.start_ns + int(CUT_S * 1e9))
     _feed(trial_file, nav)
     assert not nav.errors and nav.store.late == 0
     _, traces, _ = replay.replay(trial_file, "2", outage_start=CUT_S, config=config)
     ref, live = traces["method2"], nav.traces["method2"]
-    assert len(ref["heading/innovation_rad"].t_ns) > 50                  # the aid was taken
+    assert len(ref["heading/innovation_rad"].t_ns) > 50                  # the aids were taken
+    from nav.method2.models import ATTITUDE
+
+    assert len(nav.runners["method2"].state.kind_t[ATTITUDE]) > 100
     assert live.summary["heading_nis_mean"] == ref.summary["heading_nis_mean"]
-    for name in ("solution/lat_rad", "heading/innovation_rad", "smoother/position_sd_m"):
+    for name in ("solution/lat_rad", "heading/innovation_rad", "smoother/position_sd_m",
+                 "attitude/complementary_roll_rad", "solution/roll_rad"):
         assert np.array_equal(ref[name].t_ns, live[name].t_ns), name
         np.testing.assert_allclose(live[name].values, ref[name].values, rtol=0, atol=1e-12, err_msg=name)
 
@@ -115,8 +119,10 @@ def test_live_method2_with_the_gyrocompass_aid_is_the_replay(trial_file):
 def test_bad_live_settings_are_one_line():
     with pytest.raises(LiveNavError, match="choose 1, 2 or both"):
         LiveNav("3")
-    with pytest.raises(LiveNavError, match="complementary roll/pitch"):
-        LiveNav("2", config={"method2": {"roll_pitch": "complementary"}})
+    with pytest.raises(LiveNavError, match="nav config for unknown method 'method3'"):
+        LiveNav("2", config={"method3": {}})
+    with pytest.raises(ValueError, match="unknown Method 2 setting"):
+        LiveNav("2", config={"method2": {"sextant": True}})
     with pytest.raises(LiveNavError, match="gnss_until"):
         LiveNav("2", gnss_until="soon")
     with pytest.raises(ConfigError, match=r"t\.toml: output\.nmea\.transport: 'tcp://x:1'"):

@@ -29,8 +29,9 @@ not interpolate to the next). The noise resolution reads the metadata only.
 Live, the trace (:func:`finish`) is built from the trial the live runner
 holds at the end (the state's ``trial``, replaced by the caller).
 The caller of a live step brings the gyrocompass and complementary roll/pitch
-rows as init would decimate them (:mod:`nav.live` brings the gyrocompass's,
-not yet the complementary roll/pitch, and says so).
+rows as init would decimate them, or sets ``state.derive_attitude`` and the
+step takes the roll/pitch rows from its own complementary filter
+(:mod:`nav.live` does that, and brings the gyrocompass rows).
 """
 
 from __future__ import annotations
@@ -111,6 +112,7 @@ class Method2State:
     cf_parts: list = field(default_factory=list)     # live: the complementary filter's rows, block by block
     cf_last_w: np.ndarray | None = None              # live: the last IMU sample (the filter continues from it)
     cf_last_f: np.ndarray | None = None
+    derive_attitude: bool = False                    # live: the step takes its complementary roll/pitch rows itself
 
 
 #: the alignment is tried on the data up to each whole second of this from the first IMU sample (s)
@@ -397,6 +399,16 @@ def _take(state: Method2State, imu: ImuBlock, meas: Measurements) -> events_tabl
                                   start=last)
     state.cf_parts.append(cf[1:])
     state.cf_last_w, state.cf_last_f = imu.w[-1:], imu.f[-1:]
+    if state.derive_attitude and state.config.roll_pitch == "complementary":
+        # the rows init takes: the first sample of each 1/rate bin after the alignment epoch (a sample's fate
+        # depends on the sample before it: the previous block's last decided it for itself)
+        if n_t["at_t"]:
+            raise ValueError("step: this state takes its roll/pitch rows itself (derive_attitude)")
+        t_all = np.concatenate([[t_prev], imu.t])
+        idx = _decimate(t_all, state.config.complementary_rate_hz)
+        idx = idx[(idx > 0) & (t_all[idx] > state.al.t_start)]
+        state.aids = state.aids._replace(at_rp=np.ascontiguousarray(np.concatenate([state.aids.at_rp, cf[idx]])))
+        state.kind_t[ATTITUDE] = np.concatenate([state.kind_t[ATTITUDE], t_all[idx]])
     return _close(state, imu)
 
 
