@@ -187,7 +187,7 @@ def test_readers_take_the_live_solution_channels(recording, capsys):
 def test_nmea_out_on_udp_parses_and_says_dead_reckoning(recording):
     out, stdout, _, data = recording
     lines = [ln for d in data for ln in d.decode("ascii").split("\r\n") if ln]
-    assert len(lines) > 4 * 50, len(lines)            # GGA, RMC, VTG, HDT once a second of data
+    assert len(lines) > 4 * 50, (len(lines), stdout)            # GGA, RMC, VTG, HDT once a second of data
     msgs = [pynmea2.parse(ln, check=True) for ln in lines]   # check=True: a bad checksum raises
     assert {m.sentence_type for m in msgs} == {"GGA", "RMC", "VTG", "HDT"}
     assert all(ln.startswith("$IN") for ln in lines)
@@ -197,10 +197,10 @@ def test_nmea_out_on_udp_parses_and_says_dead_reckoning(recording):
     topics = read_topics(out)
     t_out = next(m.start_ns for m, _ in topics["/annotations"] if m.label == "gnss-outage-start")
     # after the cut: dead reckoning (mode E, RMC status V, GGA quality 6); before: GNSS-aided (A, 1)
-    assert rmc[-1].mode_indicator == "E" and rmc[-1].status == "V" and vtg[-1].faa_mode == "E"
-    assert gga[-1].gps_qual == 6 and rmc[0].mode_indicator == "A" and gga[0].gps_qual == 1
+    assert rmc[-1].mode_indicator == "E" and rmc[-1].status == "V" and vtg[-1].faa_mode == "E", lines[-4:]
+    assert gga[-1].gps_qual == 6 and rmc[0].mode_indicator == "A" and gga[0].gps_qual == 1, lines[:4] + lines[-4:]
     n_e = sum(m.mode_indicator == "E" for m in rmc)
-    assert abs(n_e - (DURATION_S - GNSS_UNTIL_S)) <= 5, n_e
+    assert abs(n_e - (DURATION_S - GNSS_UNTIL_S)) <= 5, (n_e, len(rmc), stdout)
     # the positions are Method 2's live solution (to the sentence's 1e-4 minute)
     t, lat, lon, _ = _solution_rows(topics, "method2")
     last = rmc[-1]
