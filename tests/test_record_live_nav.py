@@ -202,8 +202,13 @@ def test_nmea_out_on_udp_parses_and_says_dead_reckoning(recording):
     n_e = sum(m.mode_indicator == "E" for m in rmc)
     assert abs(n_e - (DURATION_S - GNSS_UNTIL_S)) <= 5, (n_e, len(rmc), stdout)
     # the positions are Method 2's live solution (to the sentence's 1e-4 minute)
+    import datetime as dt
+
     t, lat, lon, _ = _solution_rows(topics, "method2")
-    last = rmc[-1]
-    k = int(np.argmin(np.abs(lat - np.radians(last.latitude))))
-    assert abs(np.degrees(lat[k]) - last.latitude) < 1e-5 and abs(np.degrees(lon[k]) - last.longitude) < 1e-5
+    for m in (rmc[0], rmc[len(rmc) // 2], rmc[-1]):           # the row of the sentence's time (to its 10 ms)
+        when = dt.datetime.combine(m.datestamp, m.timestamp).replace(tzinfo=dt.UTC)
+        t_cs = round(when.timestamp() * 100)
+        k = np.flatnonzero(t // 10_000_000 == t_cs)
+        assert len(k) == 1, (m, len(k))
+        assert abs(np.degrees(lat[k[0]]) - m.latitude) < 1e-5 and abs(np.degrees(lon[k[0]]) - m.longitude) < 1e-5
     assert t_out > 0
