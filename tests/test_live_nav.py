@@ -116,6 +116,17 @@ def test_live_method2_with_every_aid_is_the_replay(trial_file):
         np.testing.assert_allclose(live[name].values, ref[name].values, rtol=0, atol=1e-12, err_msg=name)
 
 
+def test_the_example_config_live_tables_parse_uncommented():
+    text = (pathlib.Path(__file__).parents[1] / "recorder" / "example_trial.toml").read_text()
+    head, tail = text.split("# Live navigation")
+    live = "\n".join(line[2:] for line in tail.splitlines()[1:] if line.startswith("# "))
+    cfg = parse_config(head + live, "example_trial.toml")
+    assert cfg.nav.gnss_until == "15min" and cfg.nav.method2 == {"heading_aid": "gyrocompass"}
+    assert cfg.output.nmea.transport == "udp://127.0.0.1:10110" and cfg.output.nmea.sentences == ("GGA", "RMC", "VTG", "HDT")
+    nav = LiveNav("both", cfg.dataset_info(), {"method2": cfg.nav.method2}, gnss_until=cfg.nav.gnss_until)
+    assert set(nav.runners) == {"method1", "method2"} and nav.cut_ns is None   # resolved at the first IMU sample
+
+
 def test_bad_live_settings_are_one_line():
     with pytest.raises(LiveNavError, match="choose 1, 2 or both"):
         LiveNav("3")
