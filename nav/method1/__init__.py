@@ -159,7 +159,7 @@ from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothi
 from nav.method1.output import _assemble, _outputs, _summary, _write_trace
 from nav.method1.position import _dead_reckoning, _start_position
 from nav.method1.speed import _RATE_HALF_NS, _calibration_ready, _dvl_at_steps, _dvl_pings, _front_end, _leg_offset, _speed, _steps
-from nav.method1.state import State, _stage
+from nav.method1.state import State, _stage, _Tail
 from nav.method1.temperature import _temperature, _temperature_means
 from nav.mounting import device_mounting
 from nav.trace import Trace
@@ -248,6 +248,7 @@ def step(state: State, block: Trial) -> tuple[State, dict]:
             raise ValueError("method1: a block must follow the data already seen")
     _append(state, imu, dvl)
     out = _advance(state)
+    _forget(state)
     state.runtime_s += time.perf_counter() - t_start
     return state, out
 
@@ -264,6 +265,7 @@ def finish(state: State) -> tuple[dict, Trace]:
     out = _advance(state)
     if not state.calibrated:
         raise Method1Error("method1: no DVL ping with bottom lock in the trial: no speed to dead-reckon with")
+    _release_sums(state)
     state.runtime_s += time.perf_counter() - t_start
     stage = ("trace", time.perf_counter())
     _assemble(state)
@@ -271,6 +273,50 @@ def finish(state: State) -> tuple[dict, Trace]:
     _stage(state.stages, stage, None)
     state.trace.summary.update({"runtime_s": state.runtime_s, "stage_times_s": state.stages, **_summary(state)})
     return out, state.trace
+
+
+def _forget(r: State) -> None:
+    """Let go the running sums' rows no stage will read again (memory layout only: the values are unchanged).
+
+    ``cs_omega``, ``cs_f``: the next steps read from the last step's sample on
+    (:func:`~nav.method1.speed._steps`), the body rate of a ping from 50 ms
+    before the earliest ping still waiting, or after the last ping seen
+    (:func:`~nav.method1.speed._rate_at`); ``cs_wz``: the next trailing mean
+    reads from one smoothing window before the next sample to integrate
+    (:func:`~nav.method1.heading._heading`). No other stage reads them (the
+    Euler yaw rate and the alignment read the raw samples, ``wz``, the steps).
+    """
+    n = len(r.imu_t_g)
+    if not n:
+        return
+    keep = int(r.step_idx.a[-1]) if len(r.step_idx) else 0
+    t, imu_t = r.dvl_raw_t.a, r.imu_t
+    t_next = int(t[r.dvl_pending[0]]) if r.dvl_pending else (int(t[-1]) + 1 if len(t) else None)
+    if t_next is None:
+        keep = 0
+    else:
+        keep = min(keep, int(np.searchsorted(imu_t, t_next - _RATE_HALF_NS, "left")) - 1)
+    keep = max(0, min(keep, n - 1))   # the last row: the next block's running sums continue from it
+    r.cs_omega.forget(keep)
+    r.cs_f.forget(keep)
+    if r.i0 is None or not len(r.cs_wz) or r.smooth_w < 0:
+        return
+    k0 = len(r.psi_g)                 # the next outage sample to integrate
+    if r.smooth_w > 0:
+        lo = k0 + 1 - r.smooth_w
+    else:
+        window_ns = int(float(r.cfg["dzupt_smooth_s"]) * 1e9) + 1_000_000
+        t_k = imu_t[min(r.i0 + k0, n - 1)]
+        lo = int(np.searchsorted(imu_t, t_k - window_ns, "left")) - r.i0
+    r.cs_wz.forget(max(0, min(lo - 2, len(r.cs_wz) - 1)))
+
+
+def _release_sums(r: State) -> None:
+    """After the last advance: the running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``; 56 bytes an IMU
+    sample, 480 MB a day at 100 Hz) are read by no stage any more; let them go before the trace is built."""
+    for name in ("cs_omega", "cs_f", "cs_wz"):
+        old = getattr(r, name)
+        setattr(r, name, _Tail(old._a.shape[1:], old._a.dtype))
 
 
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:
@@ -303,7 +349,7 @@ def _append(r: State, imu, dvl, yaw_rate: np.ndarray | None = None) -> None:
         r.wz_g.extend(_yaw_rate(r, imu.t_ns, omega, f) if yaw_rate is None else yaw_rate)
         _temperature_means(r, np.asarray(imu["temperature_c"], float))
         r.cs_omega.extend(omega)
-        r.cs_omega.a[n0:, 2] -= r.bias0            # the state's copy: the z rate less the leg's bias
+        r.cs_omega.rows(n0)[:, 2] -= r.bias0       # the state's copy: the z rate less the leg's bias
         r.cs_omega.cumsum_from(n0)
         r.cs_f.extend_cumsum(f)
         if r.i0 is None:

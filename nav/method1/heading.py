@@ -213,7 +213,7 @@ def _heading(r: State) -> None:
     if r.smooth_w < 0:
         smooth = omega
     else:   # trailing mean over dzupt_smooth_s (direction_kf.trailing_mean, carried over the blocks)
-        cs = r.cs_wz.a                     # cs[i]: the sum of the outage's samples 0..i
+        cs = r.cs_wz                       # cs.at(i): the sum of the outage's samples 0..i
         idx = np.arange(k0 - i0 + 1, k1 - i0 + 1)
         if r.smooth_w > 0:
             lo = np.maximum(idx - r.smooth_w, 0)
@@ -222,7 +222,7 @@ def _heading(r: State) -> None:
             base = max(i0, int(np.searchsorted(r.imu_t, r.imu_t[k0] - int(window_s * 1e9) - 1_000_000, "left")))
             t_rel = (r.imu_t[base:k1] - r.imu_t[i0]) * 1e-9
             lo = base - i0 + np.searchsorted(t_rel, t_s - window_s, "right")
-        smooth = (cs[idx - 1] - np.where(lo > 0, cs[np.maximum(lo - 1, 0)], 0.0)) / (idx - lo)
+        smooth = (cs.at(idx - 1) - np.where(lo > 0, cs.at(np.where(lo > 0, lo - 1, cs.base)), 0.0)) / (idx - lo)
     psi, bias, rate, ws, we, wb, wp = dzupt._heading_loop(
         t_s, omega, np.ascontiguousarray(smooth, dtype=np.float64), r.dz_st, r.dz_sti,
         float(cfg["dzupt_threshold_rad_s"]), float(cfg["dzupt_window_s"]), bool(cfg["dzupt_enabled"]),

@@ -30,9 +30,8 @@ def _steps(r: State) -> None:
     prev = np.concatenate([[r.step_idx.a[-1] if done else -1], new[:-1]])
     cnt = (new - prev)[:, None]
     for cs, out in ((r.cs_omega, r.w_k), (r.cs_f, r.f_k)):
-        c = cs.a
-        lo = np.where((prev >= 0)[:, None], c[np.maximum(prev, 0)], 0.0)
-        out.extend((c[new] - lo) / cnt, fresh=True)
+        lo = np.where((prev >= 0)[:, None], cs.at(np.where(prev >= 0, prev, cs.base)), 0.0)
+        out.extend((cs.at(new) - lo) / cnt, fresh=True)
     r.step_idx.extend(new)
 
 
@@ -71,16 +70,19 @@ def _dvl_pings(r: State) -> None:
 def _rate_at(r: State, t_ns: np.ndarray) -> np.ndarray:
     """The bias-corrected body rate at times ``t_ns``: the mean over +/- 50 ms (the nearest sample if none there),
     from the running sums (:func:`nav.dvl_mount.rate_at` on the samples)."""
-    imu_t, cs = r.imu_t, r.cs_omega.a
+    imu_t, cs = r.imu_t, r.cs_omega
     lo = np.searchsorted(imu_t, t_ns - _RATE_HALF_NS, "left")
     hi = np.searchsorted(imu_t, t_ns + _RATE_HALF_NS, "right")
     near = np.clip(np.searchsorted(imu_t, t_ns), 0, len(imu_t) - 1)
 
-    def below(i):      # the sum of the samples before i
-        return np.where((i > 0)[:, None], cs[np.maximum(i - 1, 0)], 0.0)
     cnt = hi - lo
-    inside = (cs[np.maximum(hi - 1, 0)] - below(lo)) / np.maximum(cnt, 1)[:, None]
-    return np.where((cnt > 0)[:, None], inside, cs[near] - below(near))
+    used = cnt > 0     # the mean over the window; else the nearest sample (each read only where it is taken)
+
+    def below(i, where):      # the sum of the samples before i
+        take = where & (i > 0)
+        return np.where(take[:, None], cs.at(np.where(take, i - 1, cs.base)), 0.0)
+    inside = (cs.at(np.where(used, hi - 1, cs.base)) - below(lo, used)) / np.maximum(cnt, 1)[:, None]
+    return np.where(used[:, None], inside, cs.at(np.where(used, cs.base, near)) - below(near, ~used))
 
 
 def _dvl_at_steps(r: State) -> None:

@@ -75,6 +75,72 @@ class _Grow:
         return self.n
 
 
+class _Tail(_Grow):
+    """A :class:`_Grow` of running sums whose rows before ``base`` can be let go (:meth:`forget`).
+
+    Rows keep their index in the whole run: :meth:`at` and :meth:`rows` take
+    it; the storage holds rows ``base`` to ``n - 1``. Only the stages' next
+    reads need the rows after their cursors, so a run stepped block by block
+    holds the last block and a window, not the whole trial (``.a``, the whole
+    run's rows, exists only while nothing has been let go).
+    """
+
+    def __init__(self, tail: tuple = (), dtype=float):
+        super().__init__(tail, dtype)
+        self.base = 0
+
+    def _held(self) -> int:
+        return self.n - self.base
+
+    def extend(self, rows, fresh: bool = False) -> None:
+        n, self.n = self.n, self._held()
+        try:
+            super().extend(rows, fresh)
+        finally:
+            self.n = n + (self.n - (n - self.base))
+
+    def reserve(self, n: int) -> None:
+        held, self.n = self.n, self._held()
+        try:
+            super().reserve(n - self.base)
+        finally:
+            self.n = held
+
+    def cumsum_from(self, n: int) -> None:
+        lo = max(n - 1, 0)
+        if lo < self.base:
+            raise IndexError(f"row {lo} was let go (rows from {self.base} are held)")
+        h = self._a[lo - self.base: self._held()]
+        np.cumsum(h, axis=0, out=h)
+
+    def at(self, idx) -> np.ndarray:
+        """Rows by their index in the whole run (an int array, or an int)."""
+        idx = np.asarray(idx)
+        if idx.size and int(idx.min()) < self.base:
+            raise IndexError(f"row {int(idx.min())} was let go (rows from {self.base} are held)")
+        return self._a[: self._held()][idx - self.base]
+
+    def rows(self, lo: int) -> np.ndarray:
+        """Rows lo to the end (a view)."""
+        if lo < self.base:
+            raise IndexError(f"row {lo} was let go (rows from {self.base} are held)")
+        return self._a[lo - self.base: self._held()]
+
+    def forget(self, before: int) -> None:
+        """Let the rows before ``before`` go (the storage shrinks to the rows held)."""
+        before = min(int(before), self.n)
+        if before <= self.base:
+            return
+        self._a = self._a[before - self.base: self._held()].copy()
+        self.base = before
+
+    @property
+    def a(self) -> np.ndarray:
+        if self.base:
+            raise IndexError(f"rows before {self.base} were let go: use at() or rows()")
+        return self._a[: self.n]
+
+
 @dataclass
 class State:
     """Method 1 so far: what :func:`init` learnt on the GNSS leg, each stage's carried state, the data and outputs.
@@ -83,6 +149,9 @@ class State:
     The data seen are kept in growing arrays (IMU samples ``imu_*``, DVL
     pings ``dvl_*``); each stage below has a cursor into them and carries its
     own loop state, so a block is processed once, whatever the block size.
+    The running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``,
+    :class:`_Tail`) hold only the rows the stages will still read: each step
+    lets go the rest (:func:`nav.method1._forget`), finish all of them.
     """
 
     cfg: dict
@@ -103,8 +172,8 @@ class State:
     yr_rp: np.ndarray | None = None
     yr_t_prev: float = 0.0
     temp_part: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the temperatures of the second begun
-    cs_omega: _Grow = field(default_factory=lambda: _Grow((3,)))         # running sums (z less the leg's bias)
-    cs_f: _Grow = field(default_factory=lambda: _Grow((3,)))
+    cs_omega: _Tail = field(default_factory=lambda: _Tail((3,)))         # running sums (z less the leg's bias)
+    cs_f: _Tail = field(default_factory=lambda: _Tail((3,)))
     dvl_raw_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     dvl_raw_lock: _Grow = field(default_factory=lambda: _Grow((), bool))
     dvl_raw_v: _Grow = field(default_factory=lambda: _Grow((3,)))
@@ -157,7 +226,7 @@ class State:
     heading0: float = 0.0
     # 4. heading over the outage (DZUPT)
     smooth_w: int = 0                          # the yaw-rate smoothing window in samples (0: by time)
-    cs_wz: _Grow = field(default_factory=lambda: _Grow(()))
+    cs_wz: _Tail = field(default_factory=lambda: _Tail(()))           # indexed by outage sample
     dz_st: np.ndarray | None = None
     dz_sti: np.ndarray | None = None
     psi_g: _Grow = field(default_factory=lambda: _Grow(()))
