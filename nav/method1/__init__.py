@@ -159,7 +159,7 @@ from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothi
 from nav.method1.output import _assemble, _outputs, _summary, _write_trace
 from nav.method1.position import _dead_reckoning, _start_position
 from nav.method1.speed import _RATE_HALF_NS, _calibration_ready, _dvl_at_steps, _dvl_pings, _front_end, _leg_offset, _speed, _steps
-from nav.method1.state import State, _stage, _Tail
+from nav.method1.state import State, _stage
 from nav.method1.temperature import _temperature, _temperature_means
 from nav.mounting import device_mounting
 from nav.trace import Trace
@@ -285,6 +285,14 @@ def _forget(r: State) -> None:
     reads from one smoothing window before the next sample to integrate
     (:func:`~nav.method1.heading._heading`). No other stage reads them (the
     Euler yaw rate and the alignment read the raw samples, ``wz``, the steps).
+
+    Once calibrated, the outage's results at each sample: the dead reckoning
+    (:func:`~nav.method1.position._dead_reckoning`) reads the heading and the
+    slip from its next sample on, :func:`~nav.method1.output._outputs` the
+    results from there (the trace epochs' rows it keeps, ``out_*``), the slip
+    stage the bias from its next sample and the last low-passed rate. The
+    unwrapped heading (``psi_g``, which the current's pings read) and the yaw
+    rate (``hrate_g``) are kept whole.
     """
     n = len(r.imu_t_g)
     if not n:
@@ -309,14 +317,24 @@ def _forget(r: State) -> None:
         t_k = imu_t[min(r.i0 + k0, n - 1)]
         lo = int(np.searchsorted(imu_t, t_k - window_ns, "left")) - r.i0
     r.cs_wz.forget(max(0, min(lo - 2, len(r.cs_wz) - 1)))
+    if not r.calibrated:              # the leg's verdict reads the leg's low-passed rate and the first slip
+        return
+    k_dr = len(r.ned_g)               # the next sample to dead-reckon and to give out
+    for g in (r.heading_g, r.beta_g, r.speed_g, r.v_ne_g, r.ned_g, r.ned_plain_g):
+        g.forget(k_dr)
+    k_slip = len(r.rate_lp_g) - r.i0  # the next sample of the slip stage
+    r.hbias_g.forget(min(k_dr, k_slip))
+    r.rate_lp_g.forget(min(r.i0 + k_dr, len(r.rate_lp_g) - 1))
 
 
 def _release_sums(r: State) -> None:
     """After the last advance: the running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``; 56 bytes an IMU
-    sample, 480 MB a day at 100 Hz) are read by no stage any more; let them go before the trace is built."""
-    for name in ("cs_omega", "cs_f", "cs_wz"):
-        old = getattr(r, name)
-        setattr(r, name, _Tail(old._a.shape[1:], old._a.dtype))
+    sample, 480 MB a day at 100 Hz) and the results at each outage sample (heading, bias, slip, low-passed rate,
+    speed, velocity, position: 88 bytes a sample) are read by no stage any more, the trace taking the trace
+    epochs' rows (``out_*``); let them go before the trace is built (their lengths stay, their rows are gone)."""
+    for g in (r.cs_omega, r.cs_f, r.cs_wz, r.heading_g, r.hbias_g, r.beta_g, r.rate_lp_g, r.speed_g, r.v_ne_g,
+              r.ned_g, r.ned_plain_g):
+        g.forget(len(g))
 
 
 def run(trial: Trial, outage_start_ns: int, config: dict | None = None) -> Trace:

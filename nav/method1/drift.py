@@ -8,7 +8,7 @@ from nav import direction_kf, slip
 from nav.earth import lla_to_ned
 from nav.method1.config import DEG
 from nav.method1.position import _dead_reckon
-from nav.method1.state import State, _Grow
+from nav.method1.state import State, _Grow, _Tail
 from nav.mounting import device_mounting
 
 
@@ -40,8 +40,9 @@ def _slip(r: State) -> None:
     if k0 >= k1:
         return
     t_s = (r.imu_t[k0 - 1:k1] - r.imu_t[0]) * 1e-9
-    x = r.wz[k0:k1] - r.hbias_g.a[k0 - r.i0:]
-    y = slip.lowpass_block(t_s[1:], np.ascontiguousarray(x), float(r.cfg["slip_lag_s"]), float(r.rate_lp_g.a[-1]), t_s[0])
+    x = r.wz[k0:k1] - r.hbias_g.rows(k0 - r.i0)
+    y = slip.lowpass_block(t_s[1:], np.ascontiguousarray(x), float(r.cfg["slip_lag_s"]), float(r.rate_lp_g.at(k0 - 1)),
+                           t_s[0])
     r.rate_lp_g.extend(y, fresh=True)
     r.beta_g.extend(slip.slip_angle(y, r.slip_gain, float(r.cfg["slip_sign"])) if r.use_slip else np.zeros(len(y)), fresh=True)
 
@@ -128,7 +129,7 @@ def _choose(r: State) -> None:
         r.use_slip, r.ship_applied = _choose_ship_model(r.trace, r.fit, r.use_slip, mode, r.outage_start_ns, cfg)
         if not r.use_slip:
             n = len(r.beta_g)
-            r.beta_g = _Grow(())
+            r.beta_g = _Tail(())
             r.beta_g.extend(np.zeros(n))
         if not r.ship_applied:
             mode = 2

@@ -20,38 +20,43 @@ def _outputs(r: State, n0: int) -> dict:
     if r.finished and r.i0 is not None and n1 == len(r.imu_t_g) - r.i0 and n1 and (len(sel) or n0 < n1) \
             and (not len(sel) or sel[-1] != n1 - 1) and (not len(r.out_sel) or r.out_sel.a[-1] != n1 - 1):
         sel = np.append(sel, n1 - 1)
-    ned = r.ned_g.a[sel]
+    ned = r.ned_g.at(sel)
     lat, lon, _ = ned_to_lla(_down0(ned), *r.origin) if len(sel) else (np.zeros(0), np.zeros(0), None)
-    r.out_sel.extend(sel, fresh=True)
-    r.out_lat.extend(lat, fresh=True)
-    r.out_lon.extend(lon, fresh=True)
-    v_ne = r.v_ne_g.a[sel]
+    v_ne = r.v_ne_g.at(sel)
+    heading, speed, bias, beta = r.heading_g.at(sel), r.speed_g.at(sel), r.hbias_g.at(sel), r.beta_g.at(sel)
+    # what the trace takes of the outage samples (the samples' rows are let go, _forget)
+    for g, v in ((r.out_sel, sel), (r.out_lat, lat), (r.out_lon, lon), (r.out_heading, heading), (r.out_speed, speed),
+                 (r.out_bias, bias), (r.out_beta, beta), (r.out_v_ne, v_ne), (r.out_ned, ned),
+                 (r.out_ned_plain, r.ned_plain_g.at(sel)),
+                 (r.out_rate_lp, r.rate_lp_g.at(r.i0 + sel) if len(sel) else np.zeros(0))):
+        g.extend(v)
     return {"t_ns": r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64), "lat_rad": np.asarray(lat),
-            "lon_rad": np.asarray(lon), "ned_m": ned, "heading_rad": r.heading_g.a[sel],
-            "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": r.speed_g.a[sel],
-            "bias_rad_s": r.hbias_g.a[sel], "slip_rad": r.beta_g.a[sel]}
+            "lon_rad": np.asarray(lon), "ned_m": ned, "heading_rad": heading,
+            "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": speed,
+            "bias_rad_s": bias, "slip_rad": beta}
 
 
 def _assemble(r: State) -> None:
-    """The whole run's arrays for the trace and the summary."""
+    """The whole run's arrays for the trace and the summary (the results at the trace epochs, ``out_sel``, but for
+    the unwrapped heading and the yaw rate: every outage sample)."""
     t_out = r.t_out
     w = r.windows
     ws = np.array([x[0] for x in w], np.int64)
     we = np.array([x[1] for x in w], np.int64)
     psi = r.psi_g.a
-    r.h = dzupt.HeadingResult(heading_rad=r.heading_g.a, heading_unwrapped_rad=psi, bias_rad_s=r.hbias_g.a,
+    r.h = dzupt.HeadingResult(heading_rad=r.out_heading.a, heading_unwrapped_rad=psi, bias_rad_s=r.out_bias.a,
                               rate_rad_s=r.hrate_g.a, windows_start_ns=ws, windows_end_ns=we,
                               windows_bias_rad_s=np.array([x[2] for x in w]),
                               windows_prev_bias_rad_s=np.array([x[3] for x in w]))
     r.s = speed_kf.SpeedResult(t_ns=r.kf_t, x=r.kf_xs.a, P=r.kf_Ps.a, dvl_t_ns=r.kf_dvl_t.a,
                                dvl_innovation=r.kf_inno.a, dvl_S=r.kf_S.a, dvl_used=r.kf_used.a)
     r.current_n = None if r.current_g is None else r.current_g.a
-    r.beta, r.rate_lp = r.beta_g.a, r.rate_lp_g.a
-    r.speed, r.v_ne, r.ned, r.ned_plain = r.speed_g.a, r.v_ne_g.a, r.ned_g.a, r.ned_plain_g.a
+    r.beta, r.rate_lp = r.out_beta.a, r.out_rate_lp.a
+    r.speed, r.v_ne, r.ned, r.ned_plain = r.out_speed.a, r.out_v_ne.a, r.out_ned.a, r.out_ned_plain.a
     r.temp_t, r.temp_1s = r.temp_t_g.a, r.temp_1s_g.a
     r.temp_change = r.temp_change_g.a
     r.dvl_t, r.v_ref_b = r.dvl_t_g.a, r.v_ref_g.a
-    assert len(r.ned) == len(t_out)
+    assert len(r.ned_g) == len(t_out) and len(r.ned) == len(r.out_sel)
 
 
 def _write_trace(r: State) -> None:
@@ -62,11 +67,12 @@ def _write_trace(r: State) -> None:
     lat, lon = r.out_lat.a, r.out_lon.a
     trace.add("solution/lat_rad", ts, lat, "rad")
     trace.add("solution/lon_rad", ts, lon, "rad")
-    trace.add("solution/heading_rad", ts, h.heading_rad[sel], "rad")
-    trace.add("solution/course_rad", ts, np.arctan2(r.v_ne[sel, 1], r.v_ne[sel, 0]), "rad")
-    trace.add("solution/speed_mps", ts, r.speed[sel], "m/s")
-    trace.add("position/ned_m", ts, r.ned[sel, :2], "m", ("north", "east"))
-    lat_b, lon_b, _ = ned_to_lla(_down0(r.ned_plain[sel]), *r.origin)
+    trace.add("solution/heading_rad", ts, h.heading_rad, "rad")
+    v_n, v_e = np.ascontiguousarray(r.v_ne[:, 0]), np.ascontiguousarray(r.v_ne[:, 1])   # as the columns of v_ne[sel]
+    trace.add("solution/course_rad", ts, np.arctan2(v_e, v_n), "rad")
+    trace.add("solution/speed_mps", ts, r.speed, "m/s")
+    trace.add("position/ned_m", ts, r.ned[:, :2], "m", ("north", "east"))
+    lat_b, lon_b, _ = ned_to_lla(_down0(r.ned_plain), *r.origin)
     trace.add("baseline/lat_rad", ts, lat_b, "rad")
     trace.add("baseline/lon_rad", ts, lon_b, "rad")
     g = np.isfinite(d.x[:, 0])
@@ -80,7 +86,7 @@ def _write_trace(r: State) -> None:
     trace.add("direction_kf/innovation", d.t_ns[g], d.innovation[g], "", ("direction_rad", "yaw_rate_rad_s"))
     trace.add("direction_kf/gated", d.t_ns, d.gated.astype(float), "")
     trace.add("direction_kf/bias_rad_s", d.t_ns, d.bias_rad_s, "rad/s", panel="bias")
-    trace.add("heading/bias_rad_s", ts, h.bias_rad_s[sel], "rad/s", panel="bias")
+    trace.add("heading/bias_rad_s", ts, h.bias_rad_s, "rad/s", panel="bias")
     trace.add("heading/yaw_rate_rad_s", ts, h.rate_rad_s[sel], "rad/s")
     trace.add("dzupt/bias_rad_s", np.concatenate([[r.outage_start_ns], h.windows_end_ns]),
               np.concatenate([[r.bias0], h.windows_bias_rad_s]), "rad/s", of="heading/bias_rad_s", panel="bias")
@@ -89,12 +95,12 @@ def _write_trace(r: State) -> None:
                                h.windows_bias_rad_s]) if len(h.windows_end_ns) else np.zeros((0, 3)), "",
               ("duration_s", "previous_bias_rad_s", "bias_rad_s"))
     trace.add("dzupt/window_start_ns", h.windows_end_ns, h.windows_start_ns.astype(np.float64), "ns")
-    trace.add("slip/slip_rad", ts, r.beta[sel], "rad")
+    trace.add("slip/slip_rad", ts, r.beta, "rad")
     trace.add("slip/crab_rad", np.asarray(r.crab_t, dtype=np.int64), np.asarray(r.crab_v), "rad")
     if r.current_n is not None:
         k_out = s.t_ns >= r.outage_start_ns
         trace.add("current/current_n_mps", s.t_ns[k_out], r.current_n[k_out], "m/s", ("north", "east"))
-    trace.add("slip/yaw_rate_lp_rad_s", ts, r.rate_lp[r.i0:][sel], "rad/s")
+    trace.add("slip/yaw_rate_lp_rad_s", ts, r.rate_lp, "rad/s")
     _write_speed_trace(r)
     after = r.temp_t >= r.outage_start_ns
     trace.add("temperature/imu_c", r.temp_t[after], r.temp_1s[after], "C")

@@ -27,8 +27,8 @@ def _dead_reckoning(r: State) -> None:
     j0 = int(r.dr_sti[0])                  # the loops' step: only the steps from it on are passed
     kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
     kf_x = r.vel_xy[j0:n_kf]
-    heading = r.heading_g.a[k0:k1]
-    beta = np.ascontiguousarray(r.beta_g.a[k0:k1])
+    heading = r.heading_g.rows(k0)[: k1 - k0]
+    beta = np.ascontiguousarray(r.beta_g.rows(k0)[: k1 - k0])
     crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
             else _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1]))
     cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]

@@ -99,6 +99,13 @@ class _Tail(_Grow):
         finally:
             self.n = n + (self.n - (n - self.base))
 
+    def claim(self, m: int) -> np.ndarray:
+        self.n = self._held()
+        try:
+            return super().claim(m)
+        finally:
+            self.n += self.base
+
     def reserve(self, n: int) -> None:
         held, self.n = self.n, self._held()
         try:
@@ -149,9 +156,11 @@ class State:
     The data seen are kept in growing arrays (IMU samples ``imu_*``, DVL
     pings ``dvl_*``); each stage below has a cursor into them and carries its
     own loop state, so a block is processed once, whatever the block size.
-    The running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``,
-    :class:`_Tail`) hold only the rows the stages will still read: each step
-    lets go the rest (:func:`nav.method1._forget`), finish all of them.
+    The running sums of the data (``cs_omega``, ``cs_f``, ``cs_wz``) and the
+    outage's results at each sample (heading, bias, slip, low-passed yaw rate,
+    speed, velocity, position: :class:`_Tail`) hold only the rows the stages
+    will still read: each step lets go the rest (:func:`nav.method1._forget`),
+    finish all of them; the results at the trace epochs are kept (``out_*``).
     """
 
     cfg: dict
@@ -230,17 +239,17 @@ class State:
     dz_st: np.ndarray | None = None
     dz_sti: np.ndarray | None = None
     psi_g: _Grow = field(default_factory=lambda: _Grow(()))
-    heading_g: _Grow = field(default_factory=lambda: _Grow(()))       # psi wrapped to [-pi, pi)
-    hbias_g: _Grow = field(default_factory=lambda: _Grow(()))
+    heading_g: _Tail = field(default_factory=lambda: _Tail(()))       # psi wrapped to [-pi, pi)
+    hbias_g: _Tail = field(default_factory=lambda: _Tail(()))
     hrate_g: _Grow = field(default_factory=lambda: _Grow(()))
     windows: list = field(default_factory=list)          # (start ns, end ns, bias, previous bias)
     # 5. slip
-    rate_lp_g: _Grow = field(default_factory=lambda: _Grow(()))
+    rate_lp_g: _Tail = field(default_factory=lambda: _Tail(()))          # by IMU sample (the leg's too)
     slip_gain: float = 0.0
     full_rate: float | None = None
     ship: bool = False
     use_slip: bool = False
-    beta_g: _Grow = field(default_factory=lambda: _Grow(()))
+    beta_g: _Tail = field(default_factory=lambda: _Tail(()))
     # 6. current, crab, position
     cur_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))     # pings of the current's mean
     cur_cs: _Grow = field(default_factory=lambda: _Grow((2,)))
@@ -257,10 +266,10 @@ class State:
     dr_sti: np.ndarray | None = None
     dr_plain_st: np.ndarray | None = None
     dr_plain_sti: np.ndarray | None = None
-    speed_g: _Grow = field(default_factory=lambda: _Grow(()))
-    v_ne_g: _Grow = field(default_factory=lambda: _Grow((2,)))
-    ned_g: _Grow = field(default_factory=lambda: _Grow((2,)))          # north, east
-    ned_plain_g: _Grow = field(default_factory=lambda: _Grow((2,)))
+    speed_g: _Tail = field(default_factory=lambda: _Tail(()))
+    v_ne_g: _Tail = field(default_factory=lambda: _Tail((2,)))
+    ned_g: _Tail = field(default_factory=lambda: _Tail((2,)))          # north, east
+    ned_plain_g: _Tail = field(default_factory=lambda: _Tail((2,)))
     origin: tuple[float, float, float] | None = None
     # 7. temperature: 1 s means, the reference, the change over the outage
     temp_m: int = 1
@@ -272,7 +281,8 @@ class State:
     temp_out: bool = False
     stages: dict = field(default_factory=dict)
     runtime_s: float = 0.0
-    # filled by finish() for the trace
+    # filled by finish() for the trace (heading, bias, speed, velocity, position, slip, low-passed rate at the
+    # trace epochs ``out_sel``, what _outputs kept of them: the rows at each outage sample are let go)
     h: dzupt.HeadingResult | None = None
     s: speed_kf.SpeedResult | None = None
     current_n: np.ndarray | None = None
@@ -290,6 +300,14 @@ class State:
     out_sel: _Grow = field(default_factory=lambda: _Grow((), np.int64))   # the outputs' outage samples, lat, lon
     out_lat: _Grow = field(default_factory=lambda: _Grow(()))
     out_lon: _Grow = field(default_factory=lambda: _Grow(()))
+    out_heading: _Grow = field(default_factory=lambda: _Grow(()))
+    out_speed: _Grow = field(default_factory=lambda: _Grow(()))
+    out_bias: _Grow = field(default_factory=lambda: _Grow(()))
+    out_beta: _Grow = field(default_factory=lambda: _Grow(()))
+    out_rate_lp: _Grow = field(default_factory=lambda: _Grow(()))
+    out_v_ne: _Grow = field(default_factory=lambda: _Grow((2,)))
+    out_ned: _Grow = field(default_factory=lambda: _Grow((2,)))
+    out_ned_plain: _Grow = field(default_factory=lambda: _Grow((2,)))
 
     @property
     def imu_t(self) -> np.ndarray:
