@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +33,35 @@ def start_recorder(config: pathlib.Path, output: pathlib.Path, *extra: str, pree
         [sys.executable, "-m", "seatrial", "record", str(config), "-o", str(output), "--no-status", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=str(ROOT), preexec_fn=preexec_fn,
     )
+
+
+def record_devices(config: pathlib.Path, output: pathlib.Path, devices: dict, wait_s: float, *extra: str,
+                   connect_timeout: float = 20.0, settle_s: float = 1.0, stop_timeout: float = 30.0,
+                   start_delay_s: float = 0.2) -> tuple[int, bytes, bytes]:
+    """`seatrial record` of virtual devices (``sim.devices``) from their first to their last byte.
+
+    ``devices``: {name in the config: virtual device}. Starts the recorder, waits for every device to be connected, plays the devices (``start_delay_s``
+    apart), waits up to ``wait_s`` for each to finish, lets the recorder take the last bytes for
+    ``settle_s``, then Ctrl-C. The devices are stopped whatever happens. Returns (returncode, stdout, stderr).
+    """
+    from sim.devices import start_all
+
+    names, devices = set(devices), list(devices.values())
+    proc = start_recorder(config, output, *extra)
+    try:
+        wait_connected(output, names, proc, timeout=connect_timeout)
+        start_all(devices, start_delay_s)
+        for d in devices:
+            assert d.wait(wait_s), f"{d.name} did not finish within {wait_s} s"
+        time.sleep(settle_s)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=stop_timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for d in devices:
+            d.stop()
+    return proc.returncode, stdout, stderr
 
 
 def wait_connected(path: pathlib.Path, devices: set[str], proc: subprocess.Popen | None = None, timeout: float = 20.0) -> None:

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import math
 import pathlib
-import signal
 import sys
 
 import numpy as np
 import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from _recorder_harness import col, read_topics, start_recorder, vec, wait_connected
+from _recorder_harness import col, read_topics, record_devices, vec
 
 import sim
 from recorder import protocols
@@ -24,7 +23,7 @@ from recorder.log_import import import_logs
 from recorder.processor import RAW_PIN_MAX_NS
 from recorder.protocols import sbf, ubx
 from recorder.protocols.nmea import gga
-from sim.devices import PtyDevice, start_all
+from sim.devices import PtyDevice
 
 T0 = 1_603_846_800 * 10**9  # 2020-10-28T01:00:00Z
 
@@ -205,22 +204,8 @@ protocol = "imu-frame"
 rate_hz = 100
 """)
     out = tmp_path / "ubx.mcap"
-    proc = start_recorder(config, out)
-    try:
-        wait_connected(out, {"gnss", "imu"}, proc)
-        start_all([dev, imu], 0.2)
-        assert dev.wait(DURATION_S / SPEED + 30) and imu.wait(DURATION_S / SPEED + 30)
-        import time
-
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        dev.stop()
-        imu.stop()
-    assert proc.returncode == 0, stderr.decode()
+    rc, _, stderr = record_devices(config, out, {"gnss": dev, "imu": imu}, DURATION_S / SPEED + 30)
+    assert rc == 0, stderr.decode()
     topics = read_topics(out)
     fix, vel = result.streams["gnss_fix"], result.streams["gnss_vel"]
     f, v = topics["/gnss/fix"], topics["/gnss/velocity"]

@@ -11,17 +11,15 @@ reproduce the parsed channels byte for byte.
 from __future__ import annotations
 
 import pathlib
-import signal
 import sys
-import time
 
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _recorder_harness import col, read_topics, start_recorder, vec, wait_connected  # noqa: E402
+from _recorder_harness import col, read_topics, record_devices, vec  # noqa: E402
 
 import sim  # noqa: E402
-from sim.devices import PtyDevice, start_all  # noqa: E402
+from sim.devices import PtyDevice  # noqa: E402
 
 SPEED = 10.0
 DURATION_S = 60.0
@@ -57,21 +55,8 @@ protocol = "xsens"
 rate_hz = 100
 """)
     out = tmp_path / "vendors.mcap"
-    proc = start_recorder(config, out)
-    try:
-        wait_connected(out, set(devices), proc)
-        start_all(list(devices.values()), 0.2)
-        for dev in devices.values():
-            assert dev.wait(DURATION_S / SPEED + 30)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        for dev in devices.values():
-            dev.stop()
-    assert proc.returncode == 0, stderr.decode()
+    rc, _, stderr = record_devices(config, out, devices, DURATION_S / SPEED + 30)
+    assert rc == 0, stderr.decode()
     topics = read_topics(out)
     for name in ("dvl", "imu"):  # every byte kept
         assert b"".join(m.data for m, _ in topics[f"/raw/{name}"]) == wire[name].data(), name

@@ -14,22 +14,20 @@ dead reckoning (mode E) once GNSS is cut.
 from __future__ import annotations
 
 import pathlib
-import signal
 import socket
 import sys
 import threading
-import time
 
 import numpy as np
 import pynmea2
 import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from _recorder_harness import free_udp_port, read_topics, start_recorder, wait_connected
+from _recorder_harness import free_udp_port, read_topics, record_devices
 
 import sim
 from nav import replay
-from sim.devices import PtyDevice, UdpDevice, start_all
+from sim.devices import PtyDevice, UdpDevice
 
 SPEED = 10.0
 DURATION_S = 150.0
@@ -118,22 +116,12 @@ lever_arm_m = [18.0, 0.0, 3.5]
 misalignment_deg = [0.0, 0.0, 2.6]
 """)
     out = tmp / "trial.mcap"
-    proc = start_recorder(config, out, "--nav", "both")
-    try:
-        wait_connected(out, set(DEVICES), proc, timeout=120.0)   # the recorder warms the methods up first
-        start_all(devs.values(), 0.2)
-        for d in devs.values():
-            assert d.wait(DURATION_S / SPEED + 30)
-        time.sleep(1.5)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=120)
+    try:  # the recorder warms the methods up before it connects
+        rc, stdout, stderr = record_devices(config, out, devs, DURATION_S / SPEED + 30, "--nav", "both",
+                                            connect_timeout=120.0, settle_s=1.5, stop_timeout=120.0)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        for d in devs.values():
-            d.stop()
         listener.close()
-    assert proc.returncode == 0, stderr.decode()
+    assert rc == 0, stderr.decode()
     return out, stdout.decode(), stderr.decode(), listener.data
 
 

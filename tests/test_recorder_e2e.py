@@ -25,6 +25,7 @@ from _recorder_harness import (
     col,
     free_udp_port,
     read_topics,
+    record_devices,
     sent_rows,
     start_recorder,
     vec,
@@ -102,24 +103,11 @@ port = "socket://{fog_host}:{fog_port}"
 latency_s = {lat['fog_latency_s']}
 """)
     out = tmp / "trial.mcap"
-    proc = start_recorder(config, out)
-    try:
-        wait_connected(out, set(DEVICES), proc)
-        start_all(devs.values(), 0.2)
-        for d in devs.values():
-            assert d.wait(DURATION_S / SPEED + 30)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        for d in devs.values():
-            d.stop()
+    rc, stdout, stderr = record_devices(config, out, devs, DURATION_S / SPEED + 30)
     for d in devs.values():
         assert d.error is None, d.error
     return {"result": result, "wire": wire, "devs": devs, "out": out, "tmp": tmp, "config": config,
-            "rc": proc.returncode, "stdout": stdout.decode(), "stderr": stderr.decode(), "topics": read_topics(out)}
+            "rc": rc, "stdout": stdout.decode(), "stderr": stderr.decode(), "topics": read_topics(out)}
 
 
 def test_sigint_finishes_the_file_cleanly(recording):
