@@ -28,6 +28,17 @@ the same positions:
   out with the method's latency (:func:`nav.method1.latency_ns`, the wait for
   the next DVL ping).
 
+Method 1's **provisional** position (``/nav/method1/provisional``, the
+crew's current position: :data:`PROVISIONAL`, :meth:`LiveNav.live_topic`):
+after each poll, its last final row carried on to the last trace epoch at or
+before the horizon (:func:`nav.method1.provisional`: the heading, slip and
+crab as final, the last speed-filter velocity held), one row a poll, never at
+a time already given as final. It is not what replay gives (replay gives
+the final rows, ``/nav/method1/solution``), it is at most ``holdback_s`` +
+one trace epoch (0.1 s) behind the newest IMU sample in data time, and it is
+within a few decimetres of the final row of its time (tests/test_live_nav.py).
+Method 2's solution is final when given (its forward filter): it has none.
+
 For the integrity monitor (issue 17): ``on_block(block)`` is called at each
 poll with a :class:`LiveBlock` (the rows that became complete, every stream,
 and the live states); the monitor may call :meth:`cut_gnss_from` with a time
@@ -65,6 +76,8 @@ LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
 GROUPS = tuple(s.group for s in STREAM_TABLE if not s.group.startswith("truth"))
 #: most data Method 2 steps over in one poll (ns): a re-run after a rewind is spread over polls
 CATCH_UP_NS = 10 * 10**9
+#: the channel of a method's provisional rows (methods whose final rows lag: Method 1's wait for the next DVL ping)
+PROVISIONAL = {"method1": "/nav/method1/provisional"}
 _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
 
 
@@ -417,6 +430,15 @@ class _Method1:
                 msgs.append(m)
         return msgs
 
+    def provisional(self, cut_ns) -> list[NavSolution]:
+        """The provisional row after the last advance (:func:`nav.method1.provisional`): [] or [a NavSolution]."""
+        from nav import method1
+
+        if self.state is None:
+            return []
+        p = method1.provisional(self.state)
+        return [] if p is None else self.solutions([p], cut_ns)
+
     def finish(self, store, info, annotations, cut_ns):
         """The trace (after the final advance); None without an outage."""
         return getattr(self, "trace", None)
@@ -485,6 +507,9 @@ class LiveNav:
         self.cpu_s = 0.0
         self.rewinds = 0
         self._last_given: dict[str, int] = {}
+        self._last_provisional: dict[str, int] = {}
+        self.provisionals = 0              # provisional rows given out (PROVISIONAL)
+        self.current: dict[str, NavSolution] = {}   # method -> its newest row given out, provisional or final
         self.traces: dict = {}             # method -> its Trace, after finish (None: it has none)
         if isinstance(gnss_until, (int, np.integer)):
             self._set_until(int(gnss_until))
@@ -557,11 +582,13 @@ class LiveNav:
                 if r.NAME == "method2" and r.state is not None:
                     self._checkpoint(r)
                 msgs = r.solutions(outs, self.cut_ns)
+                prov = r.provisional(self.cut_ns) if name in PROVISIONAL and not final else []
             except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
                 self.errors[name] = f"{type(exc).__name__}: {exc}"
                 self.failures += 1
                 continue
             out += self._given(name, msgs)
+            out += self._given_provisional(name, prov)
         out = [("/annotations", a) for a in self._new_annotations] + out
         self._new_annotations = []
         return out
@@ -573,8 +600,38 @@ class LiveNav:
             msgs = [m for m in msgs if m.time_ns > last]
         if msgs:
             self._last_given[name] = msgs[-1].time_ns
+            self._set_current(name, msgs[-1])
         self.solutions += len(msgs)
         return [(f"/nav/{name}/solution", m) for m in msgs]
+
+    def _given_provisional(self, name: str, msgs: list) -> list:
+        """The provisional rows later than every row of the method given out (final or provisional)."""
+        last = max(self._last_given.get(name, -(2**62)), self._last_provisional.get(name, -(2**62)))
+        msgs = [m for m in msgs if m.time_ns > last]
+        if msgs:
+            self._last_provisional[name] = msgs[-1].time_ns
+            self._set_current(name, msgs[-1])
+        self.provisionals += len(msgs)
+        return [(PROVISIONAL[name], m) for m in msgs]
+
+    def live_topic(self, name: str) -> str:
+        """The channel of a method's current position, for the crew (NMEA out, the status line): its provisional
+        rows where it has them (:data:`PROVISIONAL`), else its solution."""
+        return PROVISIONAL.get(name, f"/nav/{name}/solution")
+
+    def _set_current(self, name: str, m: NavSolution) -> None:
+        c = self.current.get(name)
+        if c is None or m.time_ns > c.time_ns:
+            self.current[name] = m
+
+    def current_ns(self, name: str) -> int | None:
+        """The time of the newest row of a method given out, provisional or final (ns); None before its first."""
+        c = self.current.get(name)
+        return None if c is None else int(c.time_ns)
+
+    def final_ns(self, name: str) -> int | None:
+        """The time of the newest final row of a method given out (ns); None before its first."""
+        return self._last_given.get(name)
 
     def _monitor(self, start, end) -> None:
         rows = {}
@@ -706,4 +763,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError", "warm_up"]
+__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError", "PROVISIONAL", "warm_up"]

@@ -84,8 +84,10 @@ class Recorder:
         cannot be opened, is lost or silent, and when it is back; once per change, never per retry
     overwrite : replace existing output files (default: refuse)
     nav : optional ``nav.live.LiveNav``: live navigation on the parsed messages, stepped by the writer
-        loop; its solutions (``/nav/<method>/solution``) and live outage start (``/annotations``) are
-        written to the recording, handed to on_message and to the ``[output.nmea]`` output. A
+        loop; its solutions (``/nav/<method>/solution``, Method 1's provisional position
+        ``/nav/method1/provisional`` too) and live outage start (``/annotations``) are written to the
+        recording and handed to on_message; the ``[output.nmea]`` output gets the method's current
+        position (``LiveNav.live_topic``: Method 1's provisional rows, Method 2's solution). A
         navigation or output failure is said once and counted; the recording goes on.
     chunk_seconds : close a chunk after this much data time (s), besides the wall-clock flushes
     """
@@ -202,6 +204,7 @@ class Recorder:
         pick = self.config.output.nmea.method if self.nmea is not None else ""
         if self.nmea is not None and not pick:
             pick = "method2" if "method2" in nav.runners else "method1"
+        live_topic = nav.live_topic(pick) if pick else ""    # Method 1: its provisional rows (nav.live)
         for topic, message in out:
             self.output.write(topic, message, t_log)
             if self._viewer is not None:
@@ -209,7 +212,7 @@ class Recorder:
                     self._viewer(topic, message, t_log)
                 except Exception:  # noqa: BLE001 - a viewer never stops the recording
                     self._viewer = None
-            if self.nmea is not None and topic == f"/nav/{pick}/solution":
+            if self.nmea is not None and topic == live_topic:
                 self.nmea.send(message)
 
     # ---- files

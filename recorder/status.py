@@ -30,7 +30,8 @@ def status_text(rec) -> str:
 
 
 def nav_text(rec) -> str:
-    """`` | nav ...`` for a recording with live navigation (``--nav``): each method's state, GNSS in use or not."""
+    """`` | nav ...`` for a recording with live navigation (``--nav``): each method's state (its current position
+    and how far it is behind the newest IMU sample), GNSS in use or not."""
     nav = getattr(rec, "nav", None)
     if nav is None:
         return ""
@@ -42,11 +43,27 @@ def nav_text(rec) -> str:
         elif r.state is None:
             parts.append(f"{short} " + ("aligning" if name == "method2" else "waits for the outage"))
         else:
-            taken = nav.taken_ns(name)
-            lag = "" if taken is None or nav.newest_imu_ns is None else f" {(nav.newest_imu_ns - taken) / 1e9:.2f}s"
-            parts.append(f"{short}{lag}")
+            parts.append(short + _current(nav, name))
     gnss = "GNSS in use" if nav.cut_ns is None or (nav.horizon_ns or 0) < nav.cut_ns else "DEAD RECKONING"
     return " | nav " + " ".join(parts) + f" {gnss}"
+
+
+def _current(nav, name: str) -> str:
+    """`` 35.12345N 139.81234E 0.28s``: a method's current position (Method 1's provisional, nav.live) and its lag
+    behind the newest IMU sample, with its final rows' lag where they are behind it (`` final 1.10s``); before its
+    first row, the lag of the data it has taken."""
+    newest = nav.newest_imu_ns
+    m = nav.current.get(name)
+    if m is None or newest is None:
+        taken = nav.taken_ns(name)
+        return "" if taken is None or newest is None else f" {(newest - taken) / 1e9:.2f}s"
+    lat, lon = m.latitude_deg, m.longitude_deg
+    text = (f" {abs(lat):.5f}{'N' if lat >= 0 else 'S'} {abs(lon):.5f}{'E' if lon >= 0 else 'W'}"
+            f" {(newest - m.time_ns) / 1e9:.2f}s")
+    final = nav.final_ns(name)
+    if final is not None and final < m.time_ns:
+        text += f" final {(newest - final) / 1e9:.2f}s"
+    return text
 
 
 class StatusLine:

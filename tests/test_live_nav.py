@@ -97,6 +97,51 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     assert m1 and all(m.gnss_denied for m in m1) and m1[0].time_ns >= t_cut
 
 
+def test_method1_provisional_position_is_current_and_near_the_final(trial_file):
+    """Method 1's final rows wait for the next DVL ping (about 1 s); its provisional rows are at most 0.5 s behind
+    the newest IMU sample (data time: each row against the newest sample at the poll that gave it) and within
+    1 m of the final row of their time."""
+    from recorder.status import nav_text
+
+    trial = load(trial_file)
+    t_cut = trial.start_ns + int(CUT_S * 1e9)
+    nav = LiveNav("1", trial.info, gnss_until=t_cut)
+    rows, last, status = [], None, ""
+    for topic, m, raw in DatasetReader(trial_file).decoded():
+        nav.add(topic, m, raw.log_time)
+        if topic == "/imu" and (last is None or m.time_ns - last >= 50_000_000):   # the writer loop's 50 ms
+            last = m.time_ns
+            rows += [(tp, msg, nav.newest_imu_ns) for tp, msg in nav.poll()]
+            if not status and nav.provisionals > 100:
+                status = nav_text(type("Rec", (), {"nav": nav})())
+    rows += [(tp, msg, nav.newest_imu_ns) for tp, msg in nav.finish()]
+    assert not nav.errors and nav.store.late == 0
+    final = [(m, newest) for tp, m, newest in rows if tp == "/nav/method1/solution"]
+    prov = [(m, newest) for tp, m, newest in rows if tp == "/nav/method1/provisional"]
+    span_s = (trial.end_ns - t_cut) / 1e9
+    assert len(prov) > 9 * (span_s - 3) and nav.provisionals == len(prov)     # a row a poll at 10 Hz epochs
+    lag_p = np.array([(newest - m.time_ns) / 1e9 for m, newest in prov])
+    lag_f = np.array([(newest - m.time_ns) / 1e9 for m, newest in final[:-20]])   # (the last ones: at the end)
+    assert lag_p.max() <= 0.5, lag_p.max()
+    assert np.median(lag_f) > 0.6 and lag_f.max() > 1.0                        # what the provisional rows are for
+    t_f = np.array([m.time_ns for m, _ in final])
+    t_p = np.array([m.time_ns for m, _ in prov])
+    assert np.all(np.diff(t_p) > 0) and np.all(np.isin(t_p, t_f)) and t_p[0] >= t_cut   # at the final rows' epochs
+    assert all(m.gnss_denied and m.method == "method1" for m, _ in prov)
+    k = np.searchsorted(t_f, t_p)
+    d = _distance_m(np.radians([m.latitude_deg for m, _ in prov]), np.radians([m.longitude_deg for m, _ in prov]),
+                    np.radians([final[i][0].latitude_deg for i in k]), np.radians([final[i][0].longitude_deg for i in k]))
+    assert d.max() < 1.0 and np.median(d) < 0.1, (float(d.max()), float(np.median(d)))
+    # the heading is final where the position is provisional
+    np.testing.assert_allclose([m.yaw_rad for m, _ in prov], [final[i][0].yaw_rad for i in k], rtol=0, atol=1e-12)
+    # the final rows are replay's (the provisional ones change nothing in the method's state)
+    _, traces, _ = replay.replay(trial_file, "1", outage_start=CUT_S)
+    ref = traces["method1"]["solution/lat_rad"]
+    assert np.array_equal(t_f, ref.t_ns)
+    assert np.array_equal(nav.traces["method1"]["solution/lat_rad"].values, ref.values)
+    assert "M1 " in status and " final " in status and "DEAD RECKONING" in status, status
+
+
 def test_live_method2_with_every_aid_is_the_replay(trial_file):
     trial = load(trial_file)
     config = {"method2": {"heading_aid": "gyrocompass", "roll_pitch": "complementary", "smooth": True}}

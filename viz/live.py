@@ -183,6 +183,7 @@ class LiveLogger:
         self._track_logged_ns = 0
         self._nav_tracks: dict[str, list] = {}   # method -> [[(t_ns, lat_deg, lon_deg)], last drawn t_ns]
         self._denied: set[str] = set()
+        self._provisional: set[str] = set()      # methods whose current position is their provisional rows
         self._closed = False
         self.rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
         blueprint = live_blueprint()
@@ -311,14 +312,17 @@ class LiveLogger:
     def nav_solution(self, t_ns: int, method: str, lat_rad: float, lon_rad: float, heading_rad: float,
                      speed_mps: float, gnss_denied: bool) -> None:
         """A live navigation solution (``seatrial record --nav``): its position on the map (the track
-        re-drawn as the GNSS leg's), heading and speed beside the sensors', and the moment GNSS stops being used."""
+        re-drawn as the GNSS leg's), heading and speed beside the sensors', and the moment GNSS stops being used.
+        The position marker is the method's current position: its provisional rows once it gives them
+        (:meth:`nav_provisional`), the track and the plots its final rows."""
         import rerun as rr
 
         self._at(t_ns)
         color = L.method_color(["method1", "method2"], method)
         ll = [float(np.rad2deg(lat_rad)), float(np.rad2deg(lon_rad))]
-        self.rec.log(f"{L.MAP}/{method}/position", rr.GeoPoints(lat_lon=[ll], radii=rr.Radius.ui_points(6.0),
-                                                                colors=[color]))
+        if method not in self._provisional:
+            self.rec.log(f"{L.MAP}/{method}/position", rr.GeoPoints(lat_lon=[ll], radii=rr.Radius.ui_points(6.0),
+                                                                    colors=[color]))
         track = self._nav_tracks.setdefault(method, [[], 0])
         if not track[0] or t_ns - track[0][-1][0] >= 1e9 / TRACK_RATE_HZ:
             track[0].append((t_ns, ll[0], ll[1]))
@@ -332,6 +336,18 @@ class LiveLogger:
         if gnss_denied and method not in self._denied:
             self._denied.add(method)
             self.event(t_ns, "outage-start", f"{method}: GNSS no longer used, dead reckoning from here", "warn")
+
+    def nav_provisional(self, t_ns: int, method: str, lat_rad: float, lon_rad: float) -> None:
+        """A method's provisional position (``/nav/method1/provisional``: the last final row carried on to the newest
+        data, nav.live): the position marker on the map; the track stays the final rows'."""
+        import rerun as rr
+
+        self._at(t_ns)
+        self._provisional.add(method)
+        color = L.method_color(["method1", "method2"], method)
+        ll = [float(np.rad2deg(lat_rad)), float(np.rad2deg(lon_rad))]
+        self.rec.log(f"{L.MAP}/{method}/position", rr.GeoPoints(lat_lon=[ll], radii=rr.Radius.ui_points(6.0),
+                                                                colors=[color]))
 
     def gnss_velocity(self, t_ns: int, speed_mps: float) -> None:
         import rerun as rr
@@ -399,6 +415,9 @@ class LiveLogger:
         elif topic.startswith("/nav/") and topic.endswith("/solution"):
             self.nav_solution(t, m.method or topic.split("/")[2], np.deg2rad(m.latitude_deg), np.deg2rad(m.longitude_deg),
                               m.yaw_rad, float(np.hypot(m.v_n.x, m.v_n.y)), bool(m.gnss_denied))
+        elif topic.startswith("/nav/") and topic.endswith("/provisional"):
+            self.nav_provisional(t, m.method or topic.split("/")[2], np.deg2rad(m.latitude_deg),
+                                 np.deg2rad(m.longitude_deg))
         elif topic.endswith("/annotations"):
             self.event(int(m.start_ns or t), m.label or "annotation", m.text)
 

@@ -10,7 +10,9 @@ A state and a step (``run`` is ``init`` + one ``step`` over the outage + ``finis
     state, out = step(state, block)               # block: a Trial of the IMU and DVL rows after the last ones
     out, trace = finish(state)                    # the data have ended: the last outputs and the whole trace
 
-``after(trial, start_ns, end_ns)`` cuts such a block. ``out`` is a dict of
+``after(trial, start_ns, end_ns)`` cuts such a block; ``provisional(state)``
+(:mod:`~nav.method1.ahead`) carries the last final output on to the
+newest data stepped (the velocity held), for a live display. ``out`` is a dict of
 arrays, one row per trace epoch (``trace_rate_hz``) of the outage whose value
 became final with this block: ``t_ns``, ``lat_rad``, ``lon_rad``, ``ned_m``,
 ``heading_rad``, ``course_rad``, ``speed_mps``, ``bias_rad_s``, ``slip_rad``.
@@ -158,6 +160,7 @@ from nav.method1.drift import _choose, _crab_windows, _current, _current_start, 
 from nav.method1.heading import _alignment, _direction_stage, _heading, _smoothing_window, _yaw_rate
 from nav.method1.output import _assemble, _outputs, _summary, _write_trace
 from nav.method1.position import _dead_reckoning, _start_position
+from nav.method1.ahead import provisional
 from nav.method1.speed import _RATE_HALF_NS, _calibration_ready, _dvl_at_steps, _dvl_pings, _front_end, _leg_offset, _speed, _steps
 from nav.method1.state import State, _stage
 from nav.method1.temperature import _temperature, _temperature_means
@@ -428,4 +431,4 @@ def _advance(r: State) -> dict:
     return _outputs(r, n0)
 
 
-__all__ = ["DEFAULTS", "NAME", "Method1Error", "State", "after", "finish", "init", "latency_ns", "run", "step"]
+__all__ = ["DEFAULTS", "NAME", "Method1Error", "State", "after", "finish", "init", "latency_ns", "provisional", "run", "step"]
