@@ -16,8 +16,11 @@ taken", less the data time the method has stepped to), plus the poll's wall
 time (the newest sample waits that long while the methods run). This
 holds while the methods keep up with real time: the CPU figure, the methods'
 CPU seconds per second of data, says they do by how much. Method 1 gives no
-solution before the outage start, and its rows wait for the next DVL ping
-(its stated latency, ``nav.method1.latency_ns``).
+solution before the outage start, and its final rows wait for the next DVL
+ping (its stated latency, ``nav.method1.latency_ns``); its provisional rows
+(``/nav/method1/provisional``, the crew's current position: NMEA, the Rerun
+marker, the status line) are measured the same way, and held against the
+final row of their time once it comes ("off the final").
 """
 
 from __future__ import annotations
@@ -68,6 +71,10 @@ def main() -> int:
     lags: dict[str, list] = {n: [] for n in nav.runners}
     taken: dict[str, list] = {n: [] for n in nav.runners}
     newest_sol: dict[str, int] = {}
+    prov_lags: dict[str, list] = {n: [] for n in nav.runners}
+    newest_prov: dict[str, int] = {}
+    prov_rows: dict[str, dict] = {n: {} for n in nav.runners}     # time -> (lat, lon) deg
+    final_rows: dict[str, dict] = {n: {} for n in nav.runners}
     polls, poll_wall = 0, []
     step = int(args.poll * 1e9)
     last = None
@@ -80,18 +87,26 @@ def main() -> int:
         w = time.perf_counter()
         out = nav.poll()
         dw = time.perf_counter() - w
-        poll_wall.append(dw)
+        poll_wall.append((dw, (m.time_ns - t0) / 1e9))
         polls += 1
         for tp, msg in out:
             if tp.startswith("/nav/"):
-                newest_sol[tp.split("/")[2]] = msg.time_ns
+                name = tp.split("/")[2]
+                kind = tp.split("/")[3]
+                (newest_prov if kind == "provisional" else newest_sol)[name] = msg.time_ns
+                (prov_rows if kind == "provisional" else final_rows)[name][msg.time_ns] = (msg.latitude_deg,
+                                                                                           msg.longitude_deg)
         for name in lags:
             t_taken = nav.taken_ns(name)
             if t_taken is not None:
                 taken[name].append((nav.newest_imu_ns - t_taken) / 1e9 + dw)
             if name in newest_sol:
                 lags[name].append((nav.newest_imu_ns - newest_sol[name]) / 1e9 + dw)
-    nav.finish()
+            if name in newest_prov:
+                prov_lags[name].append((nav.newest_imu_ns - newest_prov[name]) / 1e9 + dw)
+    for tp, msg in nav.finish():
+        if tp.startswith("/nav/") and tp.endswith("/solution"):
+            final_rows[tp.split("/")[2]][msg.time_ns] = (msg.latitude_deg, msg.longitude_deg)
     wall = time.perf_counter() - wall0
     data_s = (nav.newest_imu_ns - t0) / 1e9
     print(f"{polls} polls over {data_s:.0f} s of data ({len(messages)} messages), holdback {args.holdback:g} s, "
@@ -101,12 +116,24 @@ def main() -> int:
             print(f"  {name}: no solution")
             continue
         v, k = np.array(v), np.array(taken[name])
-        print(f"  {name}: solution lag behind the newest IMU sample: median {np.median(v):.3f} s, p99 "
+        print(f"  {name}: final rows' lag behind the newest IMU sample: median {np.median(v):.3f} s, p99 "
               f"{np.percentile(v, 99):.3f} s, max {v.max():.3f} s ({len(v)} polls with a solution); "
               f"data taken: median {np.median(k):.3f} s, p99 {np.percentile(k, 99):.3f} s, max {k.max():.3f} s")
-    pw = np.array(poll_wall)
+        pv = np.array(prov_lags[name])
+        if not len(pv):
+            print(f"  {name}: provisional rows: none (its final rows are its current position)")
+            continue
+        both = sorted(set(prov_rows[name]) & set(final_rows[name]))
+        a = np.radians([prov_rows[name][t] for t in both])
+        b = np.radians([final_rows[name][t] for t in both])
+        off = np.hypot((a[:, 0] - b[:, 0]) * 6.371e6, (a[:, 1] - b[:, 1]) * 6.371e6 * np.cos(b[:, 0]))
+        print(f"  {name}: provisional rows' lag: median {np.median(pv):.3f} s, p99 {np.percentile(pv, 99):.3f} s, "
+              f"max {pv.max():.3f} s ({len(pv)} polls); off the final row of their time: median "
+              f"{np.median(off):.3f} m, p99 {np.percentile(off, 99):.3f} m, max {off.max():.3f} m ({len(off)} rows)")
+    pw, at = np.array(poll_wall).T
     print(f"  poll wall time: median {np.median(pw) * 1e3:.2f} ms, p99 {np.percentile(pw, 99) * 1e3:.1f} ms, "
-          f"max {pw.max() * 1e3:.0f} ms")
+          f"max {pw.max() * 1e3:.0f} ms (at {at[np.argmax(pw)]:.1f} s of data; the outage start: "
+          f"{args.outage:g} s)")
     print(f"  CPU of the navigation: {nav.cpu_s:.1f} s for {data_s:.0f} s of data = {100 * nav.cpu_s / data_s:.1f} % "
           f"of one core at real time (the whole loop, decoding the file included: {wall:.1f} s wall)")
     print(f"  errors: {nav.errors or 'none'}; late rows: {nav.store.late}; rewinds: {nav.rewinds}")

@@ -550,7 +550,8 @@ class LiveNav:
     # ---- running
 
     def poll(self, final: bool = False) -> list[tuple[str, object]]:
-        """Step the methods up to the horizon; the new messages to write: ``(topic, NavSolution | Annotation)``."""
+        """Step the methods up to the horizon; the new messages to write: ``(topic, NavSolution | Annotation)``
+        (final rows on ``/nav/<method>/solution``, Method 1's provisional row on :data:`PROVISIONAL`'s channel)."""
         c0 = time.process_time()
         try:
             return self._poll(final)

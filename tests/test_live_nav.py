@@ -269,3 +269,30 @@ def test_live_solutions_in_the_rerun_view(tmp_path):
     texts = [x[0] for b in ents["/events/recorder"]["temporal"] for x in b.column("TextLog:text").to_pylist()]
     assert texts == ["outage-start: method2: GNSS no longer used, dead reckoning from here"]
     assert list(t) == [t0 + 200 * 100_000_000]        # once, at the first row without GNSS
+
+
+def test_method1_provisional_rows_move_the_marker_in_the_rerun_view(tmp_path):
+    from schemas.messages import NavSolution
+    from tests.test_viz_recording import read_rrd, temporal
+    from viz.live import LiveLogger
+
+    t0 = 1_750_000_000_000_000_000
+    path = tmp_path / "live.rrd"
+
+    def row(k):
+        m = NavSolution(time_ns=t0 + k * 100_000_000, method="method1", latitude_deg=35.0 + k * 1e-6,
+                        longitude_deg=139.8, yaw_rad=np.radians(90.0), gnss_denied=True)
+        m.v_n.x, m.v_n.y = 3.0, 4.0
+        return m
+
+    with LiveLogger(str(path)) as live:
+        for k in range(200):                          # final rows 1 s behind the provisional ones, as Method 1's
+            live.on_message("/nav/method1/provisional", row(k + 10), row(k + 10).time_ns)
+            live.on_message("/nav/method1/solution", row(k), row(k).time_ns)
+    assert live.errors == 0, live.last_error
+    ents, _ = read_rrd(path)
+    t, _ = temporal(ents, "/map/method1/position", "GeoPoints:positions")
+    assert sorted(t) == [t0 + (k + 10) * 100_000_000 for k in range(200)]     # the marker: the provisional rows
+    t, sp = temporal(ents, "/speed/method1", "Scalars:scalars")
+    assert sorted(t) == [t0 + k * 100_000_000 for k in range(200)]            # the plots: the final rows
+    assert "/map/method1" in ents                     # the track (final rows)

@@ -6,7 +6,7 @@ record --nav both` subprocess whose config stops GNSS for the navigation at
 90 s (``[nav] gnss_until``) and sends the Method 2 solution as NMEA to a UDP
 port this test listens on. The recording must hold the live solutions on
 ``/nav/method1/solution`` and ``/nav/method2/solution`` and the outage-start
-annotation; ``replay`` of the file (its marked outage) must give the same
+annotation (and Method 1's provisional rows, within 1 m of its final ones); ``replay`` of the file (its marked outage) must give the same
 positions to 1 mm; the NMEA must parse (pynmea2, checksums checked) and say
 dead reckoning (mode E) once GNSS is cut.
 """
@@ -168,6 +168,16 @@ def test_live_solutions_are_the_replay_of_the_file(recording):
         d = np.hypot((lat - LAT[k]) * R_EARTH, (lon - LON[k]) * R_EARTH * np.cos(LAT[k]))
         assert d.max() < 1e-3, (name, float(d.max()))
         assert np.all(denied == (t >= t_out)), name
+    # Method 1's provisional rows (its current position for the crew): at its final rows' epochs, within 1 m
+    rows = topics["/nav/method1/provisional"]
+    t_p = np.array([m.time_ns for m, _ in rows], np.int64)
+    t, lat, lon, _ = _solution_rows(topics, "method1")
+    # (a row a poll: at 10x real time a poll every ~0.5 s of data)
+    assert len(t_p) > 0.1 * len(t) and np.all(np.diff(t_p) > 0) and np.all(np.isin(t_p, t))
+    k = np.searchsorted(t, t_p)
+    d = np.hypot((np.radians([m.latitude_deg for m, _ in rows]) - lat[k]) * R_EARTH,
+                 (np.radians([m.longitude_deg for m, _ in rows]) - lon[k]) * R_EARTH * np.cos(lat[k]))
+    assert d.max() < 1.0 and all(m.gnss_denied for m, _ in rows), float(d.max())
     # Method 1 dead-reckons from the outage start only; Method 2 from its alignment
     assert _solution_rows(topics, "method1")[0][0] >= t_out
     assert _solution_rows(topics, "method2")[0][0] < t_out - 30e9

@@ -33,7 +33,8 @@ def add_arguments(p) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no summary at the end")
     p.add_argument("--nav", metavar="1|2|both", default=None,
                    help="navigate live while recording (Method 1, Method 2 or both; [nav] in the config, "
-                        "see docs/recorder.md): solutions on /nav/<method>/solution, in the Rerun view, "
+                        "see docs/recorder.md): solutions on /nav/<method>/solution (Method 1's provisional "
+                        "current position on /nav/method1/provisional), in the Rerun view, "
                         "and as NMEA when [output.nmea] is set")
     p.add_argument("--mark-socket", metavar="PATH", default=None,
                    help="where `seatrial mark` reaches this recording (default: a private per-user socket; 'off': none)")
@@ -198,7 +199,8 @@ def _nav_summary(nav, rec) -> str:
     lags = np.array(rec.nav_lags, float) / 1e9
     lag = (f"lag behind the newest IMU sample median {np.median(lags):.2f} s, max {lags.max():.2f} s"
            if len(lags) else "no IMU data")
-    parts = [f"live navigation: {nav.solutions} solutions, {lag}, {nav.cpu_s:.1f} s CPU"]
+    prov = f" (and {nav.provisionals} provisional Method 1 rows)" if nav.provisionals else ""
+    parts = [f"live navigation: {nav.solutions} solutions{prov}, {lag}, {nav.cpu_s:.1f} s CPU"]
     if nav.cut_ns is not None:
         from schemas.annotations import utc
 
