@@ -764,4 +764,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["GROUPS", "LiveBlock", "LiveNav", "LiveNavError", "PROVISIONAL", "warm_up"]
+__all__ = ["GROUPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "warm_up"]

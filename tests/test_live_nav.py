@@ -293,6 +293,6 @@ def test_method1_provisional_rows_move_the_marker_in_the_rerun_view(tmp_path):
     ents, _ = read_rrd(path)
     t, _ = temporal(ents, "/map/method1/position", "GeoPoints:positions")
     assert sorted(t) == [t0 + (k + 10) * 100_000_000 for k in range(200)]     # the marker: the provisional rows
-    t, sp = temporal(ents, "/speed/method1", "Scalars:scalars")
+    t, _ = temporal(ents, "/speed/method1", "Scalars:scalars")
     assert sorted(t) == [t0 + k * 100_000_000 for k in range(200)]            # the plots: the final rows
     assert "/map/method1" in ents                     # the track (final rows)
