@@ -28,7 +28,10 @@ from typing import Any
 from sim.errors import ScenarioError
 
 SCENARIO_DIR = pathlib.Path(__file__).with_name("scenarios")
-BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "static")
+BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "static",
+           "tokyo-bay-spoof-step", "tokyo-bay-spoof-drift", "tokyo-bay-time-jump", "tokyo-bay-jamming")
+#: the kinds of GNSS attack a scenario may simulate (sim/attack.py)
+ATTACK_KINDS = ("none", "spoof-step", "spoof-drift", "time-jump", "jamming")
 DEFAULT = "tokyo-bay"
 #: the scenario every file is merged over, and whose keys are the schema
 BASE = "tokyo-bay-clean"
@@ -233,6 +236,23 @@ def _validate_ranges(data: dict, label: str) -> None:
             v = v[r]
         if v <= 0:
             bad(key, "must be positive")
+    att = data["attack"]
+    if att["kind"] not in ATTACK_KINDS:
+        bad("attack.kind", f"expected one of {', '.join(ATTACK_KINDS)}, got {att['kind']!r}")
+    if not 0 <= att["start_s"][0] <= att["start_s"][1]:
+        bad("attack.start_s", "needs 0 <= earliest <= latest")
+    if not 0 < att["time_jump_s"][0] <= att["time_jump_s"][1]:
+        bad("attack.time_jump_s", "needs 0 < smallest <= largest")
+    for key in ("step_m", "drift_mps", "jam_noise_m"):
+        if att[key] < 0:
+            bad(f"attack.{key}", "must not be negative")
+    for key in ("drift_ramp_s", "jam_ramp_s"):
+        if att[key] <= 0:
+            bad(f"attack.{key}", "must be positive")
+    if not 0 <= att["jam_loss"] < 1:
+        bad("attack.jam_loss", "needs 0 <= fraction < 1 (the attacker keeps some fixes coming)")
+    if att["jam_min_satellites"] < 0:
+        bad("attack.jam_min_satellites", "must not be negative")
     if not -90 < data["route"]["start_lat_deg"] < 90:
         bad("route.start_lat_deg", "must be between -90 and 90")
     if not -180 <= data["route"]["start_lon_deg"] <= 180:
@@ -374,9 +394,18 @@ def load_scenario(scenario: str | os.PathLike | Scenario = DEFAULT) -> Scenario:
             raise ScenarioError(f"{text_name}: is a directory, not a scenario file")
     raw, text = _read_toml(path, label)
     data = copy.deepcopy(_defaults())
+    extends = raw.get("scenario", {}).get("extends", "") if isinstance(raw.get("scenario"), Mapping) else ""
+    if extends:
+        if extends not in BUILTIN or extends == text_name:
+            raise ScenarioError(f"{label}: scenario.extends: expected a built-in scenario other than itself "
+                                f"({', '.join(b for b in BUILTIN if b != text_name)}), got {extends!r}")
+        parent, _ = _read_toml(_builtin_path(extends), f"built-in scenario {extends}")
+        if parent.get("scenario", {}).get("extends"):
+            raise ScenarioError(f"{label}: scenario.extends: {extends} extends another scenario itself (one level only)")
+        _merge(data, parent, _defaults(), "", f"built-in scenario {extends}")
     _merge(data, raw, _defaults(), "", label)
     _validate_ranges(data, label)
     return Scenario(name=data["scenario"]["name"], data=data, text=text, source=text_name)
 
 
-__all__ = ["BASE", "BUILTIN", "ERROR_KEYS", "Scenario", "ScenarioError", "load_scenario", "parse_utc_ns"]
+__all__ = ["ATTACK_KINDS", "BASE", "BUILTIN", "ERROR_KEYS", "Scenario", "ScenarioError", "load_scenario", "parse_utc_ns"]

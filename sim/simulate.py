@@ -54,7 +54,10 @@ class SimResult:
         ``gnss_fix``, ``gnss_vel``, ``heading``, ``attitude_ref``, ``depth``,
         ``truth``, ``truth_*_error``), each with ``t_ns`` (int64, sensor time
         of validity). Some groups carry extra truth columns beyond the
-        contract (e.g. ``truth_dvl_error["v_d_true"]``).
+        contract (e.g. ``truth_dvl_error["v_d_true"]``). Under a time-jump
+        attack (sim/attack.py) ``gnss_fix`` and ``gnss_vel`` also carry
+        ``log_t_ns``, the receive time, when it differs from ``t_ns``; a
+        jammed trial's ``gnss_fix`` carries ``invalid`` (lost fixes).
     imu_truth : dict of column -> array
         At every IMU sample: error-free ``omega_ib_b`` and ``f_ib_b`` (the
         exact interval means), ``gyro_bias_b``, ``accel_bias_b``,
@@ -97,6 +100,10 @@ class SimResult:
             s["t_ns"] = src["t_ns"] if src else np.zeros(0, dtype=np.int64)
             for c in cols:
                 s[c] = src[c] if src else np.zeros(0)
+            if src and "invalid" in src:  # a lost fix stays in the file, it is not a fix (as nav.dataset loads it)
+                s = s.slice(~np.asarray(src["invalid"], dtype=bool))
+            if len(s) and np.any(np.diff(s["t_ns"]) < 0):  # a time jump back: in time order, as loaded
+                s = s.slice(np.argsort(s["t_ns"], kind="stable"))
             out[group] = s
         anns = [Annotation(a.start_ns, a.end_ns, a.label, a.text) for a in self.annotations]
         return Trial(streams=out, info=dict(self.info), annotations=anns, config_toml=self.scenario.text,
@@ -213,6 +220,9 @@ def simulate(
     if sc.get("depth.enabled"):
         off, t = _grid(sc.get("depth.rate_hz"), duration_s)
         add(sensors.depth(motion, sc["depth"], draft, t, seed), off)
+    from sim import attack
+
+    attack_truth = attack.apply(sc, streams, start_ns, duration_s, seed)
     report("truth", 0.9)
     off, t = _grid(sc.get("truth.pose_rate_hz"), duration_s)
     add({"truth": truth_pose(motion, t, draft)}, off)
@@ -220,8 +230,14 @@ def simulate(
     outage_s = float(sc.get("scenario.outage_start_s"))
     outage_ns = start_ns + int(round(outage_s * 1e9)) if 0.0 <= outage_s < duration_s else None
     annotations = _annotations(motion, start_ns, duration_s, outage_ns, outage_s)
+    if attack_truth is not None:
+        annotations.append(SimAnnotation(attack_truth["start_ns"], attack_truth["start_ns"], attack.ATTACK_LABEL,
+                                         attack.describe(attack_truth)))
+        annotations.sort(key=lambda a: a.start_ns)
     end_ns = start_ns + int(round(duration_s * 1e9))
     info = _dataset_info(sc, seed, start_ns, end_ns, outage_ns, motion, ideal)
+    if attack_truth is not None:
+        info["attack"] = attack_truth
     report("done", 1.0)
     return SimResult(scenario=sc, seed=seed, start_ns=start_ns, end_ns=end_ns, outage_start_ns=outage_ns,
                      streams=streams, imu_truth=imu_truth, annotations=annotations, info=info, motion=motion)

@@ -3,7 +3,8 @@
 Every stream becomes its contract channel (DESIGN.md), its messages
 serialized in bulk from the stream table (``schemas.streams.serialize``), in time
 order, ``log_time = publish_time = time of validity`` (a simulated device has
-no receive latency). ``/gnss/fix`` is mirrored to ``/gnss/location`` by the
+no receive latency; under a time-jump attack the GNSS messages' log time is
+when they were received, their publish time the receiver's jumped time). ``/gnss/fix`` is mirrored to ``/gnss/location`` by the
 writer. The ``seatrial.dataset`` metadata is ``SimResult.info``; the scenario
 TOML travels as the ``config.toml`` attachment. With ``[wire] dvl_protocol =
 "pd0"`` the DVL's PD0 ensembles go on ``/raw/dvl`` (log time: when sent) and
@@ -173,27 +174,31 @@ def _payloads(data: bytes, ends: np.ndarray) -> list[bytes]:
 
 def _write_window(w: DatasetWriter, streams, lo_ns: int, hi_ns: int) -> None:
     """Encode and write, in time order, every message with lo_ns <= t < hi_ns."""
-    topics, classes, payloads, times = [], [], [], []
+    topics, classes, payloads, times, publish = [], [], [], [], []
     for topic, cls, fn, s in streams:
-        t = s["t_ns"]
+        t = s.get("log_t_ns", s["t_ns"])  # the receive time, when a (time-jump) attack makes it differ
         lo, hi = np.searchsorted(t, [lo_ns, hi_ns])
         if hi <= lo:
             continue
         part = {k: v[lo:hi] for k, v in s.items()}
         topics.append(topic)
         classes.append(cls)
-        times.append(part["t_ns"])
+        times.append(t[lo:hi])
+        publish.append(part["t_ns"])
         payloads.append(fn(part))
     if not times:
         return
     all_t = np.concatenate(times)
+    all_pub = np.concatenate(publish)
     which = np.concatenate([np.full(len(t), i, dtype=np.int64) for i, t in enumerate(times)])
     rows = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
     order = np.lexsort((which, all_t))
     write = w.write_serialized
     fix_index = topics.index("/gnss/fix") if "/gnss/fix" in topics and w.mirror_location else -1
-    for t, k, r in zip(all_t[order].tolist(), which[order].tolist(), rows[order].tolist()):
-        write(topics[k], classes[k], payloads[k][r], t, t)
+    for t, p, k, r in zip(all_t[order].tolist(), all_pub[order].tolist(), which[order].tolist(), rows[order].tolist()):
+        write(topics[k], classes[k], payloads[k][r], t, p)
         if k == fix_index:  # the writer's /gnss/location mirror, as DatasetWriter.write gives it
-            loc = location_fix_from(GnssFix.FromString(payloads[k][r]))
-            write("/gnss/location", LocationFix, loc.SerializeToString(), t, t)
+            fix = GnssFix.FromString(payloads[k][r])
+            if not fix.invalid:
+                loc = location_fix_from(fix)
+                write("/gnss/location", LocationFix, loc.SerializeToString(), t, p)
