@@ -536,10 +536,11 @@ class Monitor:
         dev = off - self.time_base
         thr = max(c.time_sd_k * self.time_sd, c.time_tol_s)
         if abs(dev) > thr:
-            self.time_run.append((min(t_ns, ref), dev))
+            self.time_run.append((min(t_ns, ref), -dev))  # the GNSS time's jump: its time minus the clock's
             if len(self.time_run) >= c.time_run and self.trusted:
-                # from the first fix whose time is off, on either clock: a fix stamped later or earlier is cut
-                return self._raise("time", self.time_run[0][0], max(t_ns, ref), {
+                # from the first fix whose time is off, on either clock: a fix stamped later or earlier is cut;
+                # found when the clock (not the doubted GNSS time) says
+                return self._raise("time", self.time_run[0][0], ref, {
                     "offset_change_s": float(np.median([d for _, d in self.time_run])), "threshold_s": thr,
                     "baseline_offset_s": self.time_base, "jitter_sd_s": self.time_sd, "fixes": len(self.time_run)})
             return []
@@ -615,8 +616,6 @@ class Monitor:
 
     def _raise(self, kind: str, start_ns: int, detected_ns: int, evidence: dict) -> list:
         start_ns = min(int(start_ns), int(detected_ns))
-        if kind == "time":  # the alarm's own start: it may precede the newest DVL record's
-            pass
         a = Alarm(kind, start_ns, int(detected_ns), {k: _plain(v) for k, v in evidence.items()})
         self.alarms.append(a)
         self.alarm = a

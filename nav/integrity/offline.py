@@ -57,7 +57,20 @@ class IntegrityResult:
             hit = next((a for a in self.alarms if a.detected_ns >= t0), None)
             out["detection_delay_s"] = None if hit is None else (hit.detected_ns - t0) / 1e9
             out["evidence_start_offset_s"] = None if hit is None else (hit.start_ns - t0) / 1e9
-        return out
+        return _finite(out)
+
+
+def _finite(x):
+    """JSON-ready: NaN and infinities as None, numpy scalars as Python's."""
+    if isinstance(x, dict):
+        return {str(k): _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if hasattr(x, "item") and not isinstance(x, (str, bytes)):
+        x = x.item()
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
 
 
 def attack_truth(trial: Trial) -> dict | None:

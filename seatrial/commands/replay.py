@@ -1,6 +1,6 @@
 """``seatrial replay``: run a trial through the navigation methods with GNSS cut off, and report.
 
-    seatrial replay trial.mcap --method 1|2|both [--preset NAME] [--json] [--outage-start X] [--rrd out.rrd]
+    seatrial replay trial.mcap --method 1|2|both [--preset NAME] [--json] [--outage-start X | --integrity] [--rrd out.rrd]
 
 Without ``--json`` a table like the paper's section 4.2; with it, one JSON
 object (see :mod:`nav.replay` for its keys). ``--rrd`` writes a Rerun
@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rrd", metavar="PATH", default=None, help="also write a Rerun recording of every intermediate")
     add_replay_options(parser, default_method="1")
     add_overwrite(parser, what="an existing --rrd recording")
+    parser.add_argument("--integrity", action="store_true",
+                        help="run the GNSS integrity monitor first (seatrial integrity) and start the outage where its "
+                             "first alarm's evidence began (with no alarm: at the marked outage start, said on stderr)")
     parser.add_argument("--annotate", action="store_true",
                         help="store the methods' events (DVL rejected, bottom lock, DZUPT windows, ...) in the trial as "
                              "annotations (author 'seatrial replay <method>', replacing an earlier --annotate's)")
@@ -78,7 +81,12 @@ def run(args) -> int:
     if args.rrd:
         _check_rrd_path(args.rrd)
         refuse_file(args.rrd, args.overwrite)
-    trial, traces, summary = replay(args.path, names, outage_start=args.outage_start, config=config)
+    source, outage_start, integrity = args.path, args.outage_start, None
+    if args.integrity:
+        source, outage_start, integrity = integrity_outage(args.path, args.outage_start)
+    trial, traces, summary = replay(source, names, outage_start=outage_start, config=config)
+    if integrity is not None:
+        summary["integrity"] = integrity
     say_mounting(trial)
     say_warnings(traces)
     if args.rrd:
@@ -93,6 +101,40 @@ def run(args) -> int:
         if args.rrd:
             print(f"recording: {args.rrd}   (open it: rerun {args.rrd}  or  seatrial view {args.rrd})")
     return 0
+
+
+def integrity_outage(path, outage_start):
+    """(trial, outage start for replay(), the integrity summary) from the monitor's first alarm.
+
+    The outage starts where the first alarm's evidence began (1 us before,
+    so that the fix that gave it is cut too, whatever the float rounding of
+    seconds); with no alarm, at the trial's marked outage start (said on
+    stderr), else a ReplayError.
+    """
+    import sys
+
+    from nav.dataset import load
+    from nav.integrity import run as run_monitor
+    from nav.replay import ReplayError
+
+    if outage_start is not None:
+        raise ReplayError("--integrity sets the outage start from the monitor's first alarm: give it or --outage-start, not both")
+    trial = load(path)
+    result = run_monitor(trial)
+    first = result.first_start_ns
+    info = result.summary()
+    if first is None:
+        if trial.outage_start_ns is None:
+            raise ReplayError(f"{path}: the integrity monitor found no alarm (GNSS agrees throughout) and no outage is "
+                              "marked: give --outage-start")
+        print(f"seatrial: {path}: the integrity monitor found no alarm: the outage starts at the marked start",
+              file=sys.stderr)
+        return trial, None, info
+    a = result.alarms[0]
+    print(f"seatrial: {path}: GNSS integrity alarm ({a.kind}): the outage starts at "
+          f"+{(first - trial.start_ns) / 1e9:.1f} s, where its evidence began", file=sys.stderr)
+    info["outage_from_alarm"] = a.as_dict()
+    return trial, (first - 1000 - trial.start_ns) / 1e9, info
 
 
 def say_mounting(trial) -> None:

@@ -1,0 +1,144 @@
+"""GNSS integrity monitor over seeds: detection delays, false alarms, and what the alarm's outage start costs.
+
+    python bench/bench_integrity.py --seeds 1-20            # every scenario, Method 2 for the position error
+    python bench/bench_integrity.py --seeds 1-3 --scenarios tokyo-bay-spoof-drift --no-nav
+
+For each seed, sequentially (one process; the machine is shared):
+
+- the clean trials (tokyo-bay, tokyo-bay-clean): every alarm over the whole
+  trial is a false alarm (the monitor runs on all of GNSS, the marked outage
+  is not used);
+- the attack trials (tokyo-bay-spoof-step, -spoof-drift, -time-jump,
+  -jamming): the detection delay (first alarm at or after the attack's
+  start, from the attack's truth in the trial), where its evidence began
+  against the attack's start, alarms before the attack (false), and, unless
+  ``--no-nav``, Method 2's horizontal error at the trial's end (60 to 62
+  minutes of attack) with the outage from the alarm's evidence start against
+  the outage marked at the attack's true start.
+
+The bars (issue 17): drift delay <= 60 s, step delay <= 2 s, no false alarm
+on any clean seed, the error with the alarm's outage no worse than with the
+true start's (tolerance: --tolerance-m + --tolerance-rel, default 1 m + 2 %:
+Method 2's final error moves by that much when its outage starts a few
+seconds earlier or later, e.g. 332.9 m against 338.6 m for a start 2.4 s
+earlier on tokyo-bay-spoof-drift seed 2). A per-seed table, then the
+summary with PASS/FAIL per bar.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import numpy as np  # noqa: E402
+
+CLEAN = ("tokyo-bay", "tokyo-bay-clean")
+ATTACKS = ("tokyo-bay-spoof-step", "tokyo-bay-spoof-drift", "tokyo-bay-time-jump", "tokyo-bay-jamming")
+BARS_S = {"tokyo-bay-spoof-step": 2.0, "tokyo-bay-spoof-drift": 60.0}
+
+
+def seeds_of(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b or a) + 1))
+    return out
+
+
+def final_error(trial, outage_start_ns: int) -> float:
+    from nav.replay import replay
+
+    _, _, summary = replay(trial, "method2", outage_start=(outage_start_ns - trial.start_ns) / 1e9)
+    return float(summary["methods"]["method2"]["final_horizontal_error_m"])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="1-20")
+    p.add_argument("--scenarios", default=",".join(ATTACKS + CLEAN))
+    p.add_argument("--no-nav", action="store_true", help="skip the Method 2 position-error comparison")
+    p.add_argument("--tolerance-m", type=float, default=1.0)
+    p.add_argument("--tolerance-rel", type=float, default=0.02)
+    args = p.parse_args(argv)
+
+    import sim
+    from nav.integrity.offline import run, sim_gnss
+
+    seeds = seeds_of(args.seeds)
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    rows = []
+    print(f"{'scenario':24s} {'seed':>4s} {'alarms':>6s} {'false':>5s} {'first':>9s} {'delay s':>8s} {'start-attack s':>14s} "
+          f"{'err alarm m':>11s} {'err truth m':>11s} {'wall s':>6s}", flush=True)
+    for sc in scenarios:
+        for seed in seeds:
+            t0 = time.perf_counter()
+            r = sim.simulate(sc, seed=seed)
+            trial = r.as_trial()
+            res = run(trial, gnss=sim_gnss(r))
+            s = res.summary()
+            attack = s.get("attack")
+            row = {"scenario": sc, "seed": seed, "alarms": len(res.alarms), "first": res.alarms[0].kind if res.alarms else "-"}
+            if attack is None:
+                row["false"] = len(res.alarms)
+                row["delay"] = row["start_off"] = None
+            else:
+                row["false"] = s["false_alarms"]
+                row["delay"] = s["detection_delay_s"]
+                row["start_off"] = s["evidence_start_offset_s"]
+            row["err_alarm"] = row["err_truth"] = None
+            if attack is not None and not args.no_nav and res.alarms:
+                hit = next(a for a in res.alarms if a.detected_ns >= attack["start_ns"]) if row["delay"] is not None else None
+                start = res.alarms[0].start_ns  # what `replay --integrity` uses: the first alarm's evidence start
+                if hit is not None:
+                    row["err_alarm"] = final_error(trial, start)
+                    row["err_truth"] = final_error(trial, int(attack["start_ns"]))
+            row["wall"] = time.perf_counter() - t0
+            rows.append(row)
+            f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
+            print(f"{sc:24s} {seed:4d} {row['alarms']:6d} {row['false']:5d} {row['first']:>9s} {f(row['delay'], '{:8.2f}'):>8s} "
+                  f"{f(row['start_off'], '{:+14.2f}'):>14s} {f(row['err_alarm'], '{:11.1f}'):>11s} "
+                  f"{f(row['err_truth'], '{:11.1f}'):>11s} {row['wall']:6.1f}", flush=True)
+
+    print("\nsummary")
+    ok_all = True
+    clean = [r for r in rows if r["scenario"] in CLEAN]
+    if clean:
+        n_false = sum(r["false"] for r in clean)
+        ok = n_false == 0
+        ok_all &= ok
+        print(f"  clean trials: {len(clean)}, false alarms over whole trials: {n_false}  {'PASS' if ok else 'FAIL'} (bar 0)")
+    for sc in ATTACKS:
+        rs = [r for r in rows if r["scenario"] == sc]
+        if not rs:
+            continue
+        d = np.array([np.inf if r["delay"] is None else r["delay"] for r in rs])
+        missed = int(np.sum(~np.isfinite(d)))
+        fin = d[np.isfinite(d)]
+        false = sum(r["false"] for r in rs)
+        line = (f"  {sc}: detected {len(fin)}/{len(rs)}, delay median {np.median(fin) if len(fin) else float('nan'):.2f} s, "
+                f"max {np.max(d):.2f} s; false alarms before the attack {false}")
+        bar = BARS_S.get(sc)
+        if bar is not None:
+            ok = missed == 0 and np.max(d) <= bar and false == 0
+            ok_all &= ok
+            line += f"  {'PASS' if ok else 'FAIL'} (bar {bar:g} s)"
+        print(line)
+        errs = [(r["err_alarm"], r["err_truth"]) for r in rs if r["err_alarm"] is not None]
+        if errs:
+            ea, et = np.array(errs).T
+            worse = int(np.sum(ea > et * (1.0 + args.tolerance_rel) + args.tolerance_m))
+            ok = worse == 0 and len(errs) == len(rs)
+            ok_all &= ok
+            print(f"    Method 2 final error, outage from the alarm: median {np.median(ea):.1f} m, max {np.max(ea):.1f} m; "
+                  f"from the attack's true start: median {np.median(et):.1f} m, max {np.max(et):.1f} m; "
+                  f"worse by more than {args.tolerance_m:g} m + {100 * args.tolerance_rel:g} % on {worse}/{len(errs)} seeds  {'PASS' if ok else 'FAIL'}")
+    print(f"  overall: {'PASS' if ok_all else 'FAIL'}")
+    return 0 if ok_all else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
