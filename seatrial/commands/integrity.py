@@ -88,7 +88,7 @@ def run(args) -> int:
     from schemas import annotations as A
     from schemas.dataset_set import is_set, single
 
-    path = single(args.path)
+    path = args.path = single(args.path)
     if args.write and is_set(path):
         raise ValueError("--write stores annotations in one file: give one file of the set, or `seatrial merge` it first")
     result = run_monitor(path)
