@@ -87,6 +87,19 @@ def test_agrees_again_after_the_spoofer_stops():
     assert g.t_ns - g.since_ns >= 60e9
 
 
+def test_velocity_that_disagrees_is_found():
+    """Positions true, the reported velocity 1.5 m/s off from 620 s (a receiver or spoofer gone wrong in velocity only)."""
+    r = sim.simulate("tokyo-bay", seed=SEED, duration_s=700.0)
+    fix, vel = sim_gnss(r)
+    t0 = r.start_ns + 620 * 10**9
+    vel["v_n"] = vel["v_n"] + np.where(vel["t_ns"][:, None] >= t0, [0.0, 1.5, 0.0], 0.0)
+    res = run(r.as_trial(), gnss=(fix, vel))
+    assert [a.kind for a in res.alarms] == ["velocity"]
+    a = res.alarms[0]
+    assert a.evidence["records"] == 5 and 1.0 < a.evidence["innovation_e_mps"] < 2.0
+    assert t0 - 2e9 <= a.start_ns <= t0 + 2e9 and a.detected_ns - t0 < 15e9
+
+
 def test_step_api_refuses_an_unknown_kind():
     with pytest.raises(ValueError, match="unknown message kind 'sonar'"):
         Monitor().step("sonar", 0, {})

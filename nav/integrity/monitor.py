@@ -39,8 +39,8 @@ tests (docs/integrity.md gives their thresholds' reasoning):
   ``arl0_blocks``: a slow pull. The evidence starts where the CUSUM last
   left zero (one block earlier, for the block's resolution).
 - ``velocity``: the GNSS velocity against the dead-reckoned one per DVL
-  record, chi-square 2 dof at ``alpha_fix`` (course innovation in the
-  evidence).
+  record, chi-square 2 dof at ``alpha_fix``, beyond it for
+  ``velocity_run`` records in a row (course innovation in the evidence).
 - ``time``: the GNSS time of fix against the receive clock (or, without
   receive times, the newest IMU sample's time): a jump beyond
   ``max(time_sd_k * jitter sd, time_tol_s)`` held for ``time_run`` fixes.
@@ -116,6 +116,7 @@ class MonitorConfig:
     alpha_fix: float = 1e-9           # false-alarm probability per fix (position) and per record (velocity)
     fast_velocity_sd_mps: float = 1.0 # dead-reckoned velocity sd over a fix interval (a DVL jump, a held reading)
     velocity_sd_floor_mps: float = 0.05
+    velocity_run: int = 5             # ... beyond the bound for this many records in a row (a DVL outlier: a few pings)
     time_tol_s: float = 0.25          # a time offset change beyond this (and time_sd_k jitter sd) is a jump
     time_sd_k: float = 8.0
     time_run: int = 3                 # ... for this many fixes in a row
@@ -209,7 +210,9 @@ class Monitor:
         self.fix_p: list = []
         self.dr_hist: deque = deque()  # (t_c, dead-reckoned displacement) of the cleaned DVL records, the last HISTORY_NS
         self.last_fix = None         # (t_ns, p complex, sd_h)
-        self.last_vel = None         # (t_ns, v_imu complex)
+        self.vel_t: list = []        # times and IMU-point velocities (complex) of the GNSS velocities, the last ~80 s
+        self.vel_v: list = []
+        self.vel_run: list = []      # the records in a row whose velocity innovation is beyond the bound
         self.dvl_raw: deque = deque()  # (t_ns, v_d, lock, omega_b, heading, roll, pitch)
         self.last_dr = None          # (t_ns, v_dr complex) of the last cleaned record
         self.latest_v_dr = None      # newest (uncleaned) DR velocity, for the fix-to-fix test
@@ -432,10 +435,13 @@ class Monitor:
         return None if a is None or b is None else b - a
 
     def _gnss_velocity(self, t_ns: int) -> complex | None:
-        v = self.last_vel
-        if v is None or abs(v[0] - t_ns) > 0.6e9:
+        """The GNSS (IMU point) velocity nearest t_ns, within 0.6 s (the DVL records reach the tests delayed)."""
+        vt = self.vel_t
+        i = bisect.bisect_left(vt, t_ns)
+        best = min((j for j in (i - 1, i) if 0 <= j < len(vt)), key=lambda j: abs(vt[j] - t_ns), default=None)
+        if best is None or abs(vt[best] - t_ns) > 0.6e9:
             return None
-        return v[1]
+        return self.vel_v[best]
 
     def _velocity_test(self, t_c: int, v_g, v_dr) -> list:
         if v_g is None or self.vel_L is None:
@@ -443,11 +449,13 @@ class Monitor:
         e = v_g - v_dr
         z = np.linalg.solve(self.vel_L, [e.real, e.imag])
         d2 = float(z @ z)
-        if self.trusted and d2 > self.fix_thr:
+        self.vel_run = self.vel_run + [t_c] if d2 > self.fix_thr else []
+        if self.trusted and len(self.vel_run) >= self.config.velocity_run:
             course = math.degrees(wrap_pi(np.angle(v_g) - np.angle(v_dr))) if abs(v_dr) > 1.0 else None
-            return self._raise("velocity", t_c, t_c, {
-                "chi2": d2, "threshold": self.fix_thr, "innovation_n_mps": e.real, "innovation_e_mps": e.imag,
-                "gnss_speed_mps": abs(v_g), "dr_speed_mps": abs(v_dr), "course_innovation_deg": course})
+            return self._raise("velocity", self.vel_run[0] - 1_000_000_000, t_c, {
+                "chi2": d2, "threshold": self.fix_thr, "records": len(self.vel_run), "innovation_n_mps": e.real,
+                "innovation_e_mps": e.imag, "gnss_speed_mps": abs(v_g), "dr_speed_mps": abs(v_dr),
+                "course_innovation_deg": course})
         self.held_ok["velocity"] = d2 <= self.agree_thr
         return []
 
@@ -468,8 +476,7 @@ class Monitor:
             return []
         start = self.cusum.since[hit] - int(self.config.block_s * 1e9)
         ev = {"cusum": float(self.cusum.s[hit]), "threshold": self.cusum.h, "axis": ["north+", "north-", "east+", "east-"][hit],
-              "block_innovation_n_mps": mean.real, "block_innovation_e_mps": mean.imag, "block_z": z.tolist(),
-              "gnss_minus_dr_m": None}
+              "block_innovation_n_mps": mean.real, "block_innovation_e_mps": mean.imag, "block_z": z.tolist()}
         return self._raise("drift", start, t_c, ev)
 
     # ------------------------------------------------------------------ GNSS
@@ -479,7 +486,12 @@ class Monitor:
         if self.heading is None or not np.all(np.isfinite(v[:2])):
             return
         lever = self._C_nb() @ _cross(self.omega - self.gyro_bias, self.r_gnss)
-        self.last_vel = (t_ns, complex(v[0] - lever[0], v[1] - lever[1]))
+        if self.vel_t and t_ns <= self.vel_t[-1]:
+            return
+        self.vel_t.append(t_ns)
+        self.vel_v.append(complex(v[0] - lever[0], v[1] - lever[1]))
+        if len(self.vel_t) > 400:  # the last 80 s at 5 Hz: enough for the records' delay
+            del self.vel_t[:200], self.vel_v[:200]
 
     def _fix(self, t_ns: int, row) -> list:
         events: list = []
@@ -675,6 +687,7 @@ class Monitor:
         self.cusum.reset()
         self.block = []
         self.time_run = []
+        self.vel_run = []
         self.jam_hist.clear()
         self.jam_sum = 0.0
         self.jam_first_sign = None
