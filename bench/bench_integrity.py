@@ -131,11 +131,14 @@ def main(argv=None) -> int:
         if errs:
             ea, et = np.array(errs).T
             worse = int(np.sum(ea > et * (1.0 + args.tolerance_rel) + args.tolerance_m))
+            before = sum(1 for r in rs if r["err_alarm"] is not None and r["start_off"] is not None and r["start_off"] <= 0)
             ok = worse == 0 and len(errs) == len(rs)
             ok_all &= ok
             print(f"    Method 2 final error, outage from the alarm: median {np.median(ea):.1f} m, max {np.max(ea):.1f} m; "
                   f"from the attack's true start: median {np.median(et):.1f} m, max {np.max(et):.1f} m; "
-                  f"worse by more than {args.tolerance_m:g} m + {100 * args.tolerance_rel:g} % on {worse}/{len(errs)} seeds  {'PASS' if ok else 'FAIL'}")
+                  f"difference median {np.median(ea - et):+.1f} m, mean {np.mean(ea - et):+.1f} m; "
+                  f"worse by more than {args.tolerance_m:g} m + {100 * args.tolerance_rel:g} % on {worse}/{len(errs)} seeds "
+                  f"({before} seeds cut before the attack began: no attacked GNSS used)  {'PASS' if ok else 'FAIL'}")
     print(f"  overall: {'PASS' if ok_all else 'FAIL'}")
     return 0 if ok_all else 1
 
