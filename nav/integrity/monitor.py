@@ -113,6 +113,7 @@ class MonitorConfig:
     gain_tau_s: float = 1200.0        # after learning, the gain keeps following GNSS (while trusted) this slowly
     arl0_blocks: float = 1e7          # in-control average run length of each of the 4 CUSUMs, blocks
     block_sd_floor_mps: float = 0.02  # the learned block sd is never taken below this
+    block_var_confidence: float = 0.001  # the block covariance used: the upper bound of this one-sided interval
     alpha_fix: float = 1e-9           # false-alarm probability per fix (position) and per record (velocity)
     fast_velocity_sd_mps: float = 1.0 # dead-reckoned velocity sd over a fix interval (a DVL jump, a held reading)
     velocity_sd_floor_mps: float = 0.05
@@ -404,7 +405,12 @@ class Monitor:
         n_blk = max(1, int(round(c.block_s)))
         m = len(e) // n_blk
         blocks = e[: m * n_blk].reshape(m, n_blk).mean(axis=1)
-        self.block_L = _chol2(blocks, c.block_sd_floor_mps)
+        # the false-alarm rate must hold for the true covariance, which 60 blocks only estimate: scale the
+        # estimate to the upper bound of its one-sided 99.9 % confidence interval, (m - 1) / chi2_0.001(m - 1)
+        from scipy.stats import chi2
+
+        self.block_var_scale = float((m - 1) / chi2.ppf(c.block_var_confidence, m - 1)) if m > 1 else 4.0
+        self.block_L = _chol2(blocks, c.block_sd_floor_mps) * math.sqrt(self.block_var_scale)
         vg = [(p[3], p[4]) for p in self.learn_pairs if p[3] is not None]
         if len(vg) > 10:
             ev = np.array([a - self.gain * b for a, b in vg])
@@ -414,6 +420,7 @@ class Monitor:
         self.learned = {"gain_scale": abs(self.gain), "gain_rotation_deg": math.degrees(np.angle(self.gain)),
                         "gyro_bias_deg_s": np.rad2deg(self.gyro_bias).tolist(),
                         "block_sd_mps": np.sqrt(np.diag(self.block_L @ self.block_L.T)).tolist(), "blocks": int(m),
+                        "block_variance_scale": self.block_var_scale,
                         "cusum_h": self.cusum.h}
 
     def _gnss_at(self, t_ns: int) -> complex | None:
