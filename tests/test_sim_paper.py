@@ -6,7 +6,6 @@ trial where it is the only error (an ideal scenario with that one key set).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import pathlib
 
@@ -26,17 +25,33 @@ def _only(**overrides):
     return load_scenario("tokyo-bay-clean").ideal().with_overrides({k.replace("__", "."): v for k, v in overrides.items()})
 
 
-def test_clean_trial_is_bit_identical_to_the_first_sessions_tokyo_bay():
-    # recorded from tokyo-bay (seed 3, 120 s) before the paper's conditions took its name
-    want = json.loads((DATA / "tokyo-bay-clean-seed3-120s.sha256.json").read_text())
-    r = sim.simulate("tokyo-bay-clean", seed=3, duration_s=120.0)
-    got = {}
-    for g, cols in r.streams.items():
-        for c, a in cols.items():
-            got[f"{g}.{c}"] = hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]
-    for c, a in r.imu_truth.items():
-        got[f"imu_truth.{c}"] = hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]
-    assert {k: got.get(k) for k in want} == want
+def test_clean_trial_is_the_first_sessions_tokyo_bay():
+    # tokyo-bay (seed 3, 120 s) as the first session simulated it, before the paper's conditions took its
+    # name: integer columns to the bit, floating-point ones to 1e-9 of their scale (numpy's SIMD math
+    # differs by a few ULP between CPUs; tests/data/make_tokyo_bay_clean_reference.py says how it was made)
+    from tests.data.make_tokyo_bay_clean_reference import STEP, columns, describe
+
+    want = json.loads((DATA / "tokyo-bay-clean-seed3-120s.reference.json").read_text())
+    got = columns(sim.simulate("tokyo-bay-clean", seed=3, duration_s=120.0))
+    assert set(want) <= set(got), sorted(set(want) - set(got))
+    for key, ref in want.items():
+        d = describe(got[key])
+        assert d["shape"] == ref["shape"], key
+        if "sha256" in ref:
+            assert d["sha256"] == ref["sha256"], key
+            continue
+        assert d["nan"] == ref["nan"], key
+        n = max(1, ref["shape"][0])
+        scale = np.sqrt(np.asarray(ref["sumsq"]) / n) + 1e-300     # rms of each column
+        for part in ("sum", "min", "max", "every"):
+            if ref[part] is None:
+                assert d[part] is None, (key, part)
+                continue
+            tol = 1e-9 * scale * (n if part == "sum" else 1)
+            diff = np.abs(np.asarray(d[part], float) - np.asarray(ref[part], float))
+            assert np.all(diff <= tol), (key, part, float(np.max(diff / tol)))
+        np.testing.assert_allclose(d["sumsq"], ref["sumsq"], rtol=1e-8, atol=0, err_msg=key)
+    assert STEP > 1
 
 
 def test_tokyo_bay_has_table_1_exactly():
