@@ -28,7 +28,7 @@ from typing import Any
 from sim.errors import ScenarioError
 
 SCENARIO_DIR = pathlib.Path(__file__).with_name("scenarios")
-BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "static")
+BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "tokyo-bay-rrw", "static")
 DEFAULT = "tokyo-bay"
 #: the scenario every file is merged over, and whose keys are the schema
 BASE = "tokyo-bay-clean"

@@ -135,7 +135,7 @@ def test_simulate_command_errors_are_one_line(tmp_path, capsys):
     p = subprocess.run([sys.executable, "-m", "seatrial", "simulate", "--scenario", "atlantis", "-o", str(tmp_path / "x.mcap")],
                        capture_output=True, text=True)
     assert p.returncode == 1
-    assert p.stderr.strip() == "seatrial: atlantis: no such scenario (built-in: tokyo-bay, tokyo-bay-clean, static) and no such file"
+    assert p.stderr.strip() == "seatrial: atlantis: no such scenario (built-in: tokyo-bay, tokyo-bay-clean, tokyo-bay-rrw, static) and no such file"
     capsys.readouterr()
     assert main(["simulate", "--duration", "-3", "-o", str(tmp_path / "x.mcap")]) == 1
     assert capsys.readouterr().err == "seatrial: --duration must be positive, got -3.0\n"

@@ -130,12 +130,13 @@ class Method2Config:
             raise ValueError("propagation_hz and output_hz must be positive")
         if self.imu_grade is not None and grade_key(self.imu_grade) not in imu_grades():
             raise ValueError(f"imu_grade must be one of {', '.join(imu_grades())}, got {self.imu_grade!r}")
-        for name in ("gyro_rate_random_walk_deg_h_rth", "accel_rate_random_walk_mps2_rth"):
+        # a zero bias instability is a bias with no Gauss-Markov part (a constant plus its rate random walk)
+        for name in ("gyro_rate_random_walk_deg_h_rth", "accel_rate_random_walk_mps2_rth", "gyro_bias_instability_deg_h",
+                     "accel_bias_instability_mps2"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.shape != (3,) or not np.all(v >= 0):
                 raise ValueError(f"{name} must be three numbers >= 0, got {getattr(self, name)!r}")
-        for name in ("gyro_arw_deg_rth", "accel_vrw_mps_rth", "gyro_bias_instability_deg_h",
-                     "accel_bias_instability_mps2", "gyro_bias_tau_s", "accel_bias_tau_s", "dvl_sd_mps"):
+        for name in ("gyro_arw_deg_rth", "accel_vrw_mps_rth", "gyro_bias_tau_s", "accel_bias_tau_s", "dvl_sd_mps"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.shape != (3,) or not np.all(v > 0):
                 raise ValueError(f"{name} must be three positive numbers, got {getattr(self, name)!r}")

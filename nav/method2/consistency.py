@@ -2,6 +2,15 @@
 
 The method never sees truth; the replay runner calls :func:`evaluate_consistency`
 with the full trial after ``nav.evaluate``.
+
+Epochs: the truth's own. The estimate is interpolated to them from the
+filter's output epochs (``output_hz``: linear in position, velocity and
+biases, attitude angles unwrapped), its covariance linearly between the
+full covariances recorded after each DVL epoch (a convex combination of two
+covariances is one). Taking the nearest snapshot to a truth epoch instead,
+as this did before, compared states up to half a truth interval apart: on a
+trial whose truth comes at 1 Hz (A-KIT) that is half a second of a turn, a
+degree of heading against a FOG's 0.1 deg sd.
 """
 
 from __future__ import annotations
@@ -22,7 +31,8 @@ def _nearest(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
 def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
     """True-minus-estimate error state (N, 9) or (N, 15) in the filter's convention (nav.error_model).
 
-    ``nav`` (N, >=9): lat, lon, h, v_n (3), gyro bias (3), accel bias (3)...; ``q_nb`` (N, 4).
+    ``nav`` (N, >=9): lat, lon, h, v_n (3), gyro bias (3), accel bias (3)...; ``q_nb`` (N, 4) the
+    estimated attitude as ``q_nb_wxyz``, or (N, 3, 3) as ``C_nb``.
     Attitude error from ``C_true C_est^T = I + [phi x]``; position in NED metres.
     """
     from nav.strapdown import quat_to_dcm as q2c
@@ -31,8 +41,10 @@ def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
     lat_t, lon_t, h_t = truth["lat_rad"][k], truth["lon_rad"][k], truth["height_m"][k]
     R_N, R_E = earth.radii(nav[:, 0])
     e = np.zeros((len(t_ns), 15 if imu_truth else 9))
+    q_nb = np.asarray(q_nb, float)
     for i in range(len(t_ns)):
-        E = q2c(np.asarray(truth["q_nb_wxyz"][k[i]], float)) @ q2c(np.asarray(q_nb[i], float)).T
+        C_est = q_nb[i] if q_nb.ndim == 3 else q2c(q_nb[i])
+        E = q2c(np.asarray(truth["q_nb_wxyz"][k[i]], float)) @ C_est.T
         e[i, 0:3] = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
     e[:, 3:6] = truth["v_n"][k] - nav[:, 3:6]
     e[:, 6] = (lat_t - nav[:, 0]) * (R_N + nav[:, 2])
@@ -67,8 +79,40 @@ def nees_against_truth(t_ns, nav, q_nb, P, truth, imu_truth=None):
     return nn, nf, z
 
 
+def _interp_columns(t, tp, x):
+    """Each column of ``x`` (N, k) at ``t``, linearly (``tp`` increasing)."""
+    return np.column_stack([np.interp(t, tp, x[:, j]) for j in range(x.shape[1])])
+
+
+def _interp_covariance(t, tp, P):
+    """(M, n, n) covariances at ``t``: linear between the two recorded at ``tp`` around each (clamped at the ends)."""
+    k = np.clip(np.searchsorted(tp, t, side="right"), 1, len(tp) - 1)
+    if len(tp) == 1:
+        return np.repeat(P[:1], len(t), axis=0)
+    t0, t1 = tp[k - 1].astype(float), tp[k].astype(float)
+    w = np.clip((t.astype(float) - t0) / np.maximum(t1 - t0, 1.0), 0.0, 1.0)[:, None, None]
+    return (1.0 - w) * P[k - 1] + w * P[k]
+
+
+def estimate_at(t_ns, inp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The filter's estimate at ``t_ns`` (inside the output and snapshot spans): ``(nav (M, 12), C_nb (M, 3, 3), P (M, 18, 18))``.
+
+    ``nav``: lat, lon, h, v_n (3), gyro bias (3), accel bias (3), as
+    :func:`error_state_against_truth` reads it.
+    """
+    from nav.rotations import euler_zyx_to_dcm
+
+    to, xo = inp["out_t_ns"], inp["out_nav"]
+    nav = np.empty((len(t_ns), 12))
+    nav[:, 0:6] = _interp_columns(t_ns, to, xo[:, 0:6])
+    nav[:, 6:12] = _interp_columns(t_ns, to, inp["out_xe"][:, 0:6])
+    ang = _interp_columns(t_ns, to, np.unwrap(xo[:, 6:9], axis=0))
+    C_nb = euler_zyx_to_dcm(ang[:, 0], ang[:, 1], ang[:, 2])
+    return nav, C_nb, _interp_covariance(t_ns, inp["t_ns"], inp["P"])
+
+
 def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None) -> dict:
-    """NEES of a Method 2 trace against the trial's truth; adds ``consistency/*`` series.
+    """NEES of a Method 2 trace against the trial's truth, at the truth's epochs; adds ``consistency/*`` series.
 
     The replay runner calls this with the full (unblinded) trial after
     ``nav.evaluate`` (the method itself never sees truth). Returns summary
@@ -78,16 +122,17 @@ def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None
     """
     inp = getattr(trace, "consistency_input", None)
     truth = trial.streams.get("truth")
-    if not inp or not truth or len(inp["t_ns"]) == 0:
+    if not inp or not truth or len(inp["t_ns"]) == 0 or len(inp.get("out_t_ns", ())) < 2:
         return {}
     imu_truth = trial.streams.get("truth_imu_error") or None
-    t = inp["t_ns"]
-    inside = (t >= truth.t_ns[0]) & (t <= truth.t_ns[-1])
-    if not inside.any():
+    t = truth.t_ns
+    lo = max(int(inp["t_ns"][0]), int(inp["out_t_ns"][0]))
+    hi = min(int(inp["t_ns"][-1]), int(inp["out_t_ns"][-1]))
+    t = t[(t >= lo) & (t <= hi)]
+    if len(t) == 0:
         return {}
-    t = t[inside]
-    nees_nav, nees_full, zerr = nees_against_truth(t, inp["nav"][inside], inp["q_nb"][inside], inp["P"][inside],
-                                                   truth, imu_truth)
+    nav, C_nb, P = estimate_at(t, inp)
+    nees_nav, nees_full, zerr = nees_against_truth(t, nav, C_nb, P, truth, imu_truth)
     out: dict = {}
     trace.add("consistency/nees_nav", t, nees_nav, "", role="statistic", bounds=chi2_bounds(9))
     trace.add("consistency/normalized_error", t, zerr, "", STATE_NAMES[: zerr.shape[1]])

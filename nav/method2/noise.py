@@ -31,8 +31,10 @@ def process_noise(config: Method2Config) -> Noise:
     arw = np.asarray(config.gyro_arw_deg_rth, float) * DEG / RTH
     vrw = np.asarray(config.accel_vrw_mps_rth, float) / RTH
     bi_g, bi_a = _bias_instability(config)
-    tau_g = np.asarray(config.gyro_bias_tau_s, float)
-    tau_a = np.asarray(config.accel_bias_tau_s, float)
+    # an axis without bias instability has no Gauss-Markov part: its bias state is a random walk (tau = inf),
+    # driven by the rate random walk alone (a constant when that is zero too)
+    tau_g = np.where(bi_g > 0, np.asarray(config.gyro_bias_tau_s, float), np.inf)
+    tau_a = np.where(bi_a > 0, np.asarray(config.accel_bias_tau_s, float), np.inf)
     use_gc = config.heading_aid == "gyrocompass"
     tau_x = np.array([config.gyrocompass_bias_tau_s if use_gc else np.inf, np.inf, np.inf])
     qdiag = np.zeros(15)

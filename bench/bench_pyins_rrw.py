@@ -1,0 +1,175 @@
+"""Benchmark: Method 2 against pyins (PyPI ``python-ins``) over seeds of a bias-random-walk trial.
+
+    python bench/bench_pyins_rrw.py [--scenario tokyo-bay-rrw] [--seeds 1-5] [--duration S] [--json OUT]
+
+The independent simulator's kind of trial (issue 10, sim/scenarios/tokyo-bay-rrw.toml):
+a z-gyro bias that wanders by a random walk (no Gauss-Markov), a body-frame
+DVL at 1 Hz, 10 minutes of GNSS then 60 without. Both filters get the same
+IMU, GNSS (until the outage start) and DVL data, and the same IMU error model:
+the one the scenario states (angle and velocity random walk, constant bias
+of the stated size, rate random walk), which Method 2 reads as the ``[imu]``
+table ``seatrial allan`` writes and pyins as its ``EstimationModel`` (random
+constant plus random walk, its only kind). pyins runs
+``run_feedback_filter`` with ``Position``, ``NedVelocity`` (antenna lever arm)
+and ``BodyVelocity`` (the DVL ping rotated by the mounting and moved to the
+IMU with the gyro rate) and gets the *true* initial position, velocity and
+attitude (an advantage: Method 2 aligns on GNSS itself). Judged against the
+same truth over the outage: one row per seed (max and final horizontal
+error of both, Method 2's NEES over the outage and heading error), then
+whether Method 2 is ahead on both on every seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from bench_pyins import _errors  # noqa: E402  (the same error figures as the tokyo-bay comparison)
+
+DEG = np.pi / 180.0
+
+
+def stated_imu_table(scenario) -> dict:
+    """The scenario's IMU error model as the ``[imu]`` table of ``seatrial allan`` (what the simulator states)."""
+    g, a = scenario.data["imu"]["gyro"], scenario.data["imu"]["accel"]
+    return {"gyro": {"random_walk_deg_rth": g["random_walk_deg_rth"], "bias_instability_deg_h": g["bias_instability_deg_h"],
+                     "rate_random_walk_deg_h_rth": g["rate_random_walk_deg_h_rth"],
+                     "static_bias_deg_s": [max(abs(x), 1e-3) for x in g["static_bias_deg_s"]]},
+            "accel": {"random_walk_mps_rth": a["random_walk_mps_rth"], "bias_instability_mps2": a["bias_instability_mps2"],
+                      "rate_random_walk_mps2_rth": a["rate_random_walk_mps2_rth"],
+                      "static_bias_mps2": [max(abs(x), 1e-3) for x in a["static_bias_mps2"]]}}
+
+
+def run_pyins(trial, seen, t_out, imu_table):
+    """pyins' INS/DVL feedback filter on the blinded trial: (t_ns, lat, lon) of its trajectory."""
+    import pandas as pd
+    from pyins import filters, inertial_sensor, measurements, strapdown
+
+    from nav.measurements.dvl import misalignment_dcm
+
+    imu = seen.imu
+    t0 = int(imu.t_ns[0])
+    ts = (imu.t_ns - t0) * 1e-9
+    dt = np.diff(ts, prepend=ts[0] - 0.01)
+    inc = pd.DataFrame(np.column_stack([imu["omega_ib_b"] * dt[:, None], imu["f_ib_b"] * dt[:, None]]), index=ts,
+                       columns=["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"])
+    increments = strapdown.compute_increments_from_imu(inc, "increment")
+    tru = trial.truth
+    k0 = int(np.searchsorted(tru.t_ns, imu.t_ns[0]))
+    pva = pd.Series({"lat": np.degrees(tru["lat_rad"][k0]), "lon": np.degrees(tru["lon_rad"][k0]),
+                     "alt": tru["height_m"][k0], "VN": tru["v_n"][k0, 0], "VE": tru["v_n"][k0, 1],
+                     "VD": tru["v_n"][k0, 2], "roll": np.degrees(tru["roll_rad"][k0]),
+                     "pitch": np.degrees(tru["pitch_rad"][k0]), "heading": np.degrees(tru["yaw_rad"][k0]) % 360})
+    pva.name = float(ts[0])
+    r_ant = np.asarray(trial.mounting["gnss"]["lever_arm_m"], float)
+    r_dvl = np.asarray(trial.mounting["dvl"]["lever_arm_m"], float)
+    mis = np.deg2rad(np.asarray(trial.mounting["dvl"]["misalignment_deg"], float))
+    fix, vel, dvl = seen.gnss_fix, seen.gnss_vel, seen.dvl
+    pos = pd.DataFrame({"lat": np.degrees(fix["lat_rad"]), "lon": np.degrees(fix["lon_rad"]), "alt": fix["height_m"]},
+                       index=(fix.t_ns - t0) * 1e-9)
+    nedv = pd.DataFrame(vel["v_n"], columns=["VN", "VE", "VD"], index=(vel.t_ns - t0) * 1e-9)
+    lock = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dvl["v_d"]).all(axis=1)
+    C_bd, _ = misalignment_dcm(*mis)
+    v_b = dvl["v_d"][lock] @ C_bd.T
+    w_at = np.column_stack([np.interp(dvl.t_ns[lock], imu.t_ns, imu["omega_ib_b"][:, j]) for j in range(3)])
+    v_b = v_b - np.cross(w_at, r_dvl)
+    bodyv = pd.DataFrame(v_b, columns=["VX", "VY", "VZ"], index=(dvl.t_ns[lock] - t0) * 1e-9)
+    g, a = imu_table["gyro"], imu_table["accel"]
+    gyro_model = inertial_sensor.EstimationModel(
+        bias_sd=np.asarray(g["static_bias_deg_s"]) * DEG, noise=np.asarray(g["random_walk_deg_rth"]) * DEG / 60,
+        bias_walk=np.asarray(g["rate_random_walk_deg_h_rth"]) * DEG / 3600 / 60)
+    accel_model = inertial_sensor.EstimationModel(
+        bias_sd=np.asarray(a["static_bias_mps2"]), noise=np.asarray(a["random_walk_mps_rth"]) / 60,
+        bias_walk=np.asarray(a["rate_random_walk_mps2_rth"]) / 60)
+    dvl_sd = float(np.mean(trial.info.get("dvl_error_model", {}).get("noise_mps", [0.11])[:2]))
+    meas = [measurements.Position(pos, 0.05, imu_to_antenna_b=r_ant),
+            measurements.NedVelocity(nedv, 0.02, imu_to_antenna_b=r_ant),
+            measurements.BodyVelocity(bodyv, dvl_sd)]
+    res = filters.run_feedback_filter(pva, 1.0, 0.2, 1.0, 5.0, increments, gyro_model=gyro_model,
+                                      accel_model=accel_model, measurements=meas)
+    traj = res.trajectory
+    t_py = t0 + np.round(np.asarray(traj.index, float) * 1e9).astype(np.int64)
+    return t_py, np.deg2rad(traj["lat"].to_numpy()), np.deg2rad(traj["lon"].to_numpy())
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="tokyo-bay-rrw")
+    p.add_argument("--seeds", default="1-5", help="e.g. 1-5 or 1,3")
+    p.add_argument("--duration", type=float, default=None, help="simulate only the first S seconds")
+    p.add_argument("--json", default=None, help="write the per-seed rows here")
+    args = p.parse_args()
+    try:
+        import pandas as pd
+        import pyins  # noqa: F401
+    except ModuleNotFoundError:
+        print("pyins is not installed: pip install python-ins (for this benchmark only)")
+        return 2
+    if int(pd.__version__.split(".")[0]) >= 3:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            pd.options.future.infer_string = False  # pyins was written for object strings (3x faster)
+
+    import sim
+    from nav import method2
+    from nav.method2.consistency import evaluate_consistency
+    from nav.evaluate import evaluate
+    from nav.replay import blind
+
+    if "-" in args.seeds:
+        lo, hi = args.seeds.split("-")
+        seeds = list(range(int(lo), int(hi) + 1))
+    else:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    scenario = sim.load_scenario(args.scenario)
+    table = stated_imu_table(scenario)
+    cfg = method2.Method2Config.from_dict({"imu": table})
+    print(f"scenario {scenario.name}: both filters get the stated IMU model: gyro ARW {table['gyro']['random_walk_deg_rth']} "
+          f"deg/sqrt(h), rate random walk {table['gyro']['rate_random_walk_deg_h_rth']} deg/h/sqrt(h), bias instability "
+          f"{table['gyro']['bias_instability_deg_h']} deg/h", flush=True)
+    rows = []
+    hdr = (f"{'seed':>4s} {'M2 max m':>9s} {'M2 final m':>10s} {'pyins max m':>11s} {'pyins final m':>13s} "
+           f"{'M2 NEES/9':>9s} {'M2 hdg err deg':>14s} {'M2 s':>6s} {'pyins s':>7s}  ahead")
+    print(hdr, flush=True)
+    for seed in seeds:
+        trial = sim.simulate(scenario, seed, duration_s=args.duration).as_trial()
+        t_out = trial.outage_start_ns
+        seen = blind(trial, t_out)
+        t = time.perf_counter()
+        tr = method2.run(seen, t_out, cfg)
+        m2_s = time.perf_counter() - t
+        m = evaluate(tr, trial, t_out)
+        c = evaluate_consistency(tr, trial, t_out)
+        m2 = _errors(tr["solution/lat_rad"].t_ns, tr["solution/lat_rad"].values, tr["solution/lon_rad"].values, trial, t_out)
+        t = time.perf_counter()
+        py = _errors(*run_pyins(trial, seen, t_out, table), trial, t_out)
+        py_s = time.perf_counter() - t
+        ahead = m2["max"] < py["max"] and m2["final"] < py["final"]
+        row = {"seed": seed, "method2_max_m": m2["max"], "method2_final_m": m2["final"], "pyins_max_m": py["max"],
+               "pyins_final_m": py["final"], "method2_nees_nav_mean_outage": c.get("nees_nav_mean_outage"),
+               "method2_max_heading_error_deg": m["max_heading_error_deg"], "method2_s": m2_s, "pyins_s": py_s,
+               "method2_ahead": ahead}
+        rows.append(row)
+        print(f"{seed:4d} {m2['max']:9.1f} {m2['final']:10.1f} {py['max']:11.1f} {py['final']:13.1f} "
+              f"{row['method2_nees_nav_mean_outage'] / 9:9.2f} {m['max_heading_error_deg']:14.2f} {m2_s:6.1f} {py_s:7.1f}  "
+              f"{'yes' if ahead else 'NO'}", flush=True)
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("method2_max_m", "method2_final_m", "pyins_max_m", "pyins_final_m")}
+    print(f"mean {mean['method2_max_m']:9.1f} {mean['method2_final_m']:10.1f} {mean['pyins_max_m']:11.1f} "
+          f"{mean['pyins_final_m']:13.1f}")
+    n_ahead = sum(r["method2_ahead"] for r in rows)
+    print(f"Method 2 ahead of pyins on max and final error on {n_ahead} of {len(rows)} seeds")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
