@@ -28,12 +28,14 @@ def _nearest(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
     return np.where(np.abs(t_src[k - 1] - t_query) <= np.abs(t_src[k] - t_query), k - 1, k)
 
 
-def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
+def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None, C_bs=None):
     """True-minus-estimate error state (N, 9) or (N, 15) in the filter's convention (nav.error_model).
 
     ``nav`` (N, >=9): lat, lon, h, v_n (3), gyro bias (3), accel bias (3)...; ``q_nb`` (N, 4) the
     estimated attitude as ``q_nb_wxyz``, or (N, 3, 3) as ``C_nb``.
-    Attitude error from ``C_true C_est^T = I + [phi x]``; position in NED metres.
+    Attitude error from ``C_true C_est^T = I + [phi x]``; position in NED metres. ``C_bs`` (3, 3): the
+    IMU case s rotated from the truth's body frame (``v_b = C_bs v_s``), when the truth knows one: the filter
+    estimates the attitude of the frame its IMU measures in, so ``C_true = C_nb_truth C_bs``.
     """
     from nav.strapdown import quat_to_dcm as q2c
 
@@ -44,7 +46,10 @@ def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
     q_nb = np.asarray(q_nb, float)
     for i in range(len(t_ns)):
         C_est = q_nb[i] if q_nb.ndim == 3 else q2c(q_nb[i])
-        E = q2c(np.asarray(truth["q_nb_wxyz"][k[i]], float)) @ C_est.T
+        C_true = q2c(np.asarray(truth["q_nb_wxyz"][k[i]], float))
+        if C_bs is not None:
+            C_true = C_true @ C_bs
+        E = C_true @ C_est.T
         e[i, 0:3] = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
     e[:, 3:6] = truth["v_n"][k] - nav[:, 3:6]
     e[:, 6] = (lat_t - nav[:, 0]) * (R_N + nav[:, 2])
@@ -57,7 +62,7 @@ def error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth=None):
     return e
 
 
-def nees_against_truth(t_ns, nav, q_nb, P, truth, imu_truth=None):
+def nees_against_truth(t_ns, nav, q_nb, P, truth, imu_truth=None, C_bs=None):
     """NEES of the 9 navigation states and, with IMU-error truth, of the 15 INS states.
 
     Bar-Shalom et al. section 5.4.2; its mean is the number of states for a
@@ -66,7 +71,7 @@ def nees_against_truth(t_ns, nav, q_nb, P, truth, imu_truth=None):
     """
     from nav.kalman import nees
 
-    e = error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth)
+    e = error_state_against_truth(t_ns, nav, q_nb, truth, imu_truth, C_bs)
     ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(P[:, :15, :15].reshape(len(P), -1)), axis=1)
     nn = np.full(len(t_ns), np.nan)
     nn[ok] = nees(e[ok, :9], P[ok, :9, :9])
@@ -111,6 +116,28 @@ def estimate_at(t_ns, inp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return nav, C_nb, _interp_covariance(t_ns, inp["t_ns"], inp["P"])
 
 
+def imu_case_mounting(trial) -> np.ndarray | None:
+    """``C_bs`` (3, 3) of the IMU case from the truth's body frame, when the trial's truth metadata has one, else None.
+
+    A simulated IMU strapped on by eye (``imu.mounting_misalignment_deg``)
+    measures in its case frame s, which no dataset mounting carries: the
+    filter's attitude is that of s, the truth's that of the ship. Compared
+    as they were, tokyo-bay's 0.3-0.5 deg put the tilt's normalized errors
+    at 230-290 (NEES nav 1013 on seed 1; 86 with the mounting taken into
+    account).
+    """
+    from nav.rotations import euler_zyx_to_dcm
+
+    model = (getattr(trial, "info", None) or {}).get("imu_error_model") or {}
+    mis = model.get("mounting_misalignment_rad")
+    if mis is None:
+        return None
+    mis = np.asarray(mis, dtype=float)
+    if mis.shape != (3,) or not np.any(mis):
+        return None
+    return euler_zyx_to_dcm(mis[0], mis[1], mis[2])
+
+
 def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None) -> dict:
     """NEES of a Method 2 trace against the trial's truth, at the truth's epochs; adds ``consistency/*`` series.
 
@@ -132,7 +159,7 @@ def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None
     if len(t) == 0:
         return {}
     nav, C_nb, P = estimate_at(t, inp)
-    nees_nav, nees_full, zerr = nees_against_truth(t, nav, C_nb, P, truth, imu_truth)
+    nees_nav, nees_full, zerr = nees_against_truth(t, nav, C_nb, P, truth, imu_truth, imu_case_mounting(trial))
     out: dict = {}
     trace.add("consistency/nees_nav", t, nees_nav, "", role="statistic", bounds=chi2_bounds(9))
     trace.add("consistency/normalized_error", t, zerr, "", STATE_NAMES[: zerr.shape[1]])
