@@ -75,3 +75,20 @@ def test_the_dvl_sd_from_the_dataset_unless_configured():
     assert cfg.dvl_sd_mps == Method2Config().dvl_sd_mps and used["source"] == "default"
     with pytest.raises(Method2Error, match="dvl_sd_mps"):
         resolve_dvl_noise(Method2Config(), Trial(streams={}, info={"dvl_sd_mps": [-1.0]}, path="x.mcap"))
+
+
+def test_the_dataset_states_its_noise_with_a_rate_random_walk():
+    table = {"gyro": {"random_walk_deg_rth": [0.3, 0.3, 0.3], "bias_instability_deg_h": [0.0, 0.0, 0.0],
+                      "rate_random_walk_deg_h_rth": [3.0, 3.0, 30.0], "static_bias_deg_s": [0.1, 0.1, 0.1]},
+             "accel": {"random_walk_mps_rth": [0.05, 0.05, 0.05], "bias_instability_mps2": [0.0, 0.0, 0.0],
+                       "rate_random_walk_mps2_rth": [0.001, 0.001, 0.001], "static_bias_mps2": [0.02, 0.02, 0.02]}}
+    cfg, used = resolve_imu_noise(Method2Config(), Trial(streams={}, info={"imu_noise": table}))
+    assert used["source"] == "dataset metadata (imu_noise)"
+    assert used["gyro_rate_random_walk_deg_h_rth"] == [3.0, 3.0, 30.0]
+    noise = process_noise(cfg)
+    # no Gauss-Markov part: the bias states are random walks driven by the rate random walk alone
+    assert np.all(np.isinf(noise.tau_g)) and np.all(np.isinf(noise.tau_a))
+    assert noise.qdiag[8] == pytest.approx((30.0 * math.pi / 180 / 3600 / 60) ** 2, rel=1e-12)
+    with pytest.raises(Method2Error, match="metadata imu_noise"):
+        resolve_imu_noise(Method2Config(), Trial(streams={}, info={"imu_noise": {"gyro": {"random_walk_deg_rth": [-1, 0, 0]}}},
+                                                  path="x.mcap"))

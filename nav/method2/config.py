@@ -253,19 +253,39 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
     """The configuration with its IMU noise settled, and what was used (``imu_noise`` summary).
 
     The grade is the configuration's ``imu_grade``, else the dataset's
-    ``imu_grade`` metadata (e.g. an import mapping's ``[metadata]``). Its
-    figures replace only the IMU fields the configuration leaves at their
-    defaults: a field set explicitly (or by ``seatrial allan``'s table) wins.
+    ``imu_grade`` metadata (e.g. an import mapping's ``[metadata]``); without
+    a grade, the dataset's ``imu_noise`` metadata (the ``[imu]`` table of
+    ``seatrial allan``: random walk, bias instability, rate random walk,
+    static bias, per axis) when it has one. Their figures replace only the
+    IMU fields the configuration leaves at their defaults: a field set
+    explicitly (or by ``seatrial allan``'s table) wins.
     """
+    info = getattr(trial, "info", None) or {}
     grade = config.imu_grade
     source = "configuration"
     if grade is None:
-        given = (getattr(trial, "info", None) or {}).get("imu_grade")
+        given = info.get("imu_grade")
         if given:
             grade, source = str(given), "dataset metadata"
     default = Method2Config()
     changed = [f for f in IMU_FIELDS if tuple(getattr(config, f)) != tuple(getattr(default, f))]
     used = {"grade": None, "source": "defaults (the paper's Table 1)" if not changed else "configuration"}
+    table = info.get("imu_noise")
+    if grade is None and table:
+        # the dataset states its IMU's noise (an [imu] table as `seatrial allan` writes it, e.g. an import
+        # mapping's [metadata.imu_noise]): its figures, where the configuration leaves the defaults
+        label = f"{getattr(trial, 'path', None) or 'trial'}: metadata imu_noise"
+        try:
+            values = _imu_table_to_fields(table) if isinstance(table, dict) else None
+            trial_cfg = replace(config, **{k: v for k, v in (values or {}).items() if k not in changed})
+            trial_cfg.validate()
+        except (ValueError, TypeError) as exc:
+            raise Method2Error(f"{label} is not an [imu] table of gyro and accel noise figures ({exc})") from None
+        if not values:
+            raise Method2Error(f"{label} is not an [imu] table of gyro and accel noise figures")
+        config = trial_cfg
+        used["source"] = "dataset metadata (imu_noise)" + (f", with {', '.join(changed)} from the configuration"
+                                                          if changed else "")
     if grade is not None:
         try:
             values = load_imu_grade(grade)
@@ -291,6 +311,37 @@ def resolve_dvl_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
         raise Method2Error(f"{getattr(trial, 'path', None) or 'trial'}: metadata dvl_sd_mps must be one or three "
                            f"positive numbers (m/s), got {given!r}")
     return replace(config, dvl_sd_mps=tuple(float(x) for x in sd)), {"sd_mps": sd.tolist(), "source": "dataset metadata"}
+
+
+#: dataset ``platform`` metadata values that mean a vehicle under water (no sea surface to hold it to)
+UNDERWATER = ("underwater", "auv", "rov", "submarine", "submerged")
+
+
+def resolve_platform(config: Method2Config, trial) -> tuple[Method2Config, str]:
+    """The sea-surface constraint and DVL axes for the dataset's ``platform`` metadata, and a line saying so.
+
+    The sea-surface constraint (height at the GNSS leg's median, vertical
+    velocity zero) is a surface vessel's. A dataset whose ``platform``
+    metadata names a vehicle under water (:data:`UNDERWATER`, e.g. an import
+    mapping's ``[metadata] platform = "AUV"``) dives and climbs: there the
+    constraint is off and the DVL's vertical velocity is used (3 axes), unless
+    the configuration sets them otherwise than the defaults. A-KIT's AUV
+    changes depth by 5 to 10 m in an outage of 200 s: held at the surface
+    height its height was 4-5 m off with a 0.2 m sd.
+    """
+    given = str((getattr(trial, "info", None) or {}).get("platform") or "").strip().lower()
+    default = Method2Config()
+    if given not in UNDERWATER:
+        return config, f"surface vessel{' (' + given + ')' if given else ''}: sea-surface constraint " \
+                       f"{'on' if config.surface_constraint else 'off'}, DVL {config.dvl_axes} axes"
+    changes = {}
+    if config.surface_constraint == default.surface_constraint:
+        changes["surface_constraint"] = False
+    if config.dvl_axes == default.dvl_axes:
+        changes["dvl_axes"] = 3
+    config = replace(config, **changes)
+    return config, (f"under water ({given}, dataset metadata): sea-surface constraint "
+                    f"{'on' if config.surface_constraint else 'off'}, DVL {config.dvl_axes} axes")
 
 
 def _device_mounting(trial, device: str) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ from nav.kalman import chi2_gate
 from nav.measurements.dvl import misalignment_dcm
 from nav.method2 import events as events_table
 from nav.method2.alignment import Alignment, Inputs, _rel, align, read_inputs
-from nav.method2.config import Method2Config, Method2Error, resolve_dvl_noise, resolve_imu_noise
+from nav.method2.config import Method2Config, Method2Error, resolve_dvl_noise, resolve_imu_noise, resolve_platform
 from nav.method2.kernel import FilterState, ImuBlock, Noise, Outputs, Schedule, run_block
 from nav.method2.models import (
     ATTITUDE,
@@ -128,7 +128,8 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False) 
     t_wall = time.perf_counter()
     config, imu_noise = resolve_imu_noise(_config(config), trial)
     config, dvl_noise = resolve_dvl_noise(config, trial)
-    imu_noise = {**imu_noise, "dvl_sd_mps": dvl_noise["sd_mps"], "dvl_sd_source": dvl_noise["source"]}
+    config, platform = resolve_platform(config, trial)
+    imu_noise = {**imu_noise, "dvl_sd_mps": dvl_noise["sd_mps"], "dvl_sd_source": dvl_noise["source"], "platform": platform}
     if outage_start_ns is None:
         outage_start_ns = trial.outage_start_ns
     cut_ns = outage_start_ns

@@ -263,7 +263,8 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
         tr.event(int(inp.t0 + round(al.t_start * 1e9)), "imu-noise",
                  f"IMU noise: {('grade ' + n['grade'] + ' (' + n['source'] + ')') if n['grade'] else n['source']}: "
                  f"gyro ARW {n['gyro_arw_deg_rth']} deg/sqrt(h), bias instability {n['gyro_bias_instability_deg_h']} deg/h, "
-                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)")
+                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)"
+                 + (f"; platform: {n['platform']}" if n.get("platform") else ""))
     summary["dvl_gate_reopened"] = int(np.sum(status == REOPENED))
     if outage is not None and n_dvl_out == 0:
         if not state.trial.streams.get("dvl"):
