@@ -71,6 +71,7 @@ TIME_TOL_S = 0.1                  # a clock offset under 0.1 s is not a finding
 DVL_TIME_TOL_S = 0.2              # for the DVL's clock: its estimate scatters ~0.07 s between seeds of a 300 s trial
 TIME_SIGMAS = 4.0
 DRIFT_TOL_S = 0.15                # a clock drift that moves the offset by less over the trial is not a finding
+DVL_DRIFT_TOL_S = 0.5             # for the DVL's: its window offsets scatter ~0.1 s (a clean 70 min trial: 0.18 s)
 MISALIGN_TOL_DEG = 0.5
 DVL_SCALE_TOL = 0.015
 SIGMAS = 4.0
@@ -302,7 +303,8 @@ class _Clock:
         return ", ".join(f"{o:+.3f} s at {m:.0f} s" for m, o in self.windows)
 
 
-def _clock(residuals_on, times: np.ndarray, t0: int) -> _Clock | None:
+def _clock(residuals_on, times: np.ndarray, t0: int, autocorrelation: bool = True,
+           drift_tol: float = None) -> _Clock | None:
     """Offset by least squares over the lag on all samples, then in four windows; a trend of the windows is a rate.
 
     ``residuals_on(mask)`` gives the residual function of the samples in
@@ -312,7 +314,7 @@ def _clock(residuals_on, times: np.ndarray, t0: int) -> _Clock | None:
     windows' scatter about their mean (or about the line, with a rate).
     """
     every = np.ones(len(times), bool)
-    lag, se = _lag_with_sigma(residuals_on(every))
+    lag, se = _lag_with_sigma(residuals_on(every), autocorrelation=autocorrelation)
     if not math.isfinite(lag):
         return None
     offset = -lag
@@ -322,7 +324,7 @@ def _clock(residuals_on, times: np.ndarray, t0: int) -> _Clock | None:
         sel = (times >= a) & (times < b)
         if sel.sum() < 10:
             continue
-        lw, sw = _lag_with_sigma(residuals_on(sel), lag - 1.5, lag + 1.5)
+        lw, sw = _lag_with_sigma(residuals_on(sel), lag - 1.5, lag + 1.5, autocorrelation=autocorrelation)
         if math.isfinite(lw) and math.isfinite(sw):
             mids.append(0.5 * (a + b))
             offs.append(-lw)
@@ -339,7 +341,8 @@ def _clock(residuals_on, times: np.ndarray, t0: int) -> _Clock | None:
         rms = math.sqrt(float(resid @ resid) / max(len(m) - 2, 1))
         rate_se = max(rms, float(np.max(ses))) / math.sqrt(float(np.sum(m ** 2)))
         # a clock rate: the windows lie on a line (within 0.1 s) that moves the offset by more than DRIFT_TOL_S
-        if abs(beta[1]) * (times[-1] - times[0]) > DRIFT_TOL_S and abs(beta[1]) > SIGMAS * rate_se and rms < 0.1:
+        tol = DRIFT_TOL_S if drift_tol is None else drift_tol
+        if abs(beta[1]) * (times[-1] - times[0]) > tol and abs(beta[1]) > SIGMAS * rate_se and rms < 0.1:
             rate, offset = float(beta[1]), float(beta[0])
             se = max(float(np.max(ses)), rms) / math.sqrt(len(m))
     return _Clock(offset, se, rate, rate_se, int(t0 + round(mid_s * 1e9)), list(zip(mids, offs)))
@@ -548,32 +551,46 @@ def _heading_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int)
 def _dvl_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
     """DVL clock against the IMU's: the DVL against the body velocity the reference and the gyro predict.
 
-    One offset over the whole trial (residual means removed: a misalignment
-    or a bias is not a delay); its error is the formal one of the residuals
-    taken as independent pings, plus the reference clock's.
+    An offset over the whole trial and in four windows (residual means
+    removed: a misalignment or a bias is not a delay), a trend of the windows
+    a clock rate, as the reference's (:func:`_clock`): a DVL whose pings are
+    stamped on a wrong time base (A-KIT: 400 pings of a 399 s section stamped
+    over 400 s, 2500 ppm) is off by a delay that grows over the trial, and one
+    offset leaves it half a second off at both ends. The error is the formal
+    one of the residuals taken as independent pings, plus the reference
+    clock's.
     """
     if ref.v_n is None or ref.roll is None or len(trial.dvl) < 20:
         return
     tr, vb_ref = _dvl_reference_velocity(trial, ref, t0)
     td, _ = _dvl_in_b(trial, t0)
-    sel = (td > tr[0] + LAG_RANGE_S) & (td < tr[-1] - LAG_RANGE_S)
-    if sel.sum() < 20:
+    inside = (td > tr[0] + LAG_RANGE_S) & (td < tr[-1] - LAG_RANGE_S)
+    if inside.sum() < 20:
         return
 
-    def residuals(lag):
-        # the ping stamped td was valid at td - offset = td + lag
-        _, vb = _dvl_in_b(trial, t0, lag)
-        d = vb[sel, :2] - np.column_stack([np.interp(td[sel] + lag, tr, vb_ref[:, i]) for i in range(2)])
-        return (d - d.mean(axis=0)).ravel(order="F")
+    def residuals_on(mask):
+        sel = inside & mask
 
-    lag, se = _lag_with_sigma(residuals, autocorrelation=False)
+        def residuals(lag):
+            if sel.sum() < 10:
+                return None
+            # the ping stamped td was valid at td - offset = td + lag
+            _, vb = _dvl_in_b(trial, t0, lag)
+            d = vb[sel, :2] - np.column_stack([np.interp(td[sel] + lag, tr, vb_ref[:, i]) for i in range(2)])
+            return (d - d.mean(axis=0)).ravel(order="F")
+        return residuals
+
+    lag, se = _lag_with_sigma(residuals_on(inside), autocorrelation=False)
     if not math.isfinite(lag):
         return
-    se = math.hypot(se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
+    clock = _clock(residuals_on, td, t0, autocorrelation=False, drift_tol=DVL_DRIFT_TOL_S)
+    if clock is None or not clock.rate:   # no clock rate: the one offset over the whole trial, its formal error
+        clock = _Clock(-lag, se, 0.0, math.inf, int(trial.dvl.t_ns[len(trial.dvl) // 2]), [])
+    se = math.hypot(clock.se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
     source = f"{ref.stream}{' and GNSS' if ref.v_from_gnss else ''}"
-    clock = _Clock(-lag, se, 0.0, math.inf, int(trial.dvl.t_ns[len(trial.dvl) // 2]), [])
+    clock.se = se
     _report_clock(report, "dvl", clock, se,
-                  f"the DVL ({int(sel.sum())} pings) matches the body velocity the {source} and the gyro predict",
+                  f"the DVL ({int(inside.sum())} pings) matches the body velocity the {source} and the gyro predict",
                   tol=DVL_TIME_TOL_S)
 
 
@@ -608,27 +625,32 @@ def _gnss_time_offset(trial: Trial, ref: _Reference, report: Report, t0: int) ->
     if sel.sum() < 20 or np.std(np.unwrap(np.arctan2(vg[:, 1], vg[:, 0]))) < 0.1:
         return 0.0
 
-    def residuals(lag):
-        # the GNSS velocity valid at td is stamped td + offset = td - lag
-        p = np.column_stack([np.interp(td[sel] - lag, tg, vg[:, i]) for i in (0, 1)])
-        d = p - v_n_other[sel, :2]
-        return (d - d.mean(axis=0)).ravel(order="F")
+    tt, v_other = td[sel], v_n_other[sel, :2]
 
-    lag, se = _lag_with_sigma(residuals)
+    def residuals_on(mask):
+        def residuals(lag):
+            if mask.sum() < 10:
+                return None
+            # the GNSS velocity valid at tt is stamped tt + offset = tt - lag
+            p = np.column_stack([np.interp(tt[mask] - lag, tg, vg[:, i]) for i in (0, 1)])
+            d = p - v_other[mask]
+            return (d - d.mean(axis=0)).ravel(order="F")
+        return residuals
+
+    # an offset and, from four windows over the GNSS span, a clock rate, as the reference's and the DVL's
+    every = np.ones(len(tt), bool)
+    lag, se = _lag_with_sigma(residuals_on(every))
     if not math.isfinite(lag):
         return 0.0
-    offset = -lag
-    se = math.hypot(se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
-    if abs(offset) > TIME_TOL_S and abs(offset) > TIME_SIGMAS * se:
-        mid = int(gv.t_ns[len(gv) // 2])
-        report.findings.append(Finding(
-            "gnss_vel", "time_offset", round(offset, 4), "s", _confidence(abs(offset) / max(se, 1e-4)),
-            f"GNSS velocity (moved to the IMU) matches {against} best with its stamps {offset:+.3f} s late "
-            f"(sd {se:.3f} s); the fix shares the receiver's clock",
-            {"time": {"gnss_vel": {"offset_s": offset, "rate": 0.0, "mid_ns": mid},
-                      "gnss_fix": {"offset_s": offset, "rate": 0.0, "mid_ns": mid}}}))
-        return offset
-    return 0.0
+    clock = _clock(residuals_on, tt, t0)
+    if clock is None or not clock.rate:   # no clock rate: the one offset, its formal error (as before)
+        clock = _Clock(-lag, se, 0.0, math.inf, int(gv.t_ns[len(gv) // 2]), [])
+    clock.se = math.hypot(clock.se, report.summary.get("reference_clock", {}).get("sd_s", 0.0))
+    n_find = len(report.findings)
+    _report_clock(report, "gnss_vel", clock, clock.se,
+                  f"GNSS velocity (moved to the IMU; the fix shares the receiver's clock) matches {against}",
+                  also=("gnss_fix",))
+    return clock.offset if any(f.kind == "time_offset" for f in report.findings[n_find:]) else 0.0
 
 
 def _dvl_mounting(trial: Trial, ref: _Reference, report: Report, t0: int) -> None:
