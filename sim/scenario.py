@@ -28,7 +28,7 @@ from typing import Any
 from sim.errors import ScenarioError
 
 SCENARIO_DIR = pathlib.Path(__file__).with_name("scenarios")
-BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "static",
+BUILTIN = ("tokyo-bay", "tokyo-bay-clean", "tokyo-bay-rrw", "static",
            "tokyo-bay-spoof-step", "tokyo-bay-spoof-drift", "tokyo-bay-time-jump", "tokyo-bay-jamming")
 #: the kinds of GNSS attack a scenario may simulate (sim/attack.py)
 ATTACK_KINDS = ("none", "spoof-step", "spoof-drift", "time-jump", "jamming")

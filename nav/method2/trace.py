@@ -81,7 +81,9 @@ def build(state, ev, out) -> Trace:
     # consistency against truth (NEES): here when the trial has truth, else by the runner's
     # post-evaluation hook (nav.replay blinds the trial: no truth for the method)
     # (the state after each DVL epoch the filter reached: one snapshot per DVL ping seen, in order)
-    tr.consistency_input = {"t_ns": Td[ev.row[ev.snap]], "nav": out.c_nav, "q_nb": out.c_q, "P": out.c_P}
+    # (and the output epochs, at output_hz: the estimate NEES interpolates to the truth's own epochs)
+    tr.consistency_input = {"t_ns": Td[ev.row[ev.snap]], "nav": out.c_nav, "q_nb": out.c_q, "P": out.c_P,
+                            "out_t_ns": T, "out_nav": out.nav, "out_xe": out.xe}
     if trial.streams.get("truth"):
         summary.update(evaluate_consistency(tr, trial, state.outage_start_ns))
     if state.outage_start_ns is not None:
@@ -261,7 +263,8 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
         tr.event(int(inp.t0 + round(al.t_start * 1e9)), "imu-noise",
                  f"IMU noise: {('grade ' + n['grade'] + ' (' + n['source'] + ')') if n['grade'] else n['source']}: "
                  f"gyro ARW {n['gyro_arw_deg_rth']} deg/sqrt(h), bias instability {n['gyro_bias_instability_deg_h']} deg/h, "
-                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)")
+                 f"rate random walk {n['gyro_rate_random_walk_deg_h_rth']} deg/h/sqrt(h)"
+                 + (f"; platform: {n['platform']}" if n.get("platform") else ""))
     summary["dvl_gate_reopened"] = int(np.sum(status == REOPENED))
     if outage is not None and n_dvl_out == 0:
         if not state.trial.streams.get("dvl"):
