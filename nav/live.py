@@ -494,6 +494,7 @@ class LiveNav:
         self.checkpoint_ns = int(checkpoint_s * 1e9)
         self.keep_ns = int(keep_s * 1e9)
         self.on_block = on_block
+        self.guard = None                           # the GNSS integrity monitor feeding on on_block (nav.integrity.live), if any
         self.store = _Store()
         self.annotations: list = []        # the outage-start annotations given out (also returned by poll)
         self._new_annotations: list = []

@@ -160,6 +160,7 @@ class NavConfig:
     holdback_s: float = 0.2
     checkpoint_s: float = 10.0
     keep_s: float = 300.0
+    integrity: bool = True                    # the GNSS integrity monitor (nav/integrity): an alarm cuts GNSS
     method1: dict = field(default_factory=dict)
     method2: dict = field(default_factory=dict)
 
@@ -442,7 +443,7 @@ def _nmea(t: Any, path) -> NmeaOutputConfig:
 def _nav(t: Any, path) -> NavConfig:
     if not isinstance(t, dict):
         raise ConfigError(path, "nav: expected a table")
-    bad = sorted(set(t) - {"gnss_until", "holdback_s", "checkpoint_s", "keep_s", "method1", "method2"})
+    bad = sorted(set(t) - {"gnss_until", "holdback_s", "checkpoint_s", "keep_s", "integrity", "method1", "method2"})
     if bad:
         raise ConfigError(path, f"nav: unknown key {bad[0]!r}")
     until = t.get("gnss_until")
@@ -451,9 +452,12 @@ def _nav(t: Any, path) -> NavConfig:
     for m in ("method1", "method2"):
         if not isinstance(t.get(m, {}), dict):
             raise ConfigError(path, f"nav.{m}: expected a table of that method's settings")
+    integrity = t.get("integrity", True)
+    if not isinstance(integrity, bool):
+        raise ConfigError(path, f"nav.integrity: {integrity!r}: true (the GNSS integrity monitor cuts GNSS on an alarm) or false")
     d = NavConfig()
     return NavConfig(
-        gnss_until=until,
+        gnss_until=until, integrity=integrity,
         holdback_s=_num("nav.holdback_s", t.get("holdback_s", d.holdback_s), lo=0, hi=60, path=path),
         checkpoint_s=_num("nav.checkpoint_s", t.get("checkpoint_s", d.checkpoint_s), lo=0.1, hi=3600, path=path),
         keep_s=_num("nav.keep_s", t.get("keep_s", d.keep_s), lo=0, hi=86400, path=path),

@@ -150,6 +150,7 @@ class Recorder:
         self._last_rx: list[int | None] = [None] * len(config.devices)
         #: live navigation: the methods' errors said so far, the lag of each poll behind the newest IMU sample (ns)
         self._nav_said: set[str] = set()
+        self._guard_said = 0
         self.nav_lags: list[int] = []
         if nav is not None and config.output.nmea is not None:
             from recorder.nmea_out import NmeaOutput
@@ -192,6 +193,18 @@ class Recorder:
         lag = nav.lag_ns
         if lag is not None and not final:
             self.nav_lags.append(lag)
+        guard = getattr(nav, "guard", None)   # the GNSS integrity monitor (nav.integrity.live), if running
+        if guard is not None:
+            out = out + [("/annotations", a) for a in guard.take_annotations()]
+            for line in guard.events[self._guard_said:]:
+                self.processor.note(line, now)
+                self._alert(line)
+            self._guard_said = len(guard.events)
+        if getattr(nav, "monitor_error", None) and "monitor" not in self._nav_said:
+            self._nav_said.add("monitor")
+            text = f"GNSS integrity monitor stopped: {nav.monitor_error} (navigation and recording go on)"
+            self.processor.note(text, now)
+            self._alert(text)
         for name, err in nav.errors.items():
             if name not in self._nav_said:
                 self._nav_said.add(name)

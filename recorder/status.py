@@ -45,7 +45,8 @@ def nav_text(rec) -> str:
         else:
             parts.append(short + _current(nav, name))
     gnss = "GNSS in use" if nav.cut_ns is None or (nav.horizon_ns or 0) < nav.cut_ns else "DEAD RECKONING"
-    return " | nav " + " ".join(parts) + f" {gnss}"
+    guard = getattr(nav, "guard", None)
+    return " | nav " + " ".join(parts) + f" {gnss}" + (f" | {guard.status()}" if guard is not None else "")
 
 
 def _current(nav, name: str) -> str:

@@ -203,6 +203,28 @@ def sim_gnss(result) -> tuple[dict, dict]:
     return fix, vel
 
 
+def feed(monitor: Monitor, trial: Trial, fix: dict | None = None, vel: dict | None = None) -> tuple[list, list]:
+    """Every message of ``trial`` (GNSS from ``fix``/``vel`` if given) through ``monitor.step`` in arrival order
+    (receive time for GNSS where known, else time of validity); the (alarms, agreements) it gave."""
+    keys, kinds, idx, makers = _rows(trial, fix, vel)
+    alarms, agreements = [], []
+    if not keys:
+        return alarms, agreements
+    order_key = np.concatenate([k[0] for k in keys])
+    t_valid = np.concatenate([k[1] for k in keys])
+    kind = np.concatenate(kinds)
+    index = np.concatenate(idx)
+    order = np.lexsort((kind, order_key))
+    step = monitor.step
+    names = {k: v[0] for k, v in makers.items()}
+    fns = {k: v[1] for k, v in makers.items()}
+    for j in order.tolist():
+        k = kind[j]
+        for ev in step(names[k], int(t_valid[j]), fns[k](index[j])):
+            (alarms if isinstance(ev, Alarm) else agreements).append(ev)
+    return alarms, agreements
+
+
 def run(trial_or_path, config: MonitorConfig | None = None, *, gnss: tuple[dict, dict] | None = None) -> IntegrityResult:
     """Run the monitor over a trial (a path, a set, or a Trial); every message through :meth:`Monitor.step`.
 
@@ -233,21 +255,6 @@ def run(trial_or_path, config: MonitorConfig | None = None, *, gnss: tuple[dict,
                                if not ok)
         raise IntegrityError(f"{name}: no {missing}: the integrity monitor checks GNSS against the DVL and the heading")
     monitor = Monitor(config or MonitorConfig.from_trial(trial))
-    keys, kinds, idx, makers = _rows(trial, fix, vel)
-    order_key = np.concatenate([k[0] for k in keys])
-    t_valid = np.concatenate([k[1] for k in keys])
-    kind = np.concatenate(kinds)
-    index = np.concatenate(idx)
-    order = np.lexsort((kind, order_key))
-    alarms, agreements = [], []
-    step = monitor.step
-    names = {k: v[0] for k, v in makers.items()}
-    fns = {k: v[1] for k, v in makers.items()}
-    for j in order.tolist():
-        k = kind[j]
-        row = fns[k](index[j])
-        t = int(t_valid[j])
-        for ev in step(names[k], t, row):
-            (alarms if isinstance(ev, Alarm) else agreements).append(ev)
+    alarms, agreements = feed(monitor, trial, fix, vel)
     return IntegrityResult(alarms, agreements, attack_truth(trial), getattr(monitor, "learned", {}),
                            trial.start_ns, trial.end_ns)

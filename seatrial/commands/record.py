@@ -182,11 +182,20 @@ def _live_nav(spec: str, config):
     from recorder.errors import ConfigError
 
     n = config.nav
+    guard = None
+    if n.integrity:
+        from nav.integrity.live import LiveIntegrity
+
+        guard = LiveIntegrity()
     try:
         nav = LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
-                      gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s)
+                      gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s,
+                      on_block=guard)
     except (LiveNavError, Method2Error, ValueError) as exc:
         raise ConfigError(config.path, f"--nav {spec}: {exc}") from None
+    nav.guard = guard
+    if guard is not None:
+        guard.nav = nav
     nmea = config.output.nmea
     if nmea is not None and nmea.method and nmea.method not in nav.runners:
         raise ConfigError(config.path, f"output.nmea.method: {nmea.method} is not run by --nav {spec}")
