@@ -185,7 +185,10 @@ def _check_times(msgs, t_valid, tol_ns):
     med, p95 = np.median(np.abs(err)), np.percentile(np.abs(err), 95)
     assert med < 5e6 + 2e6 * SPEED, f"median time error {med / 1e6:.1f} ms"
     assert p95 < tol_ns, f"95th percentile time error {p95 / 1e6:.1f} ms"
-    assert np.all(np.diff(col(msgs, "time_ns")[warm]) > 0)
+    # never back; two sentences without a time of their own that come in one read (a loaded host at 20x)
+    # share that read's receive time, so equal neighbours are allowed, and rare
+    steps = np.diff(col(msgs, "time_ns")[warm])
+    assert np.all(steps >= 0) and np.mean(steps == 0) < 0.02
 
 
 def test_heading_attitude_dvl_depth_values_and_times(recording):

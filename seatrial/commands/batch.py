@@ -145,9 +145,14 @@ def run(args) -> int:
     show = not args.quiet and sys.stderr.isatty()
     try:
         rows, skipped = _run_engine(engine, tasks, out, args.force, show)
-    except BatchInterrupted as stop:
+    except KeyboardInterrupt as stop:  # BatchInterrupted, or a Ctrl-C outside the task loop (starting, stopping)
+        from batch.output import read_rows
         from seatrial.cli import EXIT_INTERRUPTED
 
+        if not isinstance(stop, BatchInterrupted):
+            inputs = {t["input"] for t in tasks}
+            stop = BatchInterrupted(sum(1 for r in read_rows(out) if r.get("input") in inputs and not r.get("error")),
+                                    len(tasks))
         print(f"seatrial: batch interrupted: {stop.done} of {stop.total} tasks done and kept in {out / TABLE}; "
               f"the same command resumes from there", file=sys.stderr)
         return EXIT_INTERRUPTED
