@@ -38,3 +38,38 @@ def test_method2_holds_on_an_akit_section(tmp_path, n, capsys):
     assert m["max_heading_error_deg"] < 4.0
     assert abs(m["gyro_bias_z_at_outage_deg_h"]) < 5.0   # a FOG: not the -2600 deg/h of the MEMS model
     assert any(e.kind == "imu-noise" for e in traces["method2"].events)
+
+
+def test_truth_moved_to_the_imu_when_the_gnss_is_the_reference():
+    """A reference-as-GNSS trial's truth sits where the GNSS mounting says: NEES compares it at the IMU."""
+    import numpy as np
+
+    from nav import earth
+    from nav.dataset import Stream
+    from nav.method2.consistency import truth_at_imu
+    from nav.strapdown import euler_to_quat
+
+    n = 21
+    t = np.arange(n, dtype=np.int64) * 1_000_000_000
+    yaw = np.radians(10.0) * np.arange(n)          # turning at 10 deg/s
+    truth = Stream({"t_ns": t, "lat_rad": np.full(n, 0.57), "lon_rad": np.full(n, 0.61), "height_m": np.zeros(n),
+                    "v_n": np.zeros((n, 3)), "q_nb_wxyz": np.array([euler_to_quat(0.0, 0.0, y) for y in yaw])})
+
+    class T:
+        info = {"gnss_from": "reference"}
+
+    r = np.array([1.8, 0.0, 0.0])
+    moved = truth_at_imu(truth, T(), r)
+    R_N, R_E = earth.radii(0.57)
+    dn = (truth["lat_rad"] - moved["lat_rad"]) * R_N
+    de = (truth["lon_rad"] - moved["lon_rad"]) * R_E * np.cos(0.57)
+    np.testing.assert_allclose(dn, 1.8 * np.cos(yaw), atol=1e-6)     # the reference is 1.8 m ahead of the IMU
+    np.testing.assert_allclose(de, 1.8 * np.sin(yaw), atol=1e-6)
+    # the IMU's velocity: the reference's minus omega x r (1.8 m x 10 deg/s = 0.314 m/s across), inside the span
+    speed = np.hypot(moved["v_n"][1:-1, 0], moved["v_n"][1:-1, 1])
+    np.testing.assert_allclose(speed, 1.8 * np.sin(np.radians(10.0)), rtol=1e-9)   # the central difference: chord / 2 s
+    # a trial whose GNSS is a receiver, or no lever arm: the truth as it is
+    T.info = {}
+    assert truth_at_imu(truth, T(), r) is truth
+    T.info = {"gnss_from": "reference"}
+    assert truth_at_imu(truth, T(), np.zeros(3)) is truth

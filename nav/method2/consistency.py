@@ -138,6 +138,34 @@ def imu_case_mounting(trial) -> np.ndarray | None:
     return euler_zyx_to_dcm(mis[0], mis[1], mis[2])
 
 
+def truth_at_imu(truth, trial, r_ant):
+    """The truth moved to the IMU when the trial's GNSS is its reference (``gnss_from = "reference"``), else as it is.
+
+    A trial whose GNSS leg is the reference itself (A-KIT's) has its truth at
+    the point the GNSS mounting names: the filter, told the reference sits at
+    ``r_ant`` (m, b) from the IMU, estimates the IMU's position and velocity,
+    so the truth is moved the same way (``p_imu = p_ref - C_nb r``,
+    ``v_imu = v_ref - d(C_nb r)/dt``) before the two are compared.
+    """
+    from nav.dataset import Stream
+    from nav.strapdown import quat_to_dcm as q2c
+
+    r = np.asarray(r_ant if r_ant is not None else np.zeros(3), float)
+    if (getattr(trial, "info", None) or {}).get("gnss_from") != "reference" or not np.any(r):
+        return truth
+    la = np.array([q2c(np.asarray(q, float)) @ r for q in truth["q_nb_wxyz"]])   # (N, 3) NED m
+    t = truth.t_ns.astype(float) * 1e-9
+    dla = np.gradient(la, t, axis=0) if len(t) > 1 else np.zeros_like(la)
+    lat, h = np.asarray(truth["lat_rad"], float), np.asarray(truth["height_m"], float)
+    R_N, R_E = earth.radii(lat)
+    out = Stream(truth)
+    out["lat_rad"] = lat - la[:, 0] / (R_N + h)
+    out["lon_rad"] = np.asarray(truth["lon_rad"], float) - la[:, 1] / ((R_E + h) * np.cos(lat))
+    out["height_m"] = h + la[:, 2]
+    out["v_n"] = np.asarray(truth["v_n"], float) - dla
+    return out
+
+
 def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None) -> dict:
     """NEES of a Method 2 trace against the trial's truth, at the truth's epochs; adds ``consistency/*`` series.
 
@@ -152,6 +180,7 @@ def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None
     if not inp or not truth or len(inp["t_ns"]) == 0 or len(inp.get("out_t_ns", ())) < 2:
         return {}
     imu_truth = trial.streams.get("truth_imu_error") or None
+    truth = truth_at_imu(truth, trial, inp.get("r_ant"))
     t = truth.t_ns
     lo = max(int(inp["t_ns"][0]), int(inp["out_t_ns"][0]))
     hi = min(int(inp["t_ns"][-1]), int(inp["out_t_ns"][-1]))

@@ -83,7 +83,8 @@ def build(state, ev, out) -> Trace:
     # (the state after each DVL epoch the filter reached: one snapshot per DVL ping seen, in order)
     # (and the output epochs, at output_hz: the estimate NEES interpolates to the truth's own epochs)
     tr.consistency_input = {"t_ns": Td[ev.row[ev.snap]], "nav": out.c_nav, "q_nb": out.c_q, "P": out.c_P,
-                            "out_t_ns": T, "out_nav": out.nav, "out_xe": out.xe}
+                            "out_t_ns": T, "out_nav": out.nav, "out_xe": out.xe,
+                            "r_ant": np.asarray(inp.r_ant, float)}
     if trial.streams.get("truth"):
         summary.update(evaluate_consistency(tr, trial, state.outage_start_ns))
     if state.outage_start_ns is not None:
