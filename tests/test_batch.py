@@ -190,8 +190,9 @@ def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
     import time
 
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "seatrial", "batch", "--scenario", "tokyo-bay", "--duration", "200",
-            "--sim-set", "scenario.outage_start_s=100", "--seeds", "1-40", "--workers", "2", "--method", "method2",
+    # 100 tasks: far more than two workers finish before the first checkpoint (10 s) on a quiet machine
+    argv = [sys.executable, "-m", "seatrial", "batch", "--scenario", "tokyo-bay", "--duration", "400",
+            "--sim-set", "scenario.outage_start_s=200", "--seeds", "1-100", "--workers", "2", "--method", "method2",
             "-o", str(out)]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -209,8 +210,8 @@ def test_ctrl_c_keeps_the_finished_rows_and_the_same_command_resumes(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("seatrial: batch interrupted: ") and "Traceback" not in err, err
     done = int(lines[0].split(": ")[2].split()[0])
     rows = _rows(out)
-    assert 0 < done < 40 and len(rows) == done and not any(r["error"] for r in rows)
-    assert f"{done} of 40 tasks done and kept in {out / 'results.parquet'}" in lines[0]
+    assert 0 < done < 100 and len(rows) == done and not any(r["error"] for r in rows)
+    assert f"{done} of 100 tasks done and kept in {out / 'results.parquet'}" in lines[0]
     # the same command resumes: a kept seed is taken from the table, not run again
     seed = rows[-1]["input"].rsplit(":", 1)[1]
     again = subprocess.run([*argv[:argv.index("--seeds") + 1], seed, *argv[argv.index("--seeds") + 2:]],
