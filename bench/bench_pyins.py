@@ -41,6 +41,43 @@ def _errors(t_ns, lat, lon, trial, outage_ns):
     return {"max": float(h.max()), "p95": float(np.percentile(h, 95)), "final": float(h[-1])}
 
 
+
+def pyins_inputs(trial, seen, t0: int):
+    """The blinded trial as pyins takes it: (increments, initial PVA from the truth, antenna lever arm,
+    GNSS positions, GNSS NED velocities, DVL body velocities at the IMU); times in s from ``t0``."""
+    import pandas as pd
+    from pyins import strapdown
+
+    from nav.measurements.dvl import misalignment_dcm
+
+    imu = seen.imu
+    ts = (imu.t_ns - t0) * 1e-9
+    dt = np.diff(ts, prepend=ts[0] - 0.01)
+    inc = pd.DataFrame(np.column_stack([imu["omega_ib_b"] * dt[:, None], imu["f_ib_b"] * dt[:, None]]), index=ts,
+                       columns=["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"])
+    increments = strapdown.compute_increments_from_imu(inc, "increment")
+    tru = trial.truth
+    k0 = int(np.searchsorted(tru.t_ns, imu.t_ns[0]))
+    pva = pd.Series({"lat": np.degrees(tru["lat_rad"][k0]), "lon": np.degrees(tru["lon_rad"][k0]),
+                     "alt": tru["height_m"][k0], "VN": tru["v_n"][k0, 0], "VE": tru["v_n"][k0, 1],
+                     "VD": tru["v_n"][k0, 2], "roll": np.degrees(tru["roll_rad"][k0]),
+                     "pitch": np.degrees(tru["pitch_rad"][k0]), "heading": np.degrees(tru["yaw_rad"][k0]) % 360})
+    pva.name = float(ts[0])
+    r_ant = np.asarray(trial.mounting["gnss"]["lever_arm_m"], float)
+    r_dvl = np.asarray(trial.mounting["dvl"]["lever_arm_m"], float)
+    mis = np.deg2rad(np.asarray(trial.mounting["dvl"]["misalignment_deg"], float))
+    fix, vel, dvl = seen.gnss_fix, seen.gnss_vel, seen.dvl
+    pos = pd.DataFrame({"lat": np.degrees(fix["lat_rad"]), "lon": np.degrees(fix["lon_rad"]), "alt": fix["height_m"]},
+                       index=(fix.t_ns - t0) * 1e-9)
+    nedv = pd.DataFrame(vel["v_n"], columns=["VN", "VE", "VD"], index=(vel.t_ns - t0) * 1e-9)
+    lock = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dvl["v_d"]).all(axis=1)
+    C_bd, _ = misalignment_dcm(*mis)
+    v_b = dvl["v_d"][lock] @ C_bd.T
+    w_at = np.column_stack([np.interp(dvl.t_ns[lock], imu.t_ns, imu["omega_ib_b"][:, j]) for j in range(3)])
+    v_b = v_b - np.cross(w_at, r_dvl)
+    bodyv = pd.DataFrame(v_b, columns=["VX", "VY", "VZ"], index=(dvl.t_ns[lock] - t0) * 1e-9)
+    return increments, pva, r_ant, pos, nedv, bodyv
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=1)
@@ -64,7 +101,6 @@ def main() -> int:
 
     import sim
     from nav import method2
-    from nav.measurements.dvl import misalignment_dcm
     from nav.replay import blind
 
     result = sim.simulate("tokyo-bay", args.seed, duration_s=args.duration)
@@ -85,35 +121,8 @@ def main() -> int:
 
     # ---------------------------------------------------------------- pyins on the same data
     deg = np.pi / 180
-    imu = seen.imu
-    ts = (imu.t_ns - t0) * 1e-9
-    dt = np.diff(ts, prepend=ts[0] - 0.01)
-    inc = pd.DataFrame(np.column_stack([imu["omega_ib_b"] * dt[:, None], imu["f_ib_b"] * dt[:, None]]), index=ts,
-                       columns=["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"])
     t_prep = time.perf_counter()
-    from pyins import strapdown
-
-    increments = strapdown.compute_increments_from_imu(inc, "increment")
-    tru = trial.truth
-    k0 = int(np.searchsorted(tru.t_ns, imu.t_ns[0]))
-    pva = pd.Series({"lat": np.degrees(tru["lat_rad"][k0]), "lon": np.degrees(tru["lon_rad"][k0]),
-                     "alt": tru["height_m"][k0], "VN": tru["v_n"][k0, 0], "VE": tru["v_n"][k0, 1],
-                     "VD": tru["v_n"][k0, 2], "roll": np.degrees(tru["roll_rad"][k0]),
-                     "pitch": np.degrees(tru["pitch_rad"][k0]), "heading": np.degrees(tru["yaw_rad"][k0]) % 360})
-    pva.name = float(ts[0])
-    r_ant = np.asarray(trial.mounting["gnss"]["lever_arm_m"], float)
-    r_dvl = np.asarray(trial.mounting["dvl"]["lever_arm_m"], float)
-    mis = np.deg2rad(np.asarray(trial.mounting["dvl"]["misalignment_deg"], float))
-    fix, vel, dvl = seen.gnss_fix, seen.gnss_vel, seen.dvl
-    pos = pd.DataFrame({"lat": np.degrees(fix["lat_rad"]), "lon": np.degrees(fix["lon_rad"]), "alt": fix["height_m"]},
-                       index=(fix.t_ns - t0) * 1e-9)
-    nedv = pd.DataFrame(vel["v_n"], columns=["VN", "VE", "VD"], index=(vel.t_ns - t0) * 1e-9)
-    lock = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dvl["v_d"]).all(axis=1)
-    C_bd, _ = misalignment_dcm(*mis)
-    v_b = dvl["v_d"][lock] @ C_bd.T
-    w_at = np.column_stack([np.interp(dvl.t_ns[lock], imu.t_ns, imu["omega_ib_b"][:, j]) for j in range(3)])
-    v_b = v_b - np.cross(w_at, r_dvl)
-    bodyv = pd.DataFrame(v_b, columns=["VX", "VY", "VZ"], index=(dvl.t_ns[lock] - t0) * 1e-9)
+    increments, pva, r_ant, pos, nedv, bodyv = pyins_inputs(trial, seen, t0)
     arw = np.asarray(cfg.gyro_arw_deg_rth) * deg / 60
     vrw = np.asarray(cfg.accel_vrw_mps_rth) / 60
     gyro_model = inertial_sensor.EstimationModel(

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from bench_pyins import _errors  # noqa: E402  (the same error figures as the tokyo-bay comparison)
+from bench_pyins import _errors, pyins_inputs  # noqa: E402  (the same inputs and error figures as the tokyo-bay comparison)
 
 DEG = np.pi / 180.0
 
@@ -48,38 +48,10 @@ def stated_imu_table(scenario) -> dict:
 
 def run_pyins(trial, seen, t_out, imu_table):
     """pyins' INS/DVL feedback filter on the blinded trial: (t_ns, lat, lon) of its trajectory."""
-    import pandas as pd
-    from pyins import filters, inertial_sensor, measurements, strapdown
+    from pyins import filters, inertial_sensor, measurements
 
-    from nav.measurements.dvl import misalignment_dcm
-
-    imu = seen.imu
-    t0 = int(imu.t_ns[0])
-    ts = (imu.t_ns - t0) * 1e-9
-    dt = np.diff(ts, prepend=ts[0] - 0.01)
-    inc = pd.DataFrame(np.column_stack([imu["omega_ib_b"] * dt[:, None], imu["f_ib_b"] * dt[:, None]]), index=ts,
-                       columns=["gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z"])
-    increments = strapdown.compute_increments_from_imu(inc, "increment")
-    tru = trial.truth
-    k0 = int(np.searchsorted(tru.t_ns, imu.t_ns[0]))
-    pva = pd.Series({"lat": np.degrees(tru["lat_rad"][k0]), "lon": np.degrees(tru["lon_rad"][k0]),
-                     "alt": tru["height_m"][k0], "VN": tru["v_n"][k0, 0], "VE": tru["v_n"][k0, 1],
-                     "VD": tru["v_n"][k0, 2], "roll": np.degrees(tru["roll_rad"][k0]),
-                     "pitch": np.degrees(tru["pitch_rad"][k0]), "heading": np.degrees(tru["yaw_rad"][k0]) % 360})
-    pva.name = float(ts[0])
-    r_ant = np.asarray(trial.mounting["gnss"]["lever_arm_m"], float)
-    r_dvl = np.asarray(trial.mounting["dvl"]["lever_arm_m"], float)
-    mis = np.deg2rad(np.asarray(trial.mounting["dvl"]["misalignment_deg"], float))
-    fix, vel, dvl = seen.gnss_fix, seen.gnss_vel, seen.dvl
-    pos = pd.DataFrame({"lat": np.degrees(fix["lat_rad"]), "lon": np.degrees(fix["lon_rad"]), "alt": fix["height_m"]},
-                       index=(fix.t_ns - t0) * 1e-9)
-    nedv = pd.DataFrame(vel["v_n"], columns=["VN", "VE", "VD"], index=(vel.t_ns - t0) * 1e-9)
-    lock = np.asarray(dvl["bottom_lock"], bool) & np.isfinite(dvl["v_d"]).all(axis=1)
-    C_bd, _ = misalignment_dcm(*mis)
-    v_b = dvl["v_d"][lock] @ C_bd.T
-    w_at = np.column_stack([np.interp(dvl.t_ns[lock], imu.t_ns, imu["omega_ib_b"][:, j]) for j in range(3)])
-    v_b = v_b - np.cross(w_at, r_dvl)
-    bodyv = pd.DataFrame(v_b, columns=["VX", "VY", "VZ"], index=(dvl.t_ns[lock] - t0) * 1e-9)
+    t0 = int(seen.imu.t_ns[0])
+    increments, pva, r_ant, pos, nedv, bodyv = pyins_inputs(trial, seen, t0)
     g, a = imu_table["gyro"], imu_table["accel"]
     gyro_model = inertial_sensor.EstimationModel(
         bias_sd=np.asarray(g["static_bias_deg_s"]) * DEG, noise=np.asarray(g["random_walk_deg_rth"]) * DEG / 60,

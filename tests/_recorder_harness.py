@@ -64,6 +64,18 @@ def record_devices(config: pathlib.Path, output: pathlib.Path, devices: dict, wa
     return proc.returncode, stdout, stderr
 
 
+def feed_live(path, nav, poll_every_ns: int = 100_000_000) -> list:
+    """A recorded file's messages to a ``nav.live.LiveNav`` in file order, as the recorder hands them over,
+    polling every ``poll_every_ns`` of IMU time; every message it gave, ``finish`` included."""
+    out, last = [], None
+    for topic, m, raw in DatasetReader(path).decoded():
+        nav.add(topic, m, raw.log_time)
+        if topic == "/imu" and (last is None or m.time_ns - last >= poll_every_ns):
+            last = m.time_ns
+            out += nav.poll()
+    return out + nav.finish()
+
+
 def wait_connected(path: pathlib.Path, devices: set[str], proc: subprocess.Popen | None = None, timeout: float = 20.0) -> None:
     """Wait until the recording's diagnostics show every device connected (file flushed twice a second)."""
     end = time.monotonic() + timeout

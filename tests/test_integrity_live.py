@@ -10,15 +10,20 @@ stops using GNSS from the evidence's start, and its traces then equal
 
 from __future__ import annotations
 
+import pathlib
+import sys
+
 import numpy as np
 import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from _recorder_harness import feed_live  # noqa: E402
 
 import sim
 from nav import replay
 from nav.dataset import load
 from nav.integrity.live import LiveIntegrity
 from nav.live import LiveNav
-from schemas.dataset import DatasetReader
 
 ATTACK_S = 420.0
 
@@ -32,14 +37,8 @@ def spoofed(tmp_path_factory):
     return path
 
 
-def _feed(path, nav, poll_every_ns=200_000_000):
-    out, last = [], None
-    for topic, m, raw in DatasetReader(path).decoded():
-        nav.add(topic, m, raw.log_time)
-        if topic == "/imu" and (last is None or m.time_ns - last >= poll_every_ns):
-            last = m.time_ns
-            out += nav.poll()
-    return out + nav.finish()
+def _feed(path, nav):
+    return feed_live(path, nav, 200_000_000)
 
 
 def test_a_spoofed_step_cuts_gnss_live_where_the_evidence_began(spoofed):

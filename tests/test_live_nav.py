@@ -19,6 +19,7 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import _recorder_streams as S
+from _recorder_harness import feed_live
 
 import sim
 from nav import replay
@@ -41,13 +42,7 @@ def trial_file(tmp_path_factory):
 
 
 def _feed(path, nav, poll_every_ns=100_000_000):
-    out, last = [], None
-    for topic, m, raw in DatasetReader(path).decoded():
-        nav.add(topic, m, raw.log_time)
-        if topic == "/imu" and (last is None or m.time_ns - last >= poll_every_ns):
-            last = m.time_ns
-            out += nav.poll()
-    return out + nav.finish()
+    return feed_live(path, nav, poll_every_ns)
 
 
 def _distance_m(lat_a, lon_a, lat_b, lon_b):
