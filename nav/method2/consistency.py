@@ -166,8 +166,13 @@ def truth_at_imu(truth, trial, r_ant):
     return out
 
 
+#: NEES is evaluated at the truth's epochs, at most one in each NEES_EPOCH_NS
+NEES_EPOCH_NS = 1_000_000_000
+
+
 def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None) -> dict:
-    """NEES of a Method 2 trace against the trial's truth, at the truth's epochs; adds ``consistency/*`` series.
+    """NEES of a Method 2 trace against the trial's truth, at the truth's epochs (at most one a second);
+    adds ``consistency/*`` series.
 
     The replay runner calls this with the full (unblinded) trial after
     ``nav.evaluate`` (the method itself never sees truth). Returns summary
@@ -187,6 +192,10 @@ def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None
     t = t[(t >= lo) & (t <= hi)]
     if len(t) == 0:
         return {}
+    # at most one truth epoch a second (the first of each): NEES ten times a second is the same statistic
+    # (its samples are correlated over far longer) at ten times the cost (1.1 s of a 70-min replay)
+    sec = (t - t[0]) // NEES_EPOCH_NS
+    t = t[np.r_[True, sec[1:] != sec[:-1]]]
     nav, C_nb, P = estimate_at(t, inp)
     nees_nav, nees_full, zerr = nees_against_truth(t, nav, C_nb, P, truth, imu_truth, imu_case_mounting(trial))
     out: dict = {}
