@@ -330,6 +330,28 @@ def _load_set(ds, streams, decoder: str) -> Trial:
                  members=ds.paths)
 
 
+def _feed(reader, batch):
+    """The file's records for a loader: message blocks go into ``batch`` (and messages outside chunks too,
+    kept in file order among the blocks) and come out as None; a channel is registered with ``batch``, then
+    comes out with the other records."""
+    loose: list[Message] = []
+    for record in reader.records(blocks=True):
+        if isinstance(record, MessageBlock):
+            if loose:
+                batch.add(MessageBlock.of(loose))
+                loose = []
+            batch.add(record)
+            yield None
+        elif isinstance(record, Message):
+            loose.append(record)
+        else:
+            if isinstance(record, Channel):
+                batch.channel(record)
+            yield record
+    if loose:
+        batch.add(MessageBlock.of(loose))
+
+
 def _load_one(path, streams, decoder: str) -> Trial:
     wanted = set(STREAMS if streams is None else streams)
     reader = DatasetReader(path)
@@ -338,18 +360,8 @@ def _load_one(path, streams, decoder: str) -> Trial:
     config = None
     card: dict[str, Any] = {}
     batch = _Batch(reader, wanted, decoder, annotations)
-    loose: list[Message] = []  # messages outside chunks, kept in file order among the blocks
-    for record in reader.records(blocks=True):
-        if isinstance(record, MessageBlock):
-            if loose:
-                batch.add(MessageBlock.of(loose))
-                loose = []
-            batch.add(record)
-        elif isinstance(record, Message):
-            loose.append(record)
-        elif isinstance(record, Channel):
-            batch.channel(record)
-        elif isinstance(record, Metadata):
+    for record in _feed(reader, batch):
+        if isinstance(record, Metadata):
             if record.name == DATASET_METADATA:
                 info = decode_metadata_values(dict(record.metadata), reader.path)
             elif record.name == CARD_METADATA:
@@ -357,8 +369,6 @@ def _load_one(path, streams, decoder: str) -> Trial:
         elif isinstance(record, Attachment):
             if record.name in ("config.toml", "trial.toml") and config is None:
                 config = record.data.decode("utf-8", errors="replace")
-    if loose:
-        batch.add(MessageBlock.of(loose))
     batch.decode()
     parts = batch.parts
 
@@ -445,19 +455,8 @@ class TrialBlocks:
             info: dict[str, Any] | None = None
             card: dict[str, Any] = {}
             config = None
-            loose: list[Message] = []
-            for record in reader.records(blocks=True):
-                if isinstance(record, MessageBlock):
-                    if loose:
-                        batch.add(MessageBlock.of(loose))
-                        loose = []
-                    batch.add(record)
-                elif isinstance(record, Message):
-                    loose.append(record)
-                    continue
-                elif isinstance(record, Channel):
-                    batch.channel(record)
-                elif isinstance(record, Metadata):
+            for record in _feed(reader, batch):
+                if isinstance(record, Metadata):
                     if record.name == DATASET_METADATA:
                         info = decode_metadata_values(dict(record.metadata), reader.path)
                         if not self.is_set or k == 0:
@@ -476,8 +475,6 @@ class TrialBlocks:
                     block, handed = self._cut(batch, carry, handed, batch.log_max - STREAM_MARGIN_NS)
                     if block is not None:
                         yield block
-            if loose:
-                batch.add(MessageBlock.of(loose))
             batch.decode()
             self._take_annotations(annotations, seen_ann)
             if self.is_set and card and not self.card:
