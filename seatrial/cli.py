@@ -73,13 +73,15 @@ def _is_expected(exc: BaseException) -> bool:
 
 
 def _say_warning(fallback):
-    """A dataset's warnings as one line each on stderr (``seatrial: warning: trial.mcap: ...``), each said once."""
+    """A dataset's (and numba's cache's) warnings as one line each on stderr (``seatrial: warning: trial.mcap: ...``),
+    each said once."""
     said: set[str] = set()
 
     def show(message, category, filename, lineno, file=None, line=None):
         from schemas.dataset import DatasetWarning
+        from schemas.jitcache import CacheWarning
 
-        if not issubclass(category, DatasetWarning):
+        if not issubclass(category, (DatasetWarning, CacheWarning)):
             return fallback(message, category, filename, lineno, file, line)
         text = str(message).strip().splitlines()[0] if str(message).strip() else category.__name__
         if text not in said:

@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import schemas.jitcache as jitcache
 
@@ -57,3 +58,43 @@ def test_without_numba_cache_dir_the_user_cache(tmp_path):
     out = subprocess.run([sys.executable, "-c", "import schemas.wire, numba.core.config as c; print(c.CACHE_DIR)"],
                          env=env, cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == str(tmp_path / "xdg" / "seatrial" / "numba" / ("seatrial-" + jitcache.source_key()))
+
+
+_CACHED = "from numba import njit\n\n\n@njit(cache=True)\ndef add_one(x):\n    return x + 1\n"
+
+
+def test_an_unreadable_cache_entry_is_compiled_again_with_one_line(tmp_path):
+    """A truncated index or data file (a disk that filled up) is said once, naming it, then rewritten: no crash."""
+    (tmp_path / "cached_mod.py").write_text(_CACHED)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "base"), PYTHONPATH=f"{ROOT}{os.pathsep}{tmp_path}")
+    code = "import schemas, cached_mod; print(cached_mod.add_one(41))"
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip() == "42"
+        return out.stderr
+
+    assert "cannot be read" not in run()  # compiled and cached
+    entries = sorted((tmp_path / "base").rglob("cached_mod.add_one*.nb*"))
+    assert {p.suffix for p in entries} == {".nbi", ".nbc"}
+    for p in entries:
+        p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    said = [line for line in run().splitlines() if "cannot be read" in line]
+    assert len(said) == 1 and ".nbi" in said[0] and "UnpicklingError" in said[0], said  # the index fails first
+    assert "cannot be read" not in run()  # rewritten at the compile: loaded again without a word
+
+
+def test_old_cache_folders_go_when_a_new_one_is_made(tmp_path):
+    old, recent = tmp_path / "seatrial-0000000000000000", tmp_path / "seatrial-1111111111111111"
+    for folder in (old, recent):
+        (folder / "nav_x").mkdir(parents=True)
+    stale = time.time() - (jitcache.STALE_DAYS + 1) * 86400.0
+    for path in (old, old / "nav_x"):
+        os.utime(path, (stale, stale))
+    (tmp_path / "other").mkdir()  # not seatrial's: never touched
+    os.utime(tmp_path / "other", (stale, stale))
+    jitcache._prune(str(recent))  # exists: nothing is pruned
+    assert old.exists()
+    jitcache._prune(str(tmp_path / "seatrial-2222222222222222"))
+    assert not old.exists() and recent.exists() and (tmp_path / "other").exists()
