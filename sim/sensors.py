@@ -172,6 +172,11 @@ def imu(motion: Motion, imu_cfg: dict, t_s: np.ndarray, seed: int) -> dict[str, 
         else:
             scaled = sensed * (1.0 + np.asarray(p["scale_factor"]))
         meas = scaled + bias + white
+        if sensor == "accel":
+            # the accelerometers' truth bias is their error at the sensed specific force less the white noise:
+            # on a level ship the scale factor and axis errors act on gravity as a constant bias would, and no
+            # bias state (nor any filter without their own states) can tell them apart
+            bias = bias + (scaled - sensed)
         out[sensor] = (meas, bias, white, true)
     stream = {
         "omega_ib_b": out["gyro"][0], "f_ib_b": out["accel"][0], "temperature_c": temp_read,

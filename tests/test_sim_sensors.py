@@ -266,3 +266,17 @@ def test_segment_speed_changes_and_small_turns():
     assert np.rad2deg(change) == pytest.approx(-10.0, abs=0.3)  # wave yaw averaged out
     (turn,) = plan_route(r.scenario["route"])[0]
     assert turn.hold == 0.0 and abs(turn.rate) < np.deg2rad(2.5)  # too small to reach full rate
+
+
+def test_accel_truth_bias_is_what_a_bias_state_estimates():
+    """The accelerometers' truth bias holds their scale factor and axis errors on the sensed specific force
+    (on a level ship a constant no bias state can tell from a bias); the gyros' leaves them out."""
+    base = sim.simulate("tokyo-bay-clean", 1, 60.0)
+    r = sim.simulate("tokyo-bay-clean", 1, 60.0, overrides={"imu.accel.scale_factor_ppm": [0.0, 0.0, 1500.0],
+                                                              "imu.gyro.scale_factor_ppm": [0.0, 0.0, 3000.0]})
+    t, b = r.imu_truth, base.imu_truth
+    f = t["f_ib_b"]
+    np.testing.assert_allclose(t["accel_bias_b"], r.streams["imu"]["f_ib_b"] - t["accel_white_b"] - f, atol=1e-12)
+    np.testing.assert_allclose(t["accel_bias_b"][:, 2] - b["accel_bias_b"][:, 2], 1500e-6 * f[:, 2], atol=1e-12)
+    assert np.mean(t["accel_bias_b"][:, 2] - b["accel_bias_b"][:, 2]) < -0.014  # gravity on the z axis
+    np.testing.assert_array_equal(t["gyro_bias_b"], b["gyro_bias_b"])

@@ -232,7 +232,8 @@ ROWS = [
     ("dvl_rejected", "DVL pings rejected", "", "{:d}"),
     ("nis_alarms", "innovation windows over bound", "", "{:d}"),
     ("imu_noise_used", "IMU noise model", "", "{}"),
-    ("nees_mean", "mean NEES", "", "{:.2f}"),
+    ("nees_nav_mean_outage", "mean NEES, navigation, outage (9 states)", "", "{:.1f}"),
+    ("nees_mean", "mean NEES with the IMU biases (15 states)", "", "{:.1f}"),
     ("runtime_s", "runtime after loading", "s", "{:.3f}"),
     ("compile_s", "machine code compile/load (apart)", "s", "{:.3f}"),
 ]
