@@ -1,7 +1,7 @@
 """Benchmark: Method 2 against pyins (PyPI ``python-ins``) over seeds of a bias-random-walk trial.
 
     python bench/bench_pyins_rrw.py [--scenario tokyo-bay-rrw] [--seeds 1-5] [--duration S] [--json OUT]
-                                    [--cache DIR] [--pyins-time-step 1.0]
+                                    [--cache DIR] [--pyins-time-step 1.0] [--method2-only] [--true-init]
 
 The independent simulator's kind of trial (issue 10, sim/scenarios/tokyo-bay-rrw.toml):
 a z-gyro bias that wanders by a random walk (no Gauss-Markov), a body-frame
@@ -30,6 +30,15 @@ minutes of seed 1 the two agree to 0.1 mm (max 5.2634 / 5.2633 m, final
 4.0738 / 4.0737 m) and run in 207 s against 703 s (load 5). ``--cache DIR``
 keeps pyins' trajectory per seed, keyed by the sha256 of the very inputs it
 got (and its settings and version), so it is computed once.
+
+``--method2-only`` runs Method 2 alone (a few seconds a seed, pyins not
+needed) and compares it with :data:`PYINS_RECORDED`, pyins' figures on
+seeds 1-5 of tokyo-bay-rrw as this bench measured them (pyins is
+deterministic on these inputs: they change only with the simulator).
+``--true-init`` adds a separately labelled row per seed: Method 2 started
+from the true position, velocity and attitude at its alignment sample (what
+pyins is given), its own alignment replaced, everything else the same: how
+much of a gap the alignment makes.
 """
 
 from __future__ import annotations
@@ -47,6 +56,11 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from bench_pyins import _errors, pyins_inputs  # noqa: E402  (the same inputs and error figures as the tokyo-bay comparison)
 
 DEG = np.pi / 180.0
+
+#: pyins' max / final horizontal error over the outage (m) on tokyo-bay-rrw, per seed, as this bench measured
+#: them (pyins 1.0.1, ``--pyins-time-step 1.0`` except seed 1 at pyins' default 0.1 s; 400-3,900 s a seed on
+#: the shared machine; docs/method2.md, "The bias random walk trial")
+PYINS_RECORDED = {1: (331.0, 31.8), 2: (207.2, 178.1), 3: (110.3, 85.5), 4: (259.6, 259.6), 5: (269.6, 158.2)}
 
 
 def stated_imu_table(scenario) -> dict:
@@ -105,6 +119,28 @@ def run_pyins(trial, seen, t_out, imu_table, time_step: float = 1.0, cache: path
     return t_py, lat, lon, False
 
 
+def run_method2(seen, t_out, cfg, trial=None):
+    """Method 2 on the blinded trial; with ``trial`` (the full one, truth included) it starts from the true
+    position, velocity and attitude at its alignment sample instead of its own alignment (``--true-init``)."""
+    from nav import method2
+    from nav.method2 import runner
+    from nav.strapdown import euler_to_quat
+
+    if trial is None:
+        return method2.run(seen, t_out, cfg)
+    state = runner.init(cfg, seen, t_out)
+    tru = trial.truth
+    t_ns = state.inp.t0 + int(round(float(state.inp.imu_t[state.al.i0]) * 1e9))
+    k = int(np.argmin(np.abs(tru.t_ns - t_ns)))
+    nav = state.filt.nav
+    nav[0:4] = euler_to_quat(float(tru["roll_rad"][k]), float(tru["pitch_rad"][k]), float(tru["yaw_rad"][k]))
+    nav[4:7] = tru["v_n"][k]
+    nav[7], nav[8], nav[9] = tru["lat_rad"][k], tru["lon_rad"][k], tru["height_m"][k]
+    for block in runner.blocks(state):
+        state, _ = runner.step(state, block)
+    return runner.finish(state)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="tokyo-bay-rrw")
@@ -114,14 +150,19 @@ def main() -> int:
     p.add_argument("--cache", default=None, help="folder keeping pyins' trajectory per seed (computed once)")
     p.add_argument("--pyins-time-step", type=float, default=1.0,
                    help="pyins' covariance propagation interval, s (its default 0.1; see the docstring)")
+    p.add_argument("--method2-only", action="store_true",
+                   help="run Method 2 alone and compare with pyins' recorded figures (PYINS_RECORDED)")
+    p.add_argument("--true-init", action="store_true",
+                   help="add a row per seed: Method 2 started from the true initial state (not the headline)")
     args = p.parse_args()
     try:
-        import pandas as pd
-        import pyins  # noqa: F401
+        if not args.method2_only:
+            import pandas as pd
+            import pyins  # noqa: F401
     except ModuleNotFoundError:
-        print("pyins is not installed: pip install python-ins (for this benchmark only)")
+        print("pyins is not installed: pip install python-ins (for this benchmark only), or --method2-only")
         return 2
-    if int(pd.__version__.split(".")[0]) >= 3:
+    if not args.method2_only and int(pd.__version__.split(".")[0]) >= 3:
         import warnings
 
         with warnings.catch_warnings():
@@ -139,6 +180,9 @@ def main() -> int:
         seeds = list(range(int(lo), int(hi) + 1))
     else:
         seeds = [int(s) for s in args.seeds.split(",")]
+    if args.method2_only and (args.scenario != "tokyo-bay-rrw" or args.duration is not None):
+        print("--method2-only: pyins' recorded figures are of the full tokyo-bay-rrw trial")
+        return 2
     scenario = sim.load_scenario(args.scenario)
     table = stated_imu_table(scenario)
     cfg = method2.Method2Config.from_dict({"imu": table})
@@ -154,7 +198,7 @@ def main() -> int:
         t_out = trial.outage_start_ns
         seen = blind(trial, t_out)
         t = time.perf_counter()
-        tr = method2.run(seen, t_out, cfg)
+        tr = run_method2(seen, t_out, cfg)
         m2_s = time.perf_counter() - t
         m = evaluate(tr, trial, t_out)
         if seed == seeds[0]:
@@ -162,10 +206,17 @@ def main() -> int:
         c = evaluate_consistency(tr, trial, t_out)
         m2 = _errors(tr["solution/lat_rad"].t_ns, tr["solution/lat_rad"].values, tr["solution/lon_rad"].values, trial, t_out)
         t = time.perf_counter()
-        *py_traj, cached = run_pyins(trial, seen, t_out, table, args.pyins_time_step,
-                                     pathlib.Path(args.cache) if args.cache else None)
-        py = _errors(*py_traj, trial, t_out)
-        py_s = float("nan") if cached else time.perf_counter() - t
+        if args.method2_only:
+            if seed not in PYINS_RECORDED:
+                print(f"{seed:4d} {m2['max']:9.1f} {m2['final']:10.1f}   (no recorded pyins figures for this seed)")
+                continue
+            py = dict(zip(("max", "final"), PYINS_RECORDED[seed]))
+            py_s = float("nan")
+        else:
+            *py_traj, cached = run_pyins(trial, seen, t_out, table, args.pyins_time_step,
+                                         pathlib.Path(args.cache) if args.cache else None)
+            py = _errors(*py_traj, trial, t_out)
+            py_s = float("nan") if cached else time.perf_counter() - t
         ahead = m2["max"] < py["max"] and m2["final"] < py["final"]
         row = {"seed": seed, "method2_max_m": m2["max"], "method2_final_m": m2["final"], "pyins_max_m": py["max"],
                "pyins_final_m": py["final"], "method2_nees_nav_mean_outage": c.get("nees_nav_mean_outage"),
@@ -175,11 +226,23 @@ def main() -> int:
         print(f"{seed:4d} {m2['max']:9.1f} {m2['final']:10.1f} {py['max']:11.1f} {py['final']:13.1f} "
               f"{row['method2_nees_nav_mean_outage'] / 9:9.2f} {m['max_heading_error_deg']:14.2f} {m2_s:6.1f} {py_s:7.1f}  "
               f"{'yes' if ahead else 'NO'}", flush=True)
+        if args.true_init:
+            tr0 = run_method2(seen, t_out, cfg, trial)
+            e0 = _errors(tr0["solution/lat_rad"].t_ns, tr0["solution/lat_rad"].values, tr0["solution/lon_rad"].values,
+                         trial, t_out)
+            c0 = evaluate_consistency(tr0, trial, t_out)
+            row.update({"method2_true_init_max_m": e0["max"], "method2_true_init_final_m": e0["final"],
+                        "method2_true_init_nees_nav_mean_outage": c0.get("nees_nav_mean_outage")})
+            print(f"  (Method 2 from the true initial state, not the headline: max {e0['max']:.1f} m, final "
+                  f"{e0['final']:.1f} m, NEES/9 {c0.get('nees_nav_mean_outage') / 9:.2f})", flush=True)
+    if not rows:
+        return 0
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("method2_max_m", "method2_final_m", "pyins_max_m", "pyins_final_m")}
     print(f"mean {mean['method2_max_m']:9.1f} {mean['method2_final_m']:10.1f} {mean['pyins_max_m']:11.1f} "
           f"{mean['pyins_final_m']:13.1f}")
     n_ahead = sum(r["method2_ahead"] for r in rows)
-    print(f"Method 2 ahead of pyins on max and final error on {n_ahead} of {len(rows)} seeds")
+    print(f"Method 2 ahead of pyins on max and final error on {n_ahead} of {len(rows)} seeds"
+          + (" (pyins: the recorded figures)" if args.method2_only else ""))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
