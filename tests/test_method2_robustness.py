@@ -69,7 +69,7 @@ def test_warns_without_dvl(trial):
     assert len(w) == 1 and "no bottom lock" in w[0].text
 
 
-def test_warns_after_a_too_short_alignment(trial):
+def test_warns_after_a_too_short_alignment(trial, normal_run):
     """Item 2: outage 10 s after the start (the 2 km case): a short-alignment warning; none after 600 s."""
     t_out = trial.start_ns + int(10e9)
     out = method2.run(blind(trial, t_out), t_out)
@@ -77,7 +77,10 @@ def test_warns_after_a_too_short_alignment(trial):
     assert len(w) == 1 and w[0].t_ns == t_out
     assert out.summary["alignment_s"] < 15.0
     _, err = _horizontal_error(out, trial, t_out)
-    assert err.max() > 500.0  # the warning is deserved
+    _, err_normal = _horizontal_error(normal_run, trial, trial.outage_start_ns)
+    # the warning is deserved: 435 m (1,093 m before the velocity corrections counted in F, nav/method2/kernel.py,
+    # kept the unknown heading unknown) where the 600 s alignment ends 19 m off
+    assert err.max() > 300.0 and err.max() > 10.0 * err_normal.max()
 
 
 def test_gate_reopens_after_divergence(trial, normal_run):

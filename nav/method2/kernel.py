@@ -21,6 +21,20 @@ Every event goes the same way: :func:`nav.method2.models.measure` gives
 ``(nu, H, R, ok)`` (and ``extra``), :func:`gated_update` gates (chi-square) and
 applies the Joseph update, :func:`_apply_correction` feeds the estimate back
 (closed loop), and the event's row of ``out`` records it.
+
+The velocity corrections of an epoch's updates count, in the next
+propagation's F, as that interval's velocity change (the heading error's
+column, ``-[f_n x] e_z``, gets them as specific force): body-frame DVL
+velocity sees the heading error only with the velocity error it has made,
+``C_bn (dv + [v x] phi)``, and the next DVL update's H is taken at the
+corrected velocity, so an F that ignores the correction carries that
+combination with the wrong velocity and the filter gains heading
+information that is not in the data (the EKF inconsistency of an
+unobservable direction: Huang, Mourikis and Roumeliotis, IEEE T-RO 26(5),
+2010; the modified velocity error ``dv + [v x] phi`` of psi-angle error
+models has it by construction). Without it the heading sd of a straight
+outage stopped growing at 2 deg with the error at 4-5 sd
+(tests/test_method2_heading_unobservable.py, docs/method2.md).
 """
 
 from __future__ import annotations
@@ -66,8 +80,9 @@ Schedule = namedtuple("Schedule", "i0 n_prop n_outstep smooth")
 Noise = namedtuple("Noise", "qdiag tau_g tau_a tau_x n_est")
 #: nav (10,) q_nb_wxyz, v_n, lat, lon, h (strapdown order); xe (10,) gyro bias, accel bias, gyrocompass bias,
 #: DVL scale, DVL yaw, z-gyro scale factor; P, Phi_acc (19, 19);
-#: prev (2, 3) last angle and velocity increments; fn_sum (6,) the velocity increments in n and the angle
-#: increments in b summed since the last propagation (for F);
+#: prev (2, 3) last angle and velocity increments; fn_sum (8,) the velocity increments in n and the angle
+#: increments in b summed since the last propagation (for F), and the horizontal velocity corrections of the
+#: updates since then (north, east, m/s);
 #: ring (N_RECENT, 3), ring_dt (N_RECENT,); f64 [dt_sum, t_prev]; i64 [cnt, first, next_event];
 #: n_rej (kinds,) consecutive gate rejections
 FilterState = namedtuple("FilterState", "nav xe P Phi_acc prev fn_sum ring ring_dt f64 i64 n_rej")
@@ -262,6 +277,10 @@ def run_block(imu, st, sched, noise, aids, ev, out):
             f_n = fn_sum[0:3] / dt_sum
             w_b = fn_sum[3:6] / dt_sum
             F = system_matrix(C_nb, f_n, v, lat, h, R_N, R_E, g, noise.tau_g, noise.tau_a, noise.tau_x, w_b)
+            # the heading error's coupling into the horizontal velocity error, -[f_n x] e_z, with the velocity
+            # corrections of the updates since the last propagation counted as velocity change (module docstring)
+            F[3, 2] -= fn_sum[7] / dt_sum
+            F[4, 2] += fn_sum[6] / dt_sum
             GQG = noise_covariance(C_nb, noise.qdiag)
             Phi = propagate_covariance(P, F, GQG, dt_sum, work)
             if sched.smooth:
@@ -305,6 +324,10 @@ def run_block(imu, st, sched, noise, aids, ev, out):
                         if applied:
                             q, v, lat, lon, h, xe = _apply_correction(q, v, lat, lon, h, xe, dx)
                             dx_tot += dx
+                            # the horizontal velocity correction moves the point the next interval's F is
+                            # linearized about: counted as that interval's velocity change (module docstring)
+                            fn_sum[6] += dx[3]
+                            fn_sum[7] += dx[4]
                     if ev.snap[k]:  # the state after a DVL epoch, for NEES and the trace
                         for a in range(N_STATES):
                             for b in range(N_STATES):

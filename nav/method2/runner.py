@@ -269,7 +269,7 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False,
     n_prop = max(1, round(1.0 / (config.propagation_hz * inp.dt_nom)))
     n_outstep = max(1, round(1.0 / (config.output_hz * inp.dt_nom)))
     filt = FilterState(np.concatenate([al.q0, al.v0, [al.lat0, al.lon0, al.h0]]).astype(float), xe0, P0.copy(),
-                       np.eye(N_STATES), np.zeros((2, 3)), np.zeros(6), np.zeros((4, 3)), np.zeros(4),
+                       np.eye(N_STATES), np.zeros((2, 3)), np.zeros(8), np.zeros((4, 3)), np.zeros(4),
                        np.array([0.0, inp.imu_t[al.i0]]), np.array([0, 1], np.int64), np.zeros(N_KINDS, np.int64))
     state = Method2State(config, trial, outage_start_ns, inp, al, process_noise(config), P0, aids, ev,
                         Schedule(al.i0, n_prop, n_outstep, bool(config.smooth)), filt, cf, hd_t, at_t, reopen_n,
