@@ -1,11 +1,17 @@
 """Benchmark: live navigation (``seatrial record --nav both``) on a 100 Hz trial: lag and CPU.
 
     python bench/bench_live_nav.py [--duration 1800] [--outage 900] [--seed 1] [--nav both] [--cut-back 60]
+                                   [--no-integrity] [--holdback 0.2] [--poll 0.05]
 
 The simulated tokyo-bay-clean trial is written to MCAP and its messages are
 handed to :class:`nav.live.LiveNav` in file order, as the recorder's writer
 loop hands them over, with a poll every ``--poll`` s of data (the writer loop
-looks up about every 50 ms). GNSS stops being used at ``--outage`` s
+looks up about every 50 ms). As ``seatrial record --nav`` runs it: the
+methods warmed up and the set-up frozen (:func:`nav.live.freeze_setup`)
+before the first message, the GNSS integrity monitor on every poll
+(``[nav] integrity = true``, the default; ``--no-integrity``: without), the
+messages read from the file one by one (the process holds what a recording
+holds, not the whole file: the full garbage collections walk what it holds). GNSS stops being used at ``--outage`` s
 (``[nav] gnss_until``); with ``--cut-back S`` it is instead cut by
 ``cut_gnss_from`` S seconds in the past when the data reach ``--outage`` s
 (the integrity monitor's way: a rewind and a re-run).
@@ -40,13 +46,16 @@ def main() -> int:
     p.add_argument("--poll", type=float, default=0.05, help="data seconds between polls")
     p.add_argument("--holdback", type=float, default=0.2)
     p.add_argument("--cut-back", type=float, default=None)
+    p.add_argument("--no-integrity", action="store_true", help="without the GNSS integrity monitor")
     args = p.parse_args()
+
+    import gc
 
     import numpy as np
 
     import sim
     from nav.dataset import load
-    from nav.live import LiveNav, warm_up
+    from nav.live import LiveNav, freeze_setup, warm_up
     from schemas.dataset import DatasetReader
 
     t = time.perf_counter()
@@ -55,19 +64,45 @@ def main() -> int:
     sim.write_trial(result, path)
     print(f"simulated and wrote {args.duration / 60:.0f} min (seed {args.seed}) in {time.perf_counter() - t:.1f} s")
     print(f"warm-up (as seatrial record --nav does before recording): {warm_up(args.nav):.1f} s")
-    messages = list(DatasetReader(path).decoded())
-    t0 = messages[0][1].time_ns if messages[0][0] == "/imu" else next(m.time_ns for tp, m, _ in messages if tp == "/imu")
+    imu_only = load(path, streams=("imu",))
+    t0 = int(imu_only.imu.t_ns[0])
     until = None if args.cut_back else float(args.outage)
     cut = {"done": False}
-    nav = None
+    nav = guard = None
+    if not args.no_integrity:
+        from nav.integrity.live import LiveIntegrity
+
+        guard = LiveIntegrity(say=lambda line: print(f"  monitor: {line}"))
 
     def monitor(block):
+        if guard is not None:
+            guard(block)
         if args.cut_back and not cut["done"] and block.end_ns >= t0 + args.outage * 1e9:
             cut["done"] = True
             nav.cut_gnss_from(int(block.end_ns - args.cut_back * 1e9))
 
-    nav = LiveNav(args.nav, load(path, streams=("imu",)).info, gnss_until=until, holdback_s=args.holdback,
-                  on_block=monitor if args.cut_back else None)
+    if guard is not None:
+        monitor.tap = guard.tap
+    nav = LiveNav(args.nav, imu_only.info, gnss_until=until, holdback_s=args.holdback,
+                  on_block=monitor if (args.cut_back or guard is not None) else None)
+    nav.guard = guard
+    if guard is not None:
+        guard.nav = nav
+    del imu_only
+    print(f"set-up frozen (nav.live.freeze_setup): {freeze_setup()} objects")
+    full_gc: list = []          # (seconds, data time s) of each full collection
+    gc_t = [0.0, 0.0]
+
+    def on_gc(phase, info):
+        if info["generation"] != 2:
+            return
+        if phase == "start":
+            gc_t[0] = time.perf_counter()
+        else:
+            full_gc.append((time.perf_counter() - gc_t[0], gc_t[1]))
+
+    gc.callbacks.append(on_gc)
+    n_messages = 0
     lags: dict[str, list] = {n: [] for n in nav.runners}
     taken: dict[str, list] = {n: [] for n in nav.runners}
     newest_sol: dict[str, int] = {}
@@ -79,11 +114,13 @@ def main() -> int:
     step = int(args.poll * 1e9)
     last = None
     wall0 = time.perf_counter()
-    for topic, m, raw in messages:
+    for topic, m, raw in DatasetReader(path).decoded():
+        n_messages += 1
         nav.add(topic, m, raw.log_time)
         if topic != "/imu" or (last is not None and m.time_ns - last < step):
             continue
         last = m.time_ns
+        gc_t[1] = (m.time_ns - t0) / 1e9
         w = time.perf_counter()
         out = nav.poll()
         dw = time.perf_counter() - w
@@ -109,7 +146,7 @@ def main() -> int:
             final_rows[tp.split("/")[2]][msg.time_ns] = (msg.latitude_deg, msg.longitude_deg)
     wall = time.perf_counter() - wall0
     data_s = (nav.newest_imu_ns - t0) / 1e9
-    print(f"{polls} polls over {data_s:.0f} s of data ({len(messages)} messages), holdback {args.holdback:g} s, "
+    print(f"{polls} polls over {data_s:.0f} s of data ({n_messages} messages), holdback {args.holdback:g} s, "
           f"poll every {args.poll:g} s of data")
     for name, v in lags.items():
         if not v:
@@ -136,6 +173,15 @@ def main() -> int:
           f"{args.outage:g} s)")
     print(f"  CPU of the navigation: {nav.cpu_s:.1f} s for {data_s:.0f} s of data = {100 * nav.cpu_s / data_s:.1f} % "
           f"of one core at real time (the whole loop, decoding the file included: {wall:.1f} s wall)")
+    gc.callbacks.remove(on_gc)
+    if full_gc:
+        g = np.array(full_gc)
+        print(f"  full garbage collections: {len(g)}, longest {g[:, 0].max() * 1e3:.0f} ms (at {g[np.argmax(g[:, 0]), 1]:.1f}"
+              f" s of data), {g[:, 0].sum():.2f} s in all")
+    else:
+        print("  full garbage collections: none")
+    if guard is not None:
+        print(f"  integrity monitor: {len(guard.alarms)} alarms{'' if not nav.monitor_error else ', ' + nav.monitor_error}")
     print(f"  errors: {nav.errors or 'none'}; late rows: {nav.store.late}; rewinds: {nav.rewinds}")
     return 0
 

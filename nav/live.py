@@ -77,6 +77,11 @@ LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
 GROUPS = tuple(s.group for s in STREAM_TABLE if not s.group.startswith("truth"))
 #: most data Method 2 steps over in one poll (ns): a re-run after a rewind is spread over polls
 CATCH_UP_NS = 10 * 10**9
+#: Method 2's per-step outputs and events are joined in runs of this many steps (about 13 s of data at a poll
+#: every 50 ms): a recording then holds a few Python objects per minute of data, not two per step, so that a full
+#: garbage collection, which walks every object held and stops the navigation while it does, stays short however
+#: long the recording (two a step: 3.5 million over 24 h, a pause of seconds)
+JOIN_STEPS = 256
 #: the channel of a method's provisional rows (methods whose final rows lag: Method 1's wait for the next DVL ping)
 PROVISIONAL = {"method1": "/nav/method1/provisional"}
 _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
@@ -200,7 +205,8 @@ class _Method2:
         self.state = None
         self.fed: dict[str, int] = {}       # group -> store rows fed
         self.imu_row = 0                    # store IMU rows fed
-        self.checkpoints: list = []         # (data time ns of the last sample, state copy, fed, imu_row)
+        self.checkpoints: list = []         # (data time ns of the last sample, state copy, fed, imu_row, joined)
+        self.joined: dict = {}              # state list -> how many of its first entries are joined runs
         self.next_checkpoint_ns = None
         self.last_try_ns = None
         self.waiting = "no data yet"        # why there is no state yet
@@ -224,19 +230,19 @@ class _Method2:
         return c
 
     def checkpoint(self, t_ns: int, keep_ns: int) -> None:
-        self.checkpoints.append((t_ns, self._copy(self.state), dict(self.fed), self.imu_row))
+        self.checkpoints.append((t_ns, self._copy(self.state), dict(self.fed), self.imu_row, dict(self.joined)))
         while len(self.checkpoints) > 2 and self.checkpoints[1][0] < t_ns - keep_ns:
             self.checkpoints.pop(0)
 
     def rewind(self, cut_ns: int) -> bool:
         """Back to the last checkpoint strictly before ``cut_ns`` (True), or to nothing: re-initialise (False)."""
-        for t_ns, st, fed, row in reversed(self.checkpoints):
+        for t_ns, st, fed, row, joined in reversed(self.checkpoints):
             if t_ns < cut_ns:
-                self.state, self.fed, self.imu_row = self._copy(st), dict(fed), row
+                self.state, self.fed, self.imu_row, self.joined = self._copy(st), dict(fed), row, dict(joined)
                 self.checkpoints = [c for c in self.checkpoints if c[0] <= t_ns]
                 self.state.outage_start_ns = cut_ns
                 return True
-        self.state, self.fed, self.imu_row, self.checkpoints = None, {}, 0, []
+        self.state, self.fed, self.imu_row, self.checkpoints, self.joined = None, {}, 0, [], {}
         self.last_try_ns = None
         return False
 
@@ -296,7 +302,29 @@ class _Method2:
         meas = self._measurements(store, t0, float(t[-1]), cut_ns)
         st, out = runner.step(st, runner.Block(block, meas))
         self.state = st
+        self._join(st)
         return [out]
+
+    def _join(self, st) -> None:
+        """The steps' outputs, events and complementary rows after the joined runs made one run each, once there are
+        JOIN_STEPS of them (what ``runner.finish`` gives is the same: it joins them all, field by field, in order;
+        a checkpoint's copies of the lists keep the parts they hold)."""
+        from nav.method2.events import Events
+        from nav.method2.kernel import Outputs
+
+        a = self.joined.get("outputs", 0)
+        if len(st.outputs) - a >= JOIN_STEPS and len(st.block_events) == len(st.outputs):
+            outs, evs = st.outputs[a:], st.block_events[a:]
+            st.outputs = st.outputs[:a] + [Outputs(*(np.concatenate([getattr(o, f) for o in outs]) if f != "counts"
+                                                     else sum(o.counts for o in outs) for f in Outputs._fields))]
+            st.block_events = st.block_events[:a] + [Events(*(np.concatenate([getattr(e, f) for e in evs])
+                                                              for f in Events._fields))]
+            self.joined["outputs"] = a + 1
+        # the complementary rows: the last part stays as it is (the next step continues from its last row)
+        b = self.joined.get("cf_parts", 1)     # init's rows up to the alignment stay the first part
+        if len(st.cf_parts) - 1 - b >= JOIN_STEPS:
+            st.cf_parts = st.cf_parts[:b] + [np.concatenate(st.cf_parts[b:-1]), st.cf_parts[-1]]
+            self.joined["cf_parts"] = b + 1
 
     def _measurements(self, store: _Store, t0: int, t_end_s: float, cut_ns):
         from nav.method2.alignment import dvl_rows, gnss_fix_rows, gnss_velocity_rows
@@ -753,6 +781,24 @@ def warm_up(methods) -> float:
     return time.perf_counter() - t
 
 
+def freeze_setup() -> int:
+    """Take the objects alive now out of the garbage collector's full collections (``gc.collect()``, ``gc.freeze()``).
+
+    Called once the set-up is done (the modules, numba's machine code, the
+    config: what the process keeps to its end). A full collection walks every
+    object tracked, and the navigation waits while it does: about 0.1 s for the
+    160 000 objects of the set-up on this machine, at every full collection of
+    the recording. Frozen, they are never walked again (nor freed: they were
+    kept to the end anyway); the collections walk what was made after. Returns
+    how many objects were frozen.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def _annotation(a: Annotation):
     from nav.dataset import Annotation as Ann
 
@@ -766,4 +812,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["GROUPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "warm_up"]
+__all__ = ["GROUPS", "JOIN_STEPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]

@@ -24,7 +24,7 @@ from _recorder_harness import feed_live
 import sim
 from nav import replay
 from nav.dataset import load
-from nav.live import LiveNav, LiveNavError
+from nav.live import JOIN_STEPS, LiveNav, LiveNavError
 from recorder.config import parse_config
 from recorder.errors import ConfigError
 from recorder.session import Recorder
@@ -65,6 +65,11 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     nav = LiveNav("both", trial.info, keep_s=keep_s, on_block=monitor)
     msgs = _feed(trial_file, nav)
     assert not nav.errors and nav.store.late == 0 and nav.rewinds == 1 and nav.cut_ns == t_cut
+    # Method 2's steps (about 2000 here) are held joined in runs, not an object each (a full garbage collection
+    # walks every object held: nav.live.JOIN_STEPS); the joins before and after the rewind are replay's, below
+    st = nav.runners["method2"].state
+    assert len(st.outputs) == len(st.block_events) <= JOIN_STEPS + 10 and len(st.cf_parts) <= JOIN_STEPS + 10
+    assert nav.runners["method2"].joined["outputs"] >= 1
     assert seen["imu"] >= len(trial.imu) - 1000        # every row went past the monitor (all but the holdback)
     marks = [m for topic, m in msgs if topic == "/annotations"]
     assert [(m.start_ns, m.label) for m in marks] == [(t_cut, "gnss-outage-start")]

@@ -108,9 +108,10 @@ def run(args) -> int:
 
     nav = _live_nav(args.nav, config) if args.nav else None
     if nav is not None:
-        from nav.live import warm_up
+        from nav.live import freeze_setup, warm_up
 
         warm_up(list(nav.runners))   # the methods' machine code loaded now, not at the first step or the outage
+        freeze_setup()               # what is loaded now is not walked by the full garbage collections of the recording
     if nav is None and config.output.nmea is not None:
         print(f"seatrial: {config.path}: [output.nmea] is set but --nav is not given: no NMEA output", file=sys.stderr)
 
