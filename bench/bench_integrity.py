@@ -18,7 +18,18 @@ For each seed, sequentially (one process; the machine is shared):
   the outage marked at the attack's true start, and (``--early-s``, 2 s by
   default) with the outage that long before the true start: a cut that uses
   no attacked fix by construction, whose difference from the true start's is
-  Method 2's own sensitivity to the cut instant (the comparison's noise floor).
+  Method 2's own sensitivity to the cut instant (the comparison's noise floor);
+- (``--floor``, default -5,-2,-1,1,2,5 s) the noise floor measured: the same
+  seed's trial without the attack (``attack.kind = "none"``: the same
+  honest data throughout, before and after the attack's start), Method 2's
+  final error with the outage at the attack's start moved by each offset,
+  against the one at the start. A seed's floor is the largest move for an
+  offset no larger than the alarm's own (at least 1 s): what moving an
+  honest cut that far does to that seed's final error. The alarm's outage
+  is "within the floor" when it is worse than the true start's by no more;
+- the attacked fixes the alarm's outage still used (the fixes of the attack
+  trial that are not the honest trial's, before the outage start) and the
+  largest of their position offsets from the honest fixes of their time.
 
 The bars (issue 17): drift delay <= 60 s, step delay <= 2 s, no false alarm
 on any clean seed, the error with the alarm's outage no worse than with the
@@ -71,6 +82,9 @@ def main(argv=None) -> int:
                    help="also the error with the outage this long before the attack's true start (no attacked fix "
                         "used, by construction): Method 2's own sensitivity to the cut instant, the comparison's noise "
                         "floor (0: not run)")
+    p.add_argument("--floor", default="-5,-2,-1,1,2,5",
+                   help="offsets (s) of the outage from the attack's start on the trial without the attack: the noise "
+                        "floor of the comparison (empty: not run)")
     p.add_argument("--no-gsv", action="store_true",
                    help="no GSV (C/N0) for the monitor; by default the clean trials carry it too (gnss.gsv_rate_hz = 1)")
     args = p.parse_args(argv)
@@ -80,9 +94,36 @@ def main(argv=None) -> int:
 
     seeds = seeds_of(args.seeds)
     scenarios = [s for s in args.scenarios.split(",") if s]
+    offsets = [float(x) for x in args.floor.split(",") if x.strip()]
+    honest_cache: dict = {}      # (seed, start_ns) -> (honest trial's gnss_fix, {offset s: final error m})
+
+    def honest(sc, seed, start_ns):
+        """The seed's trial without the attack: its fixes, and the final error for the outage at start + each offset
+        (and at the start: offset 0). The attack scenarios differ only in their [attack]: one run serves all."""
+        key = (seed, int(start_ns))
+        if key not in honest_cache:
+            h = sim.simulate(sc, seed=seed, overrides={"attack.kind": "none"}).as_trial()
+            errs = {d: final_error(h, int(start_ns) + int(round(d * 1e9))) for d in [0.0] + offsets} if offsets else {}
+            honest_cache[key] = (h.gnss_fix, errs)
+        return honest_cache[key]
+
+    def attacked_used(fix, honest_fix, cut_ns):
+        """The attack trial's fixes before ``cut_ns`` that are not the honest trial's (time, position): how many,
+        and the largest horizontal distance of theirs from the honest fix of the same time (m, NaN: none)."""
+        t, ht = np.asarray(fix.t_ns), np.asarray(honest_fix.t_ns)
+        k = np.clip(np.searchsorted(ht, t), 0, len(ht) - 1)
+        same_t = ht[k] == t
+        dn = (np.asarray(fix["lat_rad"]) - np.asarray(honest_fix["lat_rad"])[k]) * 6.371e6
+        de = (np.asarray(fix["lon_rad"]) - np.asarray(honest_fix["lon_rad"])[k]) * 6.371e6 * np.cos(np.asarray(fix["lat_rad"]))
+        d = np.hypot(dn, de)
+        bad = ~(same_t & (d == 0)) & (t < cut_ns)
+        moved = d[bad & same_t]
+        return int(bad.sum()), float(moved.max()) if len(moved) else float("nan")
+
     rows = []
     print(f"{'scenario':24s} {'seed':>4s} {'alarms':>6s} {'false':>5s} {'first':>9s} {'delay s':>8s} {'start-attack s':>14s} "
-          f"{'err alarm m':>11s} {'err truth m':>11s} {'err early m':>11s} {'wall s':>6s}", flush=True)
+          f"{'err alarm m':>11s} {'err truth m':>11s} {'err early m':>11s} {'floor m':>7s} {'used':>4s} {'wall s':>6s}",
+          flush=True)
     for sc in scenarios:
         for seed in seeds:
             t0 = time.perf_counter()
@@ -100,7 +141,8 @@ def main(argv=None) -> int:
                 row["false"] = s["false_alarms"]
                 row["delay"] = s["detection_delay_s"]
                 row["start_off"] = s["evidence_start_offset_s"]
-            row["err_alarm"] = row["err_truth"] = row["err_early"] = None
+            row["err_alarm"] = row["err_truth"] = row["err_early"] = row["floor"] = None
+            row["used"], row["used_m"] = None, None
             if attack is not None and not args.no_nav and res.alarms:
                 hit = next(a for a in res.alarms if a.detected_ns >= attack["start_ns"]) if row["delay"] is not None else None
                 start = res.alarms[0].start_ns  # what `replay --integrity` uses: the first alarm's evidence start
@@ -109,12 +151,20 @@ def main(argv=None) -> int:
                     row["err_truth"] = final_error(trial, int(attack["start_ns"]))
                     if args.early_s > 0:
                         row["err_early"] = final_error(trial, int(attack["start_ns"]) - int(args.early_s * 1e9))
+                    hfix, herr = honest(sc, seed, attack["start_ns"])
+                    row["used"], row["used_m"] = attacked_used(trial.gnss_fix, hfix, start)
+                    if herr:
+                        row["honest"] = herr
+                        reach = max(1.0, abs((start - int(attack["start_ns"])) / 1e9))
+                        near = [d for d in offsets if abs(d) <= reach + 1e-9] or offsets
+                        row["floor"] = max(abs(herr[d] - herr[0.0]) for d in near)
             row["wall"] = time.perf_counter() - t0
             rows.append(row)
             f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
             print(f"{sc:24s} {seed:4d} {row['alarms']:6d} {row['false']:5d} {row['first']:>9s} {f(row['delay'], '{:8.2f}'):>8s} "
                   f"{f(row['start_off'], '{:+14.2f}'):>14s} {f(row['err_alarm'], '{:11.1f}'):>11s} "
-                  f"{f(row['err_truth'], '{:11.1f}'):>11s} {f(row['err_early'], '{:11.1f}'):>11s} {row['wall']:6.1f}",
+                  f"{f(row['err_truth'], '{:11.1f}'):>11s} {f(row['err_early'], '{:11.1f}'):>11s} "
+                  f"{f(row['floor'], '{:7.1f}'):>7s} {f(row['used'], '{:4d}'):>4s} {row['wall']:6.1f}",
                   flush=True)
 
     print("\nsummary")
@@ -161,6 +211,22 @@ def main(argv=None) -> int:
                       f"used): |difference| median {np.median(np.abs(ee - et2)):.1f} m, max {np.max(np.abs(ee - et2)):.1f} m; "
                       f"worse by more than the tolerance on {worse_e}/{len(early)} seeds (Method 2's sensitivity to the "
                       f"cut instant)")
+            fl = [r for r in rs if r["floor"] is not None]
+            if fl:
+                beyond = [r["seed"] for r in fl if r["err_alarm"] - r["err_truth"] > r["floor"]]
+                used = [(r["seed"], r["used"], r["used_m"]) for r in fl if r["used"]]
+                print(f"    against the noise floor (the honest trial's final error moved by an outage start moved as far "
+                      f"as the alarm's, at least 1 s): worse beyond the seed's floor on {len(beyond)}/{len(fl)} seeds "
+                      f"{beyond or ''}; attacked fixes used before the alarm's outage: "
+                      f"{', '.join(f'seed {a}: {b} ({c:.3f} m off)' for a, b, c in used) or 'none'}")
+    if honest_cache and offsets:
+        errs = [e for _, e in honest_cache.values()]
+        parts = []
+        for d in offsets:
+            v = np.abs([e[d] - e[0.0] for e in errs])
+            parts.append(f"{d:+g} s: median {np.median(v):.1f}, p90 {np.percentile(v, 90):.1f}, max {v.max():.1f} m")
+        print(f"  noise floor over {len(errs)} seeds (the trial without the attack, outage at the attack's start moved by "
+              f"the offset; |final error difference|): " + "; ".join(parts))
     print(f"  overall: {'PASS' if ok_all else 'FAIL'}")
     return 0 if ok_all else 1
 
