@@ -23,13 +23,16 @@ For each seed, sequentially (one process; the machine is shared):
   seed's trial without the attack (``attack.kind = "none"``: the same
   honest data throughout, before and after the attack's start), Method 2's
   final error with the outage at the attack's start moved by each offset,
-  against the one at the start. A seed's floor is the largest move for an
-  offset no larger than the alarm's own (at least 1 s): what moving an
-  honest cut that far does to that seed's final error. The alarm's outage
-  is "within the floor" when it is worse than the true start's by no more;
-- the attacked fixes the alarm's outage still used (the fixes of the attack
-  trial that are not the honest trial's, before the outage start) and the
-  largest of their position offsets from the honest fixes of their time.
+  against the one at the start (signed and absolute, over the seeds);
+- the alarm's outage split in two: on the honest trial, the outage at the
+  alarm's evidence start against the one at the attack's start ("cut
+  instant": what moving an honest cut there costs, the floor's kind of
+  difference) and, on the attack trial against the honest one, both at the
+  alarm's evidence start ("attack": what the attacked fixes used before the
+  outage cost; exactly 0 when none was used, the data before the cut being
+  the same); and the attacked fixes used (the attack trial's fixes that are
+  not the honest trial's, before the outage start), with the largest of
+  their position offsets from the honest fixes of their time.
 
 The bars (issue 17): drift delay <= 60 s, step delay <= 2 s, no false alarm
 on any clean seed, the error with the alarm's outage no worse than with the
@@ -85,6 +88,7 @@ def main(argv=None) -> int:
     p.add_argument("--floor", default="-5,-2,-1,1,2,5",
                    help="offsets (s) of the outage from the attack's start on the trial without the attack: the noise "
                         "floor of the comparison (empty: not run)")
+    p.add_argument("--json", default=None, help="write the per-seed rows (with the floor's errors) to this file")
     p.add_argument("--no-gsv", action="store_true",
                    help="no GSV (C/N0) for the monitor; by default the clean trials carry it too (gnss.gsv_rate_hz = 1)")
     args = p.parse_args(argv)
@@ -96,6 +100,7 @@ def main(argv=None) -> int:
     scenarios = [s for s in args.scenarios.split(",") if s]
     offsets = [float(x) for x in args.floor.split(",") if x.strip()]
     honest_cache: dict = {}      # (seed, start_ns) -> (honest trial's gnss_fix, {offset s: final error m})
+    honest_trial: dict = {}      # the last honest trial simulated, by the same key
 
     def honest(sc, seed, start_ns):
         """The seed's trial without the attack: its fixes, and the final error for the outage at start + each offset
@@ -105,6 +110,8 @@ def main(argv=None) -> int:
             h = sim.simulate(sc, seed=seed, overrides={"attack.kind": "none"}).as_trial()
             errs = {d: final_error(h, int(start_ns) + int(round(d * 1e9))) for d in [0.0] + offsets} if offsets else {}
             honest_cache[key] = (h.gnss_fix, errs)
+            honest_trial.clear()          # one kept (the scenarios of a seed come one after the other per scenario)
+            honest_trial[key] = h
         return honest_cache[key]
 
     def attacked_used(fix, honest_fix, cut_ns):
@@ -120,9 +127,17 @@ def main(argv=None) -> int:
         moved = d[bad & same_t]
         return int(bad.sum()), float(moved.max()) if len(moved) else float("nan")
 
+    def cut_cost(r):
+        """Honest trial: the outage at the alarm's start less the one at the attack's start (m); None: not run."""
+        return None if r.get("err_h_alarm") is None else r["err_h_alarm"] - r["honest"][0.0]
+
+    def attack_cost(r):
+        """The alarm's outage on the attack trial less the same outage on the honest trial (m); None: not run."""
+        return None if r.get("err_h_alarm") is None else r["err_alarm"] - r["err_h_alarm"]
+
     rows = []
     print(f"{'scenario':24s} {'seed':>4s} {'alarms':>6s} {'false':>5s} {'first':>9s} {'delay s':>8s} {'start-attack s':>14s} "
-          f"{'err alarm m':>11s} {'err truth m':>11s} {'err early m':>11s} {'floor m':>7s} {'used':>4s} {'wall s':>6s}",
+          f"{'err alarm m':>11s} {'err truth m':>11s} {'err early m':>11s} {'cut m':>6s} {'attack m':>8s} {'used':>4s} {'wall s':>6s}",
           flush=True)
     for sc in scenarios:
         for seed in seeds:
@@ -141,7 +156,7 @@ def main(argv=None) -> int:
                 row["false"] = s["false_alarms"]
                 row["delay"] = s["detection_delay_s"]
                 row["start_off"] = s["evidence_start_offset_s"]
-            row["err_alarm"] = row["err_truth"] = row["err_early"] = row["floor"] = None
+            row["err_alarm"] = row["err_truth"] = row["err_early"] = row["err_h_alarm"] = None
             row["used"], row["used_m"] = None, None
             if attack is not None and not args.no_nav and res.alarms:
                 hit = next(a for a in res.alarms if a.detected_ns >= attack["start_ns"]) if row["delay"] is not None else None
@@ -155,16 +170,19 @@ def main(argv=None) -> int:
                     row["used"], row["used_m"] = attacked_used(trial.gnss_fix, hfix, start)
                     if herr:
                         row["honest"] = herr
-                        reach = max(1.0, abs((start - int(attack["start_ns"])) / 1e9))
-                        near = [d for d in offsets if abs(d) <= reach + 1e-9] or offsets
-                        row["floor"] = max(abs(herr[d] - herr[0.0]) for d in near)
+                        key = (seed, int(attack["start_ns"]))
+                        if key not in honest_trial:     # simulated again (one kept at a time: memory)
+                            honest_trial.clear()
+                            honest_trial[key] = sim.simulate(sc, seed=seed, overrides={"attack.kind": "none"}).as_trial()
+                        row["err_h_alarm"] = final_error(honest_trial[key], start)
             row["wall"] = time.perf_counter() - t0
             rows.append(row)
             f = lambda v, fmt: "-" if v is None else fmt.format(v)  # noqa: E731
             print(f"{sc:24s} {seed:4d} {row['alarms']:6d} {row['false']:5d} {row['first']:>9s} {f(row['delay'], '{:8.2f}'):>8s} "
                   f"{f(row['start_off'], '{:+14.2f}'):>14s} {f(row['err_alarm'], '{:11.1f}'):>11s} "
                   f"{f(row['err_truth'], '{:11.1f}'):>11s} {f(row['err_early'], '{:11.1f}'):>11s} "
-                  f"{f(row['floor'], '{:7.1f}'):>7s} {f(row['used'], '{:4d}'):>4s} {row['wall']:6.1f}",
+                  f"{f(cut_cost(row), '{:+6.1f}'):>6s} {f(attack_cost(row), '{:+8.2f}'):>8s} "
+                  f"{f(row['used'], '{:4d}'):>4s} {row['wall']:6.1f}",
                   flush=True)
 
     print("\nsummary")
@@ -211,22 +229,33 @@ def main(argv=None) -> int:
                       f"used): |difference| median {np.median(np.abs(ee - et2)):.1f} m, max {np.max(np.abs(ee - et2)):.1f} m; "
                       f"worse by more than the tolerance on {worse_e}/{len(early)} seeds (Method 2's sensitivity to the "
                       f"cut instant)")
-            fl = [r for r in rs if r["floor"] is not None]
+            fl = [r for r in rs if r.get("err_h_alarm") is not None]
             if fl:
-                beyond = [r["seed"] for r in fl if r["err_alarm"] - r["err_truth"] > r["floor"]]
+                cc = np.array([cut_cost(r) for r in fl])
+                ac = np.array([attack_cost(r) for r in fl])
+                off = np.array([r["start_off"] for r in fl])
                 used = [(r["seed"], r["used"], r["used_m"]) for r in fl if r["used"]]
-                print(f"    against the noise floor (the honest trial's final error moved by an outage start moved as far "
-                      f"as the alarm's, at least 1 s): worse beyond the seed's floor on {len(beyond)}/{len(fl)} seeds "
-                      f"{beyond or ''}; attacked fixes used before the alarm's outage: "
+                print(f"    split (on the trial without the attack): the cut instant (outage at the alarm's start against "
+                      f"at the attack's, {off.min():+.1f} to {off.max():+.1f} s) {np.mean(cc):+.1f} m mean, median "
+                      f"{np.median(cc):+.1f}, {cc.min():+.1f} to {cc.max():+.1f} m; the attacked fixes used "
+                      f"{np.mean(ac):+.2f} m mean, {ac.min():+.2f} to {ac.max():+.2f} m (0 on {int(np.sum(ac == 0))}/"
+                      f"{len(ac)} seeds); attacked fixes used before the alarm's outage: "
                       f"{', '.join(f'seed {a}: {b} ({c:.3f} m off)' for a, b, c in used) or 'none'}")
     if honest_cache and offsets:
         errs = [e for _, e in honest_cache.values()]
         parts = []
         for d in offsets:
-            v = np.abs([e[d] - e[0.0] for e in errs])
-            parts.append(f"{d:+g} s: median {np.median(v):.1f}, p90 {np.percentile(v, 90):.1f}, max {v.max():.1f} m")
-        print(f"  noise floor over {len(errs)} seeds (the trial without the attack, outage at the attack's start moved by "
-              f"the offset; |final error difference|): " + "; ".join(parts))
+            v = np.array([e[d] - e[0.0] for e in errs])
+            parts.append(f"{d:+g} s: mean {np.mean(v):+.1f}, |d| median {np.median(np.abs(v)):.1f}, p90 "
+                         f"{np.percentile(np.abs(v), 90):.1f}, max {np.abs(v).max():.1f} m")
+        print(f"  noise floor over {len(errs)} seeds (the trial without the attack, the outage at the attack's start "
+              f"moved by the offset, final error less the one at the start): " + "; ".join(parts))
+    if args.json:
+        import json
+
+        with open(args.json, "w") as fh:
+            json.dump([{k: ({str(d): e for d, e in v.items()} if isinstance(v, dict) else v) for k, v in r.items()}
+                       for r in rows], fh, indent=1)
     print(f"  overall: {'PASS' if ok_all else 'FAIL'}")
     return 0 if ok_all else 1
 

@@ -60,6 +60,19 @@ def test_each_attack_is_found_in_time(scenario, kind, bar_s):
     assert first.start_ns - t0 <= s["detection_delay_s"] * 1e9
     if kind == "drift":  # the CUSUM's evidence starts near the pull's start, not at the detection
         assert abs(first.start_ns - t0) < 15e9
+    # the fixes before the outage start (the alarm's evidence start) that the attack changed are at most a few cm
+    # off the honest trial's fixes of their time (the drift's first ramped fixes), none of a step, time jump or jamming
+    # beyond: no attacked fix that moves the solution is used (bench/bench_integrity.py: over seeds)
+    honest = sim.simulate(scenario, seed=SEED, duration_s=900.0, overrides={"attack.kind": "none"}).as_trial().gnss_fix
+    fix = r.as_trial().gnss_fix
+    k = np.clip(np.searchsorted(honest.t_ns, fix.t_ns), 0, len(honest) - 1)
+    lat = np.asarray(fix["lat_rad"])
+    off_m = np.hypot((lat - honest["lat_rad"][k]) * 6.371e6, (fix["lon_rad"] - honest["lon_rad"][k]) * 6.371e6 * np.cos(lat))
+    changed = (honest.t_ns[k] != fix.t_ns) | (off_m > 0)
+    assert changed[fix.t_ns >= t0 + int(60e9)].all() or kind == "jamming"   # the attack does change the fixes
+    before = changed & (fix.t_ns < first.start_ns)
+    assert not np.any(before & (honest.t_ns[k] != fix.t_ns)), "a fix with an attacked time used"
+    assert np.all(off_m[before] < 0.05), float(off_m[before].max())
 
 
 def test_clean_trial_no_alarm():
