@@ -47,8 +47,10 @@ method is also handed, as they come, what the arrays leave out: the recorder's `
 messages (the GSV cycles the contract does not carry) and the fixes the receiver marks lost. Method 2 keeps a checkpoint of its state every
 ``checkpoint_s`` of data, rewinds to the last one before the cut and re-runs
 the kept data with GNSS removed from the cut (further back than the kept
-checkpoints: from its initialisation; at most ``CATCH_UP_NS`` of data per
-poll); Method 1 is initialised at the cut.
+checkpoints: from its initialisation), in pieces of ``CATCH_UP_NS`` of data,
+as many a poll as fit in ``CATCH_UP_S`` of wall time (a piece of 10 s costs
+about 5 ms here: a cut 60 s back is caught up within the poll that takes it);
+Method 1 is initialised at the cut.
 Solution rows already given out are not given again: the corrected past is in
 :meth:`finish`'s traces (and in replay).
 
@@ -75,8 +77,11 @@ LiveBlock = namedtuple("LiveBlock", "start_ns end_ns rows method2 method1")
 
 #: the stream groups live navigation takes (no truth: a live run never sees it)
 GROUPS = tuple(s.group for s in STREAM_TABLE if not s.group.startswith("truth"))
-#: most data Method 2 steps over in one poll (ns): a re-run after a rewind is spread over polls
+#: the piece of data Method 2 steps over at once (ns): a re-run after a rewind goes in pieces of it
 CATCH_UP_NS = 10 * 10**9
+#: the wall time a poll gives a re-run's pieces (s): a longer re-run (from the initialisation) is spread over polls,
+#: the writer loop going on between
+CATCH_UP_S = 0.05
 #: Method 2's per-step outputs and events are joined in runs of this many steps (about 13 s of data at a poll
 #: every 50 ms): a recording then holds a few Python objects per minute of data, not two per step, so that a full
 #: garbage collection, which walks every object held and stops the navigation while it does, stays short however
@@ -248,8 +253,16 @@ class _Method2:
 
     # ---- running
 
+    def behind(self, store: _Store, horizon_ns: int) -> bool:
+        """Whether a (non-final) :meth:`advance` to the horizon has IMU rows left to step (a re-run in pieces)."""
+        if self.state is None:
+            return False
+        imu = store.stream("imu")
+        return self.imu_row < min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
+
     def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
-        """Step up to the horizon; returns the Outputs of the steps (a list)."""
+        """Step up to the horizon, at most ``CATCH_UP_NS`` of data (unless final); returns the Outputs of the steps
+        (a list)."""
         from nav.method2 import runner
         from nav.method2.kernel import ImuBlock
 
@@ -287,7 +300,7 @@ class _Method2:
         t0 = st.inp.t0
         # the last sample is left for the final block (the kernel closes the run on it, as replay's last block)
         end = len(imu) if final else min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
-        if not final and end > self.imu_row:    # a catch-up (after a rewind) in pieces: the writer loop goes on between
+        if not final and end > self.imu_row:    # a catch-up (after a rewind) in pieces (LiveNav._poll: CATCH_UP_S)
             end = min(end, int(np.searchsorted(imu.t_ns, imu.t_ns[self.imu_row] + CATCH_UP_NS, side="left")) + 1)
         if end <= self.imu_row:
             return []
@@ -619,6 +632,10 @@ class LiveNav:
                 outs = r.advance(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
                 if r.NAME == "method2" and r.state is not None:
                     self._checkpoint(r)
+                    budget = time.perf_counter() + CATCH_UP_S      # a re-run: more pieces while the time allows
+                    while r.behind(self.store, horizon) and time.perf_counter() < budget:
+                        outs += r.advance(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
+                        self._checkpoint(r)
                 msgs = r.solutions(outs, self.cut_ns)
                 prov = r.provisional(self.cut_ns) if name in PROVISIONAL and not final else []
             except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
@@ -812,4 +829,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["GROUPS", "JOIN_STEPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]
+__all__ = ["CATCH_UP_NS", "CATCH_UP_S", "GROUPS", "JOIN_STEPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]

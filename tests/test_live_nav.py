@@ -56,8 +56,13 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     seen = {"imu": 0}
     nav = None
 
+    behind = []     # after the cut, at each poll: how far Method 2 had stepped behind the previous horizon (s)
+
     def monitor(block):
         seen["imu"] += len(block.rows.streams.get("imu", ()))
+        if nav.cut_ns is not None and len(behind) < 10:
+            st = block.method2
+            behind.append((block.start_ns - (st.inp.t0 + st.live_last_t * 1e9)) / 1e9)
         if block.end_ns >= trial.start_ns + CUT_AT_S * 1e9 and nav.cut_ns is None:
             assert block.method2 is not None        # the monitor sees the live filter
             nav.cut_gnss_from(t_cut, "integrity: test")
@@ -70,6 +75,11 @@ def test_a_cut_in_the_past_gives_the_replay_with_the_outage_there(trial_file, ke
     st = nav.runners["method2"].state
     assert len(st.outputs) == len(st.block_events) <= JOIN_STEPS + 10 and len(st.cf_parts) <= JOIN_STEPS + 10
     assert nav.runners["method2"].joined["outputs"] >= 1
+    if keep_s > CUT_AT_S - CUT_S:
+        # the re-run from the checkpoint before the cut (about 45 s of data, 5 ms a 10 s piece) is done within the
+        # poll of the cut, the next at most on a loaded machine (nav.live.CATCH_UP_S), not a 10 s piece a poll (that
+        # was 35, 25, 15, 5 s behind at the next polls)
+        assert len(behind) == 10 and min(behind[:2]) < 0.5 and max(behind[2:]) < 0.5, behind
     assert seen["imu"] >= len(trial.imu) - 1000        # every row went past the monitor (all but the holdback)
     marks = [m for topic, m in msgs if topic == "/annotations"]
     assert [(m.start_ns, m.label) for m in marks] == [(t_cut, "gnss-outage-start")]
