@@ -231,7 +231,7 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     r.n_pre = len(imu_t)
     # the leg's calibrations: x, y gyro biases (steps before the outage), the slip model's scale
     _steps(r)
-    pre_k = r.imu_t[r.step_idx.a] < outage_start_ns
+    pre_k = r.step_t_g.a < outage_start_ns
     r.w_level_bias = np.array([*r.w_k.a[pre_k, :2].mean(axis=0), 0.0])
     _slip_calibration(r)
     _stage(r.stages, stage, None)
@@ -253,7 +253,7 @@ def step(state: State, block: Trial) -> tuple[State, dict]:
     imu = block.imu if "imu" in block.streams else None
     dvl = block.dvl if "dvl" in block.streams else None
     for rows, seen in ((imu, state.imu_t_g), (dvl, state.dvl_raw_t)):
-        if rows is not None and len(rows) and len(seen) and int(rows.t_ns[0]) <= int(seen.a[-1]):
+        if rows is not None and len(rows) and len(seen) and int(rows.t_ns[0]) <= int(seen.view()[-1]):
             raise ValueError("method1: a block must follow the data already seen")
     _append(state, imu, dvl)
     out = _advance(state)
@@ -306,13 +306,13 @@ def _forget(r: State) -> None:
     n = len(r.imu_t_g)
     if not n:
         return
-    keep = int(r.step_idx.a[-1]) if len(r.step_idx) else 0
+    keep = int(r.step_idx.view()[-1]) if len(r.step_idx) else 0
     t, imu_t = r.dvl_raw_t.a, r.imu_t
     t_next = int(t[r.dvl_pending[0]]) if r.dvl_pending else (int(t[-1]) + 1 if len(t) else None)
     if t_next is None:
         keep = 0
     else:
-        keep = min(keep, int(np.searchsorted(imu_t, t_next - _RATE_HALF_NS, "left")) - 1)
+        keep = min(keep, int(imu_t.searchsorted(t_next - _RATE_HALF_NS, "left")) - 1)
     keep = max(0, min(keep, n - 1))   # the last row: the next block's running sums continue from it
     r.cs_omega.forget(keep)
     r.cs_f.forget(keep)
@@ -324,10 +324,11 @@ def _forget(r: State) -> None:
     else:
         window_ns = int(float(r.cfg["dzupt_smooth_s"]) * 1e9) + 1_000_000
         t_k = imu_t[min(r.i0 + k0, n - 1)]
-        lo = int(np.searchsorted(imu_t, t_k - window_ns, "left")) - r.i0
+        lo = int(imu_t.searchsorted(t_k - window_ns, "left")) - r.i0
     r.cs_wz.forget(max(0, min(lo - 2, len(r.cs_wz) - 1)))
     if not r.calibrated:              # the leg's verdict reads the leg's low-passed rate and the first slip
         return
+    imu_keep = [keep, r.i0 + max(0, lo - 2), len(r.rate_lp_g) - 1, len(r.temp_t_g) * r.temp_m]
     if isinstance(r.wz_g, _Tail):     # (on disk too, the block replay's: state.spill_results) the raw yaw rate:
         # the heading reads it from its next sample on, the slip stage from its next (the leg's calibrations,
         # which read it from the start, are done)
@@ -338,13 +339,40 @@ def _forget(r: State) -> None:
             r.psi_g.forget(max(0, len(r.psi_g) - 1))
         else:
             t_next = int(np.min(t_dvl[r.n_dvl_cur:]))
-            r.psi_g.forget(max(0, int(np.searchsorted(imu_t[r.i0:r.i0 + len(r.psi_g)], t_next, "left")) - 1))
+            k = min(max(int(imu_t.searchsorted(t_next, "left")) - r.i0, 0), len(r.psi_g))   # among the heading's
+            r.psi_g.forget(max(0, k - 1))
+            imu_keep.append(r.i0 + max(0, k - 1))
     k_dr = len(r.ned_g)               # the next sample to dead-reckon and to give out
     for g in (r.heading_g, r.hrate_g, r.beta_g, r.speed_g, r.v_ne_g, r.ned_g, r.ned_plain_g):
         g.forget(k_dr)
     k_slip = len(r.rate_lp_g) - r.i0  # the next sample of the slip stage
     r.hbias_g.forget(min(k_dr, k_slip))
     r.rate_lp_g.forget(min(r.i0 + k_dr, len(r.rate_lp_g) - 1))
+    _forget_steps(r, imu_keep + [r.i0 + k_dr - 1, r.i0 + len(r.psi_g) - 1])
+
+
+def _forget_steps(r: State, imu_keep: list) -> None:
+    """The block replay's (``state.spill_results``: the arrays are :class:`~nav.method1.state._Tail`): let go the IMU
+    times before every stage's next read (``imu_keep``, and the DZUPT window open, whose start an update reads),
+    and the speed filter's steps and inputs before its stages' cursors (the DVL at the steps, the levelling,
+    which reads the DVL velocity ``lag`` steps back, the filter, the current, the dead reckonings' steps;
+    the crab re-read, ``crab_update``, reads the steps of each DZUPT window: nothing is let go then)."""
+    if not isinstance(r.imu_t_g, _Tail):
+        return
+    if r.dz_sti is not None and r.dz_sti[1] > 0:
+        imu_keep.append(r.i0 + int(r.dz_sti[0]))
+    r.imu_t_g.forget(max(0, min(min(imu_keep), len(r.imu_t_g) - 1)))
+    if r.cfg["crab_update"] or r.dr_sti is None:
+        return
+    cursors = [len(r.v_k), len(r.a_k), len(r.kf_xs), int(r.dr_sti[0])]
+    if r.current_g is not None:
+        cursors.append(len(r.current_g))
+    if r.mode != 2 and r.dr_plain_sti is not None:
+        cursors.append(int(r.dr_plain_sti[0]))
+    k = max(0, min(min(cursors) - 1 - r.lag, len(r.step_idx) - 1))
+    for g in (r.step_idx, r.step_t_g, r.w_k, r.f_k, r.v_k, r.measured_k, r.a_k, r.kf_xs, r.current_g):
+        if isinstance(g, _Tail):
+            g.forget(min(k, len(g) - 1) if len(g) else 0)
 
 
 def _release_sums(r: State) -> None:
@@ -352,8 +380,11 @@ def _release_sums(r: State) -> None:
     sample, 480 MB a day at 100 Hz) and the results at each outage sample (heading, bias, slip, low-passed rate,
     speed, velocity, position: 88 bytes a sample) are read by no stage any more, the trace taking the trace
     epochs' rows (``out_*``); let them go before the trace is built (their lengths stay, their rows are gone)."""
-    for g in (r.wz_g, r.psi_g):       # on disk too (the block replay's): finish reads them whole from there
-        if isinstance(g, _SpilledTail):
+    for g in (r.wz_g, r.psi_g, r.step_t_g, r.kf_xs, r.current_g):   # on disk too (the block replay's): finish
+        if isinstance(g, _SpilledTail):                              # reads them whole from there
+            g.close()
+    for g in (r.imu_t_g, r.step_idx, r.w_k, r.f_k, r.v_k, r.measured_k, r.a_k):   # (the block replay's: no stage
+        if isinstance(g, _Tail):                                                     # and not the trace reads them)
             g.forget(len(g))
     for g in (r.cs_omega, r.cs_f, r.cs_wz, r.heading_g, r.hrate_g, r.hbias_g, r.beta_g, r.rate_lp_g, r.speed_g, r.v_ne_g,
               r.ned_g, r.ned_plain_g):
@@ -425,6 +456,8 @@ def _append(r: State, imu, dvl, yaw_rate: np.ndarray | None = None) -> None:
             k = np.flatnonzero(np.asarray(imu.t_ns) >= r.outage_start_ns)
             if len(k):
                 r.i0 = n0 + int(k[0])
+                if isinstance(r.imu_t_g, _Tail):
+                    r.imu_t_g.pin(r.i0)
     if dvl is not None and len(dvl):
         r.dvl_raw_t.extend(dvl.t_ns)
         r.dvl_raw_lock.extend(np.asarray(dvl["bottom_lock"], bool))

@@ -47,15 +47,15 @@ def provisional(r: State) -> dict | None:
     k1 = k_p + 1
     t_out = r.t_out
     t0 = t_out[0]
-    steps = r.step_idx.a
+    steps = r.step_t_g.view()             # the steps' times
     j0 = int(r.dr_sti[0])
-    kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
+    kf_t_s = (steps[j0:n_kf] - t0) * 1e-9
     kf_x = np.ascontiguousarray(r.vel_xy[j0:n_kf])
     heading = np.ascontiguousarray(r.heading_g.rows(k0)[: k1 - k0])
     beta = np.ascontiguousarray(r.beta_g.rows(k0)[: k1 - k0])
     crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
             else _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1]))
-    cur = np.zeros((1, 2)) if r.current_g is None else np.ascontiguousarray(r.current_g.a[j0:n_kf])
+    cur = np.zeros((1, 2)) if r.current_g is None else np.ascontiguousarray(r.current_g.view()[j0:n_kf])
     st = r.dr_st.copy()
     sti = r.dr_sti.copy()
     sti[0] -= j0

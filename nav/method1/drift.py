@@ -8,7 +8,7 @@ from nav import direction_kf, slip
 from nav.earth import lla_to_ned
 from nav.method1.config import DEG
 from nav.method1.position import _dead_reckon
-from nav.method1.state import State, _Grow, _Tail
+from nav.method1.state import State, _Grow, _SpilledTail, _Tail
 from nav.mounting import device_mounting
 
 
@@ -58,7 +58,7 @@ def _current_start(r: State) -> None:
         if pre.sum() < 10:
             r.current_g = None
         else:
-            r.current_g = _Grow((2,))
+            r.current_g = _Grow((2,)) if r.store is None else _SpilledTail(_Grow((2,)), r.store)
             _current_add(r, np.flatnonzero(pre), _leg_heading(r, t[pre]))
             r.n_dvl_cur = int(np.searchsorted(t, r.outage_start_ns, "left"))
     if r.current_g is None:
@@ -97,19 +97,19 @@ def _current(r: State) -> None:
     if r.current_g is None:
         return
     k1 = len(r.kf_xs)
-    t_last = int(r.imu_t[r.step_idx.a[k1 - 1]])
+    t_last = int(r.step_t_g.view()[k1 - 1])
     t = r.dvl_raw_t.a
     i1 = int(np.searchsorted(t, t_last, "right"))
     if i1 > r.n_dvl_cur:
         ok = np.flatnonzero(_current_pings(r, r.n_dvl_cur, i1)) + r.n_dvl_cur
         if len(ok):
-            t_out = r.t_out[: len(r.psi_g)]
-            lo = max(0, int(np.searchsorted(t_out, t[ok[0]], "left")) - 1)
-            _current_add(r, ok, np.interp(t[ok], t_out[lo:], r.psi_g.rows(lo)))
+            t_out, n_h = r.t_out, len(r.psi_g)    # the outage samples with a heading
+            lo = max(0, min(int(t_out.searchsorted(t[ok[0]], "left")), n_h) - 1)
+            _current_add(r, ok, np.interp(t[ok], t_out[lo:n_h], r.psi_g.rows(lo)))
         r.n_dvl_cur = i1
     k0 = len(r.current_g)
     if k0 < k1:
-        j = np.searchsorted(r.cur_t.a, r.imu_t[r.step_idx.a[k0:k1]], "right") - 1
+        j = np.searchsorted(r.cur_t.a, r.step_t_g.view()[k0:k1], "right") - 1
         r.current_g.extend(r.cur_mean.a[np.clip(j, 0, len(r.cur_t) - 1)], fresh=True)
 
 
@@ -147,16 +147,16 @@ def _crab_windows(r: State) -> None:
     if not (r.ship_applied and r.cfg["crab_update"]):
         return
     k1 = len(r.kf_xs)
-    t_last = int(r.imu_t[r.step_idx.a[k1 - 1]])
-    s_t, s_x = r.kf_t, r.vel_xy
+    s_t, s_x = r.step_t_g.view(), r.vel_xy
+    t_last = int(s_t[k1 - 1])
     while r.n_windows_crab < len(r.windows) and (r.windows[r.n_windows_crab][1] <= t_last or r.finished):
         ws, we = r.windows[r.n_windows_crab][:2]
         r.n_windows_crab += 1
         # on each DZUPT straight window the slip model is nil: the drift the DVL measures there is the crab
-        k = (s_t >= ws) & (s_t <= we)
-        if k.sum() < 10:
+        lo, hi = int(s_t.searchsorted(ws, "left")), min(int(s_t.searchsorted(we, "right")), k1)   # ws <= t <= we
+        if hi - lo < 10:
             continue
-        a = np.arctan2(s_x[k, 1], s_x[k, 0])
+        a = np.arctan2(s_x[lo:hi, 1], s_x[lo:hi, 0])
         r.crab_t.append(int(we))
         r.crab_v.append(float(np.arctan2(np.mean(np.sin(a)), np.mean(np.cos(a)))))
 

@@ -219,7 +219,7 @@ def _heading(r: State) -> None:
             lo = np.maximum(idx - r.smooth_w, 0)
         else:   # by time: searched among the samples of the last window only
             window_s = float(cfg["dzupt_smooth_s"])
-            base = max(i0, int(np.searchsorted(r.imu_t, r.imu_t[k0] - int(window_s * 1e9) - 1_000_000, "left")))
+            base = max(i0, int(r.imu_t.searchsorted(r.imu_t[k0] - int(window_s * 1e9) - 1_000_000, "left")))
             t_rel = (r.imu_t[base:k1] - r.imu_t[i0]) * 1e-9
             lo = base - i0 + np.searchsorted(t_rel, t_s - window_s, "right")
         smooth = (cs.at(idx - 1) - np.where(lo > 0, cs.at(np.where(lo > 0, lo - 1, cs.base)), 0.0)) / (idx - lo)
@@ -231,7 +231,7 @@ def _heading(r: State) -> None:
     r.heading_g.extend((psi + np.pi) % (2 * np.pi) - np.pi, fresh=True)    # as dzupt.integrate_heading wraps
     r.hbias_g.extend(bias, fresh=True)
     r.hrate_g.extend(rate, fresh=True)
-    t_out = r.imu_t[i0:]
+    t_out = r.t_out
     for a, b, b_new, b_old in zip(t_out[ws], t_out[we], wb, wp):
         r.windows.append((int(a), int(b), float(b_new), float(b_old)))
         r.trace.event(int(b), "dzupt", f"DZUPT: straight {1e-9 * (b - a):.0f} s, yaw-rate bias "

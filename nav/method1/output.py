@@ -25,12 +25,13 @@ def _outputs(r: State, n0: int) -> dict:
     v_ne = r.v_ne_g.at(sel)
     heading, speed, bias, beta = r.heading_g.at(sel), r.speed_g.at(sel), r.hbias_g.at(sel), r.beta_g.at(sel)
     # what the trace takes of the outage samples (the samples' rows are let go, _forget)
-    for g, v in ((r.out_sel, sel), (r.out_lat, lat), (r.out_lon, lon), (r.out_heading, heading), (r.out_speed, speed),
+    t = r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64)
+    for g, v in ((r.out_sel, sel), (r.out_t, t), (r.out_lat, lat), (r.out_lon, lon), (r.out_heading, heading), (r.out_speed, speed),
                  (r.out_bias, bias), (r.out_beta, beta), (r.out_hrate, r.hrate_g.at(sel)), (r.out_v_ne, v_ne), (r.out_ned, ned),
                  (r.out_ned_plain, r.ned_plain_g.at(sel)),
                  (r.out_rate_lp, r.rate_lp_g.at(r.i0 + sel) if len(sel) else np.zeros(0))):
         g.extend(v)
-    return {"t_ns": r.imu_t[r.i0 + sel] if len(sel) else np.zeros(0, np.int64), "lat_rad": np.asarray(lat),
+    return {"t_ns": t, "lat_rad": np.asarray(lat),
             "lon_rad": np.asarray(lon), "ned_m": ned, "heading_rad": heading,
             "course_rad": np.arctan2(v_ne[:, 1], v_ne[:, 0]), "speed_mps": speed,
             "bias_rad_s": bias, "slip_rad": beta}
@@ -62,9 +63,8 @@ def _assemble(r: State) -> None:
 
 def _write_trace(r: State) -> None:
     """Every intermediate into the trace (module docstring), the solution at ``trace_rate_hz``."""
-    trace, d, s, h, t_out = r.trace, r.d, r.s, r.h, r.t_out
-    sel = r.out_sel.a                  # the trace epochs: the outputs' (_outputs)
-    ts = t_out[sel]
+    trace, d, s, h = r.trace, r.d, r.s, r.h
+    ts = r.out_t.a                     # the trace epochs: the outputs' (_outputs)
     lat, lon = r.out_lat.a, r.out_lon.a
     trace.add("solution/lat_rad", ts, lat, "rad")
     trace.add("solution/lon_rad", ts, lon, "rad")

@@ -16,22 +16,22 @@ def _dead_reckoning(r: State) -> None:
     k0 = len(r.ned_g)
     n_h = len(r.psi_g)
     n_kf = len(r.kf_xs)
-    steps = r.step_idx.a
+    steps = r.step_t_g.view()              # the steps' times
     t_out = r.t_out
-    t_last = r.imu_t[steps[n_kf - 1]]
-    k1 = n_h if r.finished and n_kf == len(steps) else min(n_h, int(np.searchsorted(t_out, t_last, "left")))
+    t_last = steps[n_kf - 1]
+    k1 = n_h if r.finished and n_kf == len(steps) else min(n_h, int(t_out.searchsorted(t_last, "left")))
     if k1 <= k0:
         return
     t0 = t_out[0]
     t_s = (t_out[k0:k1] - t0) * 1e-9
     j0 = int(r.dr_sti[0])                  # the loops' step: only the steps from it on are passed
-    kf_t_s = (r.imu_t[steps[j0:n_kf]] - t0) * 1e-9
+    kf_t_s = (steps[j0:n_kf] - t0) * 1e-9
     kf_x = r.vel_xy[j0:n_kf]
     heading = r.heading_g.rows(k0)[: k1 - k0]
     beta = np.ascontiguousarray(r.beta_g.rows(k0)[: k1 - k0])
     crab = (np.full(k1 - k0, r.crab_v[0]) if len(r.crab_v) == 1
             else _step_fill(np.asarray(r.crab_t, np.int64), np.asarray(r.crab_v), t_out[k0:k1]))
-    cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.a[j0:n_kf]
+    cur = np.zeros((1, 2)) if r.current_g is None else r.current_g.view()[j0:n_kf]
     m = k1 - k0
     r.dr_sti[0] -= j0
     measured = _measured(r, j0, n_kf)
@@ -51,7 +51,7 @@ def _measured(r: State, j0: int, j1: int) -> np.ndarray:
     bottom lock (:func:`_dead_reckon_block`); none with ``drift="model"``, the paper's models everywhere."""
     if r.cfg["drift"] == "model":
         return np.zeros(j1 - j0, dtype=np.bool_)
-    return np.ascontiguousarray(r.measured_k.a[j0:j1])
+    return np.ascontiguousarray(r.measured_k.view()[j0:j1])
 
 
 @njit(cache=True)

@@ -20,19 +20,20 @@ def _steps(r: State) -> None:
     the bias-corrected rate and of the specific force over each step's samples (previous step end, this step end]."""
     n = len(r.imu_t_g)
     done = len(r.step_idx)
-    first = 0 if done == 0 else int(r.step_idx.a[-1]) + 1
+    first = 0 if done == 0 else int(r.step_idx.view()[-1]) + 1
     start = -(-first // r.per_step) * r.per_step
     new = np.arange(start, n, r.per_step, dtype=np.int64)
-    if r.finished and n and (len(new) == 0 or new[-1] != n - 1) and (done == 0 or r.step_idx.a[-1] != n - 1):
+    if r.finished and n and (len(new) == 0 or new[-1] != n - 1) and (done == 0 or r.step_idx.view()[-1] != n - 1):
         new = np.append(new, n - 1)
     if not len(new):
         return
-    prev = np.concatenate([[r.step_idx.a[-1] if done else -1], new[:-1]])
+    prev = np.concatenate([[r.step_idx.view()[-1] if done else -1], new[:-1]])
     cnt = (new - prev)[:, None]
     for cs, out in ((r.cs_omega, r.w_k), (r.cs_f, r.f_k)):
         lo = np.where((prev >= 0)[:, None], cs.at(np.where(prev >= 0, prev, cs.base)), 0.0)
         out.extend((cs.at(new) - lo) / cnt, fresh=True)
     r.step_idx.extend(new)
+    r.step_t_g.extend(r.imu_t[new])
 
 
 def _dvl_pings(r: State) -> None:
@@ -71,9 +72,9 @@ def _rate_at(r: State, t_ns: np.ndarray) -> np.ndarray:
     """The bias-corrected body rate at times ``t_ns``: the mean over +/- 50 ms (the nearest sample if none there),
     from the running sums (:func:`nav.dvl_mount.rate_at` on the samples)."""
     imu_t, cs = r.imu_t, r.cs_omega
-    lo = np.searchsorted(imu_t, t_ns - _RATE_HALF_NS, "left")
-    hi = np.searchsorted(imu_t, t_ns + _RATE_HALF_NS, "right")
-    near = np.clip(np.searchsorted(imu_t, t_ns), 0, len(imu_t) - 1)
+    lo = imu_t.searchsorted(t_ns - _RATE_HALF_NS, "left")
+    hi = imu_t.searchsorted(t_ns + _RATE_HALF_NS, "right")
+    near = np.clip(imu_t.searchsorted(t_ns), 0, len(imu_t) - 1)
 
     cnt = hi - lo
     used = cnt > 0     # the mean over the window; else the nearest sample (each read only where it is taken)
@@ -92,7 +93,7 @@ def _dvl_at_steps(r: State) -> None:
     if k0 == k1 or not len(r.dvl_t_g):
         return
     pt, pv = r.dvl_t_g.a, r.v_ref_g.a
-    t_k = r.imu_t[r.step_idx.a[k0:k1]]
+    t_k = r.step_t_g.view()[k0:k1]
     jq = np.searchsorted(pt, t_k, "right")
     gap_ns = int(float(r.cfg["dvl_interp_max_gap_s"]) * 1e9)
     if not r.finished:
@@ -119,7 +120,7 @@ def _calibration_ready(r: State) -> bool:
         return False
     if r.finished:
         return len(r.v_k) == len(r.step_idx)
-    return int(r.imu_t[r.step_idx.a[len(r.v_k) - 1]]) > int(r.imu_t[r.i0])
+    return int(r.step_t_g.view()[len(r.v_k) - 1]) > int(r.imu_t[r.i0])
 
 
 def _front_end(r: State) -> None:
@@ -129,7 +130,7 @@ def _front_end(r: State) -> None:
     if k0 == k1:
         return
     cfg = r.cfg
-    f_k, v_k = r.f_k.a, r.v_k.a
+    f_k, v_k = r.f_k.view(), r.v_k.view()
     a = np.ascontiguousarray(f_k[k0:k1, :2])
     if cfg["gravity_compensation"]:
         idx = np.arange(k0, k1)
@@ -140,18 +141,19 @@ def _front_end(r: State) -> None:
             j = np.where(idx >= r.lag, idx - r.lag, 0)
             f_level[:, 0] -= (v_k[idx, 0] - v_k[j, 0]) / r.lag_s
             f_level[:, 1] -= (v_k[idx, 1] - v_k[j, 1]) / r.lag_s
-        w_level = r.w_k.a[k0:k1] - r.w_level_bias        # x, y gyro bias: the mean roll and pitch rate over the leg
+        w_level = r.w_k.view()[k0:k1] - r.w_level_bias        # x, y gyro bias: the mean roll and pitch rate over the leg
         if r.f_level_bias is None:
             r.f_level_bias = _levelling_bias(r, k0, f_level, w_level, v_k[k0:k1]) if cfg["levelling_bias"] else np.zeros(3)
         f_level -= r.f_level_bias
-        t0 = r.imu_t[r.step_idx.a[0]]
-        t_s = (r.imu_t[r.step_idx.a[k0:k1]] - t0) * 1e-9
+        step_t = r.step_t_g.view()
+        t0 = step_t[0]
+        t_s = (step_t[k0:k1] - t0) * 1e-9
         if k0 == 0:
             rp = complementary_roll_pitch(t_s, w_level, f_level, gain=r.gain, v_b=v_k[k0:k1],
                                           n_level=max(1, round(r.step_rate)))
         else:   # resumed from the last step's roll and pitch
             prev = k0 - 1
-            t_p = (r.imu_t[r.step_idx.a[prev]] - t0) * 1e-9
+            t_p = (step_t[prev] - t0) * 1e-9
             rp = np.empty((k1 - k0 + 1, 2))
             _complementary_run(np.concatenate([[t_p], t_s]), np.vstack([np.zeros((1, 3)), w_level]),
                                np.vstack([np.zeros((1, 3)), f_level]), np.vstack([np.zeros((1, 3)), v_k[k0:k1]]),
@@ -173,7 +175,7 @@ def _levelling_bias(r: State, k0: int, f_level: np.ndarray, w_level: np.ndarray,
     2.5 deg/s): the levelling tilts 1.3 deg in pitch (its 10 s time constant), and gravity, 0.2 m/s^2, leaks
     into x: the speed filter was 1 m/s slow in every turn on tokyo-bay.
     """
-    t_k = r.imu_t[r.step_idx.a[k0:k0 + len(f_level)]]
+    t_k = r.step_t_g.view()[k0:k0 + len(f_level)]
     pre = t_k < r.outage_start_ns
     if not pre.any():
         return np.zeros(3)
@@ -184,7 +186,7 @@ def _levelling_bias(r: State, k0: int, f_level: np.ndarray, w_level: np.ndarray,
 
 def _leg_offset(r: State) -> None:
     """The accelerometer offset: the observed acceleration's mean over the GNSS leg's steps (bias, levelling residue)."""
-    t_k = r.imu_t[r.step_idx.a[: len(r.a_k)]]
+    t_k = r.step_t_g.a[: len(r.a_k)]
     pre_k = t_k < r.outage_start_ns
     a_obs_pre = r.a_k.a[pre_k]
     if r.cfg["accel_rotation_terms"]:
@@ -199,9 +201,9 @@ def _speed(r: State) -> None:
     if k0 == k1:
         return
     cfg = r.cfg
-    steps = r.step_idx.a
-    t_first = r.imu_t[steps[0]]
-    t_blk = r.imu_t[steps[k0:k1]]
+    steps = r.step_t_g.view()
+    t_first = steps[0]
+    t_blk = steps[k0:k1]
     pt, pv = r.dvl_t_g.a, r.v_ref_g.a
     j0 = r.n_dvl_kf
     if k0 == 0:
@@ -214,10 +216,10 @@ def _speed(r: State) -> None:
             r.kf_x[:2] = pv[j0, :2]
         r.kf_P = np.diag([1.0, 1.0, 0.1, 0.1])
     t_s = (t_blk - t_first) * 1e-9
-    t_prev = (r.imu_t[steps[k0 - 1]] - t_first) * 1e-9 if k0 else 0.0
+    t_prev = (steps[k0 - 1] - t_first) * 1e-9 if k0 else 0.0
     dvl_step = np.searchsorted(t_blk, pt[j0:j1], "left").astype(np.int64)
     xs, Ps, inno, S, used = speed_kf._speed_block(
-        t_s, np.ascontiguousarray(r.a_k.a[k0:k1] - r.acc_offset), np.ascontiguousarray(r.w_k.a[k0:k1, 2]), dvl_step,
+        t_s, np.ascontiguousarray(r.a_k.view()[k0:k1] - r.acc_offset), np.ascontiguousarray(r.w_k.view()[k0:k1, 2]), dvl_step,
         np.ascontiguousarray(pv[j0:j1, :2]), r.kf_x, r.kf_P, t_prev, k0 > 0,
         float(cfg["speed_kf_jerk_psd"]), float(cfg["dvl_sd_mps"]) ** 2, float(cfg["accel_sd_mps2"]) ** 2,
         float(cfg["dvl_gate_sigma"]), bool(cfg["accel_rotation_terms"]), float(cfg["accel_sd_interval_s"]))

@@ -82,6 +82,11 @@ class _Grow:
     def a(self) -> np.ndarray:
         return self._a[: self.n]
 
+    def view(self):
+        """The rows by their index in the whole run: :attr:`a` here; a :class:`_Tail` whose head was let go gives
+        a :class:`_Window` (the rows it holds, indexed as the whole run's)."""
+        return self._a[: self.n]
+
     def rows(self, lo: int) -> np.ndarray:
         """Rows lo to the end (a view; :class:`_Tail` reads them by their index in the whole run too)."""
         return self._a[lo: self.n]
@@ -94,6 +99,93 @@ class _Grow:
 
     def __len__(self) -> int:
         return self.n
+
+
+class _Window:
+    """The rows a :class:`_Tail` holds, indexed by their index in the whole run (from ``lo`` on: row ``i`` of the
+    window is row ``lo + i`` of the run): what the stages read of an array whose head was let go.
+
+    Indexing (an int, a slice with a positive step, an int array; a tuple whose first item is one of these)
+    gives the rows as an ndarray, as indexing the whole run's array would; a row let go raises IndexError
+    (but the rows :meth:`_Tail.pin` kept: ints only). :meth:`searchsorted` searches the rows held (a 1-D,
+    sorted array) and gives the index in the window. Numpy cannot take it whole (``np.asarray`` raises):
+    a stage that reads the whole run fails loudly instead of reading what was let go.
+    """
+
+    __slots__ = ("g", "lo")
+
+    def __init__(self, g: "_Tail", lo: int = 0):
+        self.g, self.lo = g, int(lo)
+
+    def __len__(self) -> int:
+        return self.g.n - self.lo
+
+    @property
+    def shape(self) -> tuple:
+        return (len(self),) + self.g._a.shape[1:]
+
+    @property
+    def dtype(self):
+        return self.g._a.dtype
+
+    def __array__(self, *args, **kwargs):
+        raise IndexError(f"rows before {self.g.base} were let go: index the window, do not take it whole")
+
+    def from_(self, lo: int) -> "_Window":
+        """The window from its row ``lo`` on (``a[lo:]`` of the whole run, still indexed as a window)."""
+        return _Window(self.g, self.lo + int(lo))
+
+    def _held(self) -> np.ndarray:
+        return self.g._a[: self.g._held()]
+
+    def _let_go(self, i) -> IndexError:
+        return IndexError(f"row {i} was let go (rows from {self.g.base} are held)")
+
+    def _index(self, k):
+        n, off = len(self), self.lo - self.g.base
+        if isinstance(k, slice):
+            start, stop, step = k.indices(n)
+            if step < 1:
+                raise IndexError("a window is sliced with a positive step")
+            if stop > start and start + off < 0:
+                raise self._let_go(start + self.lo)
+            return slice(max(start + off, 0), max(stop + off, 0), step)
+        if isinstance(k, (int, np.integer)):
+            k = int(k) + (n if int(k) < 0 else 0)
+            if not 0 <= k < n:
+                raise IndexError(f"index {k} out of {n} rows")
+            return k + off
+        a = np.asarray(k)
+        if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
+            raise IndexError("a window is indexed by ints, slices or int arrays")
+        a = np.where(a < 0, a + n, a)
+        if a.size and int(a.min()) + off < 0:
+            raise self._let_go(int(a.min()) + self.lo)
+        return a + off
+
+    def __getitem__(self, key):
+        first, rest = (key[0], key[1:]) if isinstance(key, tuple) else (key, ())
+        if isinstance(first, (int, np.integer)):
+            i = int(first) + (len(self) if int(first) < 0 else 0)
+            got = self.g.pinned.get(i + self.lo)
+            if got is not None and i + self.lo < self.g.base:
+                return got[rest] if rest else got
+        return self._held()[(self._index(first),) + rest]
+
+    def searchsorted(self, v, side: str = "left"):
+        """``np.searchsorted`` of the window's rows (1-D, sorted), as an index in the window; raises IndexError
+        when the answer lies among the rows let go."""
+        g = self.g
+        first = max(self.lo, g.base)
+        i = np.searchsorted(self._held()[first - g.base:], v, side) + first
+        if first > self.lo:          # a result at the first row held is right only if the row before is lower
+            at = np.asarray(i) == first
+            if np.any(at):
+                prev = g.prev
+                ok = (prev < np.asarray(v)) if side == "left" else (prev <= np.asarray(v))
+                if prev is None or not np.all(np.asarray(ok)[at] if np.ndim(ok) else ok):
+                    raise self._let_go(first - 1)
+        return i - self.lo
 
 
 class _Spilled(_Grow):
@@ -145,14 +237,18 @@ class _Spilled(_Grow):
 
 #: the State's growing arrays no stage reads before finish (the speed filter's covariance, innovations and
 #: flags at its steps and pings, the results at the trace epochs): what :func:`spill_results` hands to a store
-RESULT_COLUMNS = ("kf_Ps", "kf_dvl_t", "kf_inno", "kf_S", "kf_used", "out_sel", "out_lat", "out_lon",
+RESULT_COLUMNS = ("kf_Ps", "kf_dvl_t", "kf_inno", "kf_S", "kf_used", "out_sel", "out_t", "out_lat", "out_lon",
                   "out_heading", "out_speed", "out_bias", "out_beta", "out_rate_lp", "out_hrate", "out_v_ne",
                   "out_ned", "out_ned_plain")
 
 
 #: the State's growing arrays at the IMU rate the stages read from a cursor on once the leg is calibrated (the raw
 #: yaw rate, the unwrapped heading), whole only at finish: what :func:`spill_results` makes :class:`_SpilledTail`
-SPILLED_TAILS = ("wz_g", "psi_g")
+SPILLED_TAILS = ("wz_g", "psi_g", "step_t_g", "kf_xs")
+#: the State's growing arrays the stages read from a cursor on and the trace never reads (the IMU times, the speed
+#: filter's steps and their inputs): what :func:`spill_results` makes plain :class:`_Tail` (``_forget`` lets their
+#: head go once the leg is calibrated; the trace reads the steps' times, ``step_t_g``, and the epochs', ``out_t``)
+TAILS = ("imu_t_g", "step_idx", "w_k", "f_k", "v_k", "measured_k", "a_k")
 
 
 def spill_results(state, store) -> None:
@@ -167,6 +263,18 @@ def spill_results(state, store) -> None:
         g = getattr(state, name)
         if not isinstance(g, _SpilledTail):
             setattr(state, name, _SpilledTail(g, store))
+    for name in TAILS:
+        g = getattr(state, name)
+        if not isinstance(g, _Tail):
+            setattr(state, name, _Tail.of(g))
+    state.store = store
+    # the rows read by their index once their neighbours are let go: the first IMU sample and the first second's
+    # last (the temperature's 1 s means), the first step; the outage's first sample is pinned when it is found
+    for i in (0, state.temp_m - 1, state.i0):
+        if i is not None and i < len(state.imu_t_g):
+            state.imu_t_g.pin(i)
+    if len(state.step_t_g):
+        state.step_t_g.pin(0)
 
 
 class _Tail(_Grow):
@@ -182,6 +290,26 @@ class _Tail(_Grow):
     def __init__(self, tail: tuple = (), dtype=float):
         super().__init__(tail, dtype)
         self.base = 0
+        self.pinned: dict[int, np.ndarray] = {}   # rows kept when let go (:meth:`pin`), by their index
+        self.prev = None                          # the last row let go (:meth:`_Window.searchsorted` reads it)
+
+    @classmethod
+    def of(cls, grow: _Grow) -> "_Tail":
+        """A :class:`_Tail` of the rows of ``grow`` (its storage taken over)."""
+        t = cls(grow._a.shape[1:], grow._a.dtype)
+        t._a, t.n = grow._a, grow.n
+        return t
+
+    def pin(self, i: int) -> None:
+        """Keep row ``i`` (read by an int index) when the rows around it are let go."""
+        i = int(i)
+        if i < self.base:
+            raise IndexError(f"row {i} was let go (rows from {self.base} are held)")
+        if i < self.n:
+            self.pinned[i] = self._a[i - self.base].copy()
+
+    def view(self):
+        return self._a[: self.n] if not self.base else _Window(self)
 
     def _held(self) -> int:
         return self.n - self.base
@@ -232,6 +360,7 @@ class _Tail(_Grow):
         before = min(int(before), self.n)
         if before <= self.base:
             return
+        self.prev = self._a[before - self.base - 1].copy()
         self._a = self._a[before - self.base: self._held()].copy()
         self.base = before
 
@@ -279,6 +408,18 @@ class _SpilledTail(_Tail):
             self._whole = np.empty((0,) + self._a.shape[1:], self._a.dtype) if w is None else w
             self._a, self.base = self._a[:0], self.n
         return self._whole
+
+    def view(self):
+        """While rows are appended: the rows held (a :class:`_Window` once the head was let go); after
+        :meth:`close`: the whole run's rows, from the column."""
+        if self._whole is not None:
+            return self._whole
+        return super().view()
+
+    def close(self) -> np.ndarray:
+        """The run is over: every row let go from memory, the whole run's rows (:attr:`a`) from the column."""
+        self.forget(self.n)
+        return self.a
 
 
 @dataclass
@@ -339,6 +480,7 @@ class State:
     dvl_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))
     v_ref_g: _Grow = field(default_factory=lambda: _Grow((3,)))
     step_idx: _Grow = field(default_factory=lambda: _Grow((), np.int64))
+    step_t_g: _Grow = field(default_factory=lambda: _Grow((), np.int64))    # the steps' times (imu_t[step_idx]), ns
     w_k: _Grow = field(default_factory=lambda: _Grow((3,)))
     f_k: _Grow = field(default_factory=lambda: _Grow((3,)))
     v_k: _Grow = field(default_factory=lambda: _Grow((3,)))
@@ -415,6 +557,7 @@ class State:
     temp_out: bool = False
     stages: dict = field(default_factory=dict)
     runtime_s: float = 0.0
+    store: object = None                       # the block replay's nav.spill.Spill (spill_results), else None
     # filled by finish() for the trace (heading, bias, speed, velocity, position, slip, low-passed rate at the
     # trace epochs ``out_sel``, what _outputs kept of them: the rows at each outage sample are let go)
     h: dzupt.HeadingResult | None = None
@@ -432,6 +575,7 @@ class State:
     dvl_t: np.ndarray | None = None
     v_ref_b: np.ndarray | None = None
     out_sel: _Grow = field(default_factory=lambda: _Grow((), np.int64))   # the outputs' outage samples, lat, lon
+    out_t: _Grow = field(default_factory=lambda: _Grow((), np.int64))     # their times (t_out[out_sel]), ns
     out_lat: _Grow = field(default_factory=lambda: _Grow(()))
     out_lon: _Grow = field(default_factory=lambda: _Grow(()))
     out_heading: _Grow = field(default_factory=lambda: _Grow(()))
@@ -446,7 +590,8 @@ class State:
 
     @property
     def imu_t(self) -> np.ndarray:
-        return self.imu_t_g.a
+        """The IMU times, ns (a :class:`_Window` once their head was let go: indexed as the whole run's)."""
+        return self.imu_t_g.view()
 
     @property
     def wz(self) -> np.ndarray:
@@ -454,17 +599,23 @@ class State:
 
     @property
     def t_out(self) -> np.ndarray:
-        return self.imu_t_g.a[self.i0:]
+        t = self.imu_t_g.view()
+        return t.from_(self.i0) if isinstance(t, _Window) else t[self.i0:]
 
     @property
     def vel_xy(self) -> np.ndarray:
         """The velocity the dead reckoning uses at the speed filter's steps so far, (K, >=2), m/s in b (columns 0, 1):
-        the speed filter's (``velocity_model`` "kf") or the DVL's at the reference point, interpolated ("dvl")."""
-        return self.kf_xs.a if self.velocity_model == "kf" else self.v_k.a[: len(self.kf_xs)]
+        the speed filter's (``velocity_model`` "kf") or the DVL's at the reference point, interpolated ("dvl");
+        a :class:`_Window` (rows past the filter's for "dvl") once their head was let go."""
+        if self.velocity_model == "kf":
+            return self.kf_xs.view()
+        v = self.v_k.view()
+        return v if isinstance(v, _Window) else v[: len(self.kf_xs)]
 
     @property
     def kf_t(self) -> np.ndarray:
-        return self.imu_t_g.a[self.step_idx.a[: len(self.kf_xs)]]
+        """The speed filter's step times so far, ns (whole: the leg's calibrations, the trace)."""
+        return self.step_t_g.view()[: len(self.kf_xs)]
 
 
 def _stage(stages: dict, stage: tuple, name):
