@@ -63,15 +63,48 @@ class EvaluationError(Exception):
     """No reference to evaluate against (no truth, no RTK GNSS after the outage start)."""
 
 
-def _interp_angle(t, tp, ang):
-    return wrap_pi(np.interp(t, tp, np.unwrap(ang)))
+def _interp_angle(t, tp, ang, unwrapped: bool = False):
+    return wrap_pi(np.interp(t, tp, ang if unwrapped else np.unwrap(ang)))
 
 
-def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
-    """The reference from the outage start on: dict of t_ns, lat, lon, height, heading (or None), speed, roll, pitch, kind."""
+#: the truth rows read a piece at a time when only some are kept (:func:`reference`'s ``at``)
+TRUTH_PIECE_ROWS = 1 << 20
+
+
+def bracket_rows(tp: np.ndarray, at: list) -> np.ndarray:
+    """The rows of ``tp`` (sorted, strictly increasing) on either side of each time in ``at`` (arrays of times),
+    and its first and last: ``np.interp(x, tp[rows], fp[rows])`` is ``np.interp(x, tp, fp)``, bit for bit,
+    for every such x (numpy's interp reads the two rows around x only, and its slope from them)."""
+    n = len(tp)
+    if n < 3:
+        return np.arange(n)
+    mark = np.zeros(n + 1, bool)
+    mark[[0, n - 1]] = True
+    seen = set()
+    for q in at:
+        if id(q) in seen:             # series share their times
+            continue
+        seen.add(id(q))
+        q = np.asarray(q)
+        if q.size:
+            j = np.clip(np.searchsorted(tp, q.ravel(), "right") - 1, 0, n - 2)
+            mark[j] = True
+            mark[j + 1] = True
+    return np.flatnonzero(mark[:n])
+
+
+def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray, np.ndarray] | None = None,
+              at: list | None = None) -> dict:
+    """The reference from the outage start on: dict of t_ns, lat, lon, height, heading (or None), speed, roll, pitch, kind.
+
+    ``at`` (a list of arrays of times, ns): a truth reference only at its rows around those times
+    (:func:`bracket_rows`; its heading already unwrapped, ``heading_unwrapped``), the values the
+    interpolations to those times read, bit for bit: a day of a 100 Hz truth is not computed whole."""
     if trial.has_truth:
         tr = truth_at_imu(trial.truth, trial, device_mounting(trial, "gnss").lever_arm_b)
         tr = tr.between(outage_start_ns - 1_000_000_000, None)
+        if at is not None:
+            return _truth_at_rows(tr, bracket_rows(tr.t_ns, at))
         v = np.asarray(tr["v_n"], float)
         return {"kind": "truth", "t_ns": tr.t_ns, "lat": tr["lat_rad"], "lon": tr["lon_rad"], "height": tr["height_m"],
                 "heading": tr["yaw_rad"], "speed": np.hypot(v[:, 0], v[:, 1]),
@@ -123,6 +156,31 @@ def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray
     if len(att) > 1:
         out["att_t"], out["roll"], out["pitch"] = att.t_ns, np.asarray(att["roll_rad"], float), np.asarray(att["pitch_rad"], float)
     return out
+
+
+def _truth_at_rows(tr, rows: np.ndarray) -> dict:
+    """:func:`reference` of the truth ``tr`` at its ``rows`` (sorted): every column but the heading taken at the
+    rows (each value a row's own), the heading unwrapped over every row (a running sum) piece by piece."""
+    from nav.spill import release_mapped, unwrap_rows
+
+    cols = [c for c in ("lat_rad", "lon_rad", "height_m", "v_n", "roll_rad", "pitch_rad") if c in tr]
+    got: dict = {c: [] for c in cols + ["t_ns", "yaw"]}
+    yaw, carry = tr["yaw_rad"], None
+    for a in range(0, len(yaw), TRUTH_PIECE_ROWS):
+        b, lo = min(a + TRUTH_PIECE_ROWS, len(yaw)), max(a - 1, 0)
+        r = rows[(rows >= a) & (rows < b)]
+        for c in cols:
+            got[c].append(np.asarray(tr[c][r]))
+        got["t_ns"].append(tr.t_ns[r])
+        # the piece and the row before it, np.unwrap's running sum of corrections carried from there
+        up, carry = unwrap_rows(np.asarray(yaw[lo:b], float), carry=carry, with_carry=True)
+        got["yaw"].append(up[r - lo])
+        release_mapped()          # a truth on disk (the block replay's): the pages of this piece let go
+    got = {c: np.concatenate(v) if v else np.zeros(0) for c, v in got.items()}
+    v = np.asarray(got["v_n"], float).reshape(len(rows), -1) if len(rows) else np.zeros((0, 3))
+    return {"kind": "truth", "t_ns": got["t_ns"].astype(tr.t_ns.dtype, copy=False), "lat": got["lat_rad"],
+            "lon": got["lon_rad"], "height": got["height_m"], "heading": got["yaw"], "heading_unwrapped": True,
+            "speed": np.hypot(v[:, 0], v[:, 1]), "roll": got.get("roll_rad"), "pitch": got.get("pitch_rad")}
 
 
 def truth_at_imu(truth, trial, r_ant):
@@ -207,7 +265,15 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             raise EvaluationError(f"{trace.method}: the trace has no {name}")
     lat_s, lon_s = trace["solution/lat_rad"], trace["solution/lon_rad"]
     hint = (trace["solution/heading_rad"].t_ns, trace["solution/heading_rad"].values) if "solution/heading_rad" in trace else None
-    ref = reference(trial, outage_start_ns, hint)
+    # the times the reference is interpolated to (a truth is computed at its rows around them only)
+    at = [lat_s.t_ns, np.array([outage_start_ns])] + [trace[k].t_ns for k in (
+        "baseline/lat_rad", "solution/heading_rad", "solution/speed_mps", "solution/roll_rad", "solution/pitch_rad")
+        if k in trace]
+    dvl_sp = dvl_speed(trial) if trial.has_truth else None
+    if dvl_sp is not None:
+        at.append(dvl_sp[0])
+    ref = reference(trial, outage_start_ns, hint, at=at)
+    unwrapped = bool(ref.get("heading_unwrapped"))
     rt = ref["t_ns"]
     t = lat_s.t_ns
     sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
@@ -253,7 +319,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
         else:
             h_t, h_v = rt, ref["heading"]
         if len(th) and len(h_t) > 1:
-            err = wrap_pi(hv - _interp_angle(th, h_t, h_v))
+            err = wrap_pi(hv - _interp_angle(th, h_t, h_v, unwrapped and not isinstance(ref["heading"], tuple)))
             trace.add("error/heading_rad", th, err, "rad", role="error")
             m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
     # speed
@@ -268,7 +334,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
                 trace.add("error/speed_mps", ss.t_ns[k], err, "m/s", role="error")
                 m["speed_error_sd_mps"] = float(np.std(err))
                 m["speed_error_max_mps"] = float(np.max(np.abs(err)))
-        dt_, dv_ = dvl_speed(trial)
+        dt_, dv_ = dvl_sp if dvl_sp is not None else dvl_speed(trial)
         k = (dt_ >= max(outage_start_ns, sp_t[0])) & (dt_ <= sp_t[-1])
         if k.any():
             err = dv_[k] - np.interp(dt_[k], sp_t, ref["speed"])

@@ -6,6 +6,7 @@ Interface::
     col = store.column()                       # rows appended: col.add(rows); col.whole() -> the rows, one array
     a = store.put(array)                       # the array moved to disk: a read-only array of the same values
     store.release()                            # the pages of the arrays on disk dropped from this process
+    b = map_rows(store, f, a)                  # f over a's rows piece by piece, into a column (f(a) without a store)
     store.close()                              # the folder removed (the arrays handed out stay valid)
 
 An array on disk is a file in the store's folder, written with ``ndarray.tofile``, mapped read-only
@@ -40,6 +41,8 @@ import numpy as np
 #: the bytes of rows a column holds in memory before it writes them to its file (the block replay's columns:
 #: about 60, so at most 60 MB in all); an array smaller than this is not moved to disk by put()
 SPILL_BYTES = 2**20
+#: the rows of a piece of :func:`map_rows` (65536 rows of 21 doubles: 11 MB)
+PIECE_ROWS = 65536
 
 
 def _on_disk(a: np.ndarray) -> bool:
@@ -67,6 +70,8 @@ def _malloc_trim():
 
 
 _TRIM = _malloc_trim()
+#: the stores alive (:func:`release_mapped`)
+_STORES: "weakref.WeakSet[Spill]" = weakref.WeakSet()
 
 
 def trim_heap() -> None:
@@ -91,6 +96,7 @@ class Spill:
         self.count = 0
         self.bytes_written = 0
         self._finalizer = None
+        _STORES.add(self)
 
     def _path(self) -> str:
         if self.folder is None:
@@ -135,10 +141,12 @@ class Spill:
     def column(self) -> Column:
         return Column(self)
 
-    def release(self) -> None:
+    def release(self, trim: bool = True) -> None:
         """Every mapping's pages dropped from this process (they stay in the file and the page cache), and the
-        free memory at the top and in the middle of the C heap given back to the system (:func:`trim_heap`)."""
-        trim_heap()
+        free memory at the top and in the middle of the C heap given back to the system (:func:`trim_heap`;
+        ``trim`` False: not the heap)."""
+        if trim:
+            trim_heap()
         alive = []
         for ref in self.maps:
             mm = ref()
@@ -153,6 +161,64 @@ class Spill:
         if self._finalizer is not None:
             self._finalizer()
         self.folder = None
+
+
+def release_mapped() -> None:
+    """The pages read of every live store's arrays on disk let go (:meth:`Spill.release` without the heap's
+    trim): for code that reads long arrays it was handed, which may be on disk, not knowing the store
+    (:mod:`nav.evaluate` reading a day of truth a piece at a time). Nothing when no store is alive."""
+    for store in list(_STORES):
+        store.release(trim=False)
+
+
+def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:
+    """``f(a)`` for an ``f`` that works row by row (``f(a[i:j])`` is ``f(a)[i:j]``, bit for bit: numpy's
+    elementwise functions), without ``a`` and ``f(a)`` in memory at once: ``f`` over pieces of ``rows`` rows
+    into a column of ``store`` (on disk past its limit), the pages read of the arrays on disk let go after
+    each piece (:meth:`Spill.release`, the heap not trimmed). ``store`` None or without a limit: ``f(a)``."""
+    if store is None or store.limit_bytes is None or len(a) <= rows:
+        return f(a)
+    col = store.column()
+    for i in range(0, len(a), rows):
+        col.add(f(a[i:i + rows]))
+        store.release(trim=False)
+    return col.whole()
+
+
+def unwrap_rows(p, rows: int = PIECE_ROWS, carry=None, with_carry: bool = False):
+    """``np.unwrap(p, axis=0)`` (period 2 pi), bit for bit, computed piece by piece: numpy's steps on each piece
+    of ``rows`` rows, the corrections' running sum carried from piece to piece (the one cumulative sum, its
+    additions in the same order), so that the temporaries are a piece's, not five arrays the size of ``p``.
+
+    ``carry``: ``p`` continues a column unwrapped before, its first row that part's last, and ``carry`` the
+    running sum there (what ``with_carry`` gives: ``(unwrapped, the running sum at the last row)``); the rows
+    after the first are then the whole column's unwrapped values."""
+    p = np.asarray(p) if not isinstance(p, np.ndarray) else p
+    n = len(p)
+    if n <= rows + 1 and carry is None and not with_carry:
+        return np.unwrap(p, axis=0)
+    period = 2 * np.pi
+    high = period / 2
+    low = -high
+    up = np.empty(p.shape, np.result_type(p.dtype, period))
+    if n:
+        up[0] = p[0] if carry is None else p[0] + carry
+    for a in range(0, n - 1, rows):
+        b = min(a + rows, n - 1)
+        seg = p[a:b + 1]
+        dd = np.diff(seg, axis=0)
+        ddmod = np.mod(dd - low, period) + low
+        np.copyto(ddmod, high, where=(ddmod == low) & (dd > 0))
+        ph = ddmod - dd
+        np.copyto(ph, 0, where=abs(dd) < high)
+        if carry is None:
+            cs = ph.cumsum(axis=0)
+        else:                      # the running sum continued: carry + ph[0], then + ph[1], ... as one cumsum adds
+            ph[0] += carry
+            cs = ph.cumsum(axis=0)
+        up[a + 1:b + 1] = seg[1:] + cs
+        carry = cs[-1].copy()
+    return (up, carry) if with_carry else up
 
 
 def _failed(exc: OSError, path: str | None) -> OSError:
@@ -236,4 +302,4 @@ class Column:
         return self.store._map(self.path, self.dtype, (self.on_disk,) + self.tail)
 
 
-__all__ = ["SPILL_BYTES", "Column", "Spill"]
+__all__ = ["PIECE_ROWS", "SPILL_BYTES", "Column", "Spill", "map_rows", "release_mapped", "unwrap_rows"]

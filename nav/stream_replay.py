@@ -147,6 +147,7 @@ def _spilled(trace, store):
         got = done.get(id(a))
         if got is None:
             got = done[id(a)] = (a, store.put(a))
+            store.release(trim=False)       # what writing it read of the arrays on disk
         return got[1]
 
     for s in trace.series.values():
@@ -279,6 +280,7 @@ class _Method2:
         self.hd_prev: Stream | None = None      # the last gyrocompass row taken (its decimation looks at it)
         self.imu_t: list[np.ndarray] = []       # the IMU sample times (s from t0) the trace reads (:meth:`_trace_rows`)
         self.fog_ns: list[np.ndarray] = []      # the FOG's times (the trace compares the complementary filter there)
+        self.store = store
         self.outputs = Columns(store)            # the steps' Outputs (10 Hz, per DVL ping) and Events, appended
         self.events = Columns(store)
         self.seconds = 0.0
@@ -463,6 +465,7 @@ class _Method2:
         st.complementary, st.cf_parts = cf, []
         st.hd_t, st.at_t = st.kind_t[HEADING], st.kind_t[ATTITUDE]
         st.trial = seen
+        st.spill = self.store                         # the trace's big arrays computed onto its disk
         st.live = False                               # what finish's live branch re-reads is set above
         self._collect(st)
         whole = self.outputs.whole(), self.events.whole()

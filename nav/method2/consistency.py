@@ -20,6 +20,7 @@ import numpy as np
 from nav import earth
 from nav.error_model import STATE_NAMES
 from nav.kalman import chi2_bounds
+from nav.spill import unwrap_rows
 from nav.evaluate import truth_at_imu  # noqa: F401  (its home is nav.evaluate: both methods' errors use it)
 from nav.trace import Trace
 
@@ -213,6 +214,26 @@ NEES_EPOCH_NS = 1_000_000_000
 NEES_PIECE = 4096
 
 
+def nees_epochs(t_ns: np.ndarray, lo: int, hi: int, rows: int = 1 << 20) -> np.ndarray:
+    """The truth epochs the NEES is evaluated at: those of ``t_ns`` within [lo, hi], at most one a second (the
+    first of each ``NEES_EPOCH_NS`` from the first): NEES ten times a second is the same statistic (its samples
+    are correlated over far longer) at ten times the cost (1.1 s of a 70-min replay). Read ``rows`` at a time
+    (a day of a 100 Hz truth is 8.6 million epochs: the masks and seconds of all of them at once, 200 MB)."""
+    kept, t0, last = [], None, None
+    for a in range(0, len(t_ns), rows):
+        t = np.asarray(t_ns[a:a + rows])
+        t = t[(t >= lo) & (t <= hi)]
+        if not len(t):
+            continue
+        if t0 is None:
+            t0 = t[0]
+        sec = (t - t0) // NEES_EPOCH_NS
+        first = np.r_[sec[0] != last if last is not None else True, sec[1:] != sec[:-1]]
+        kept.append(t[first])
+        last = sec[-1]
+    return np.concatenate(kept) if kept else np.zeros(0, np.asarray(t_ns[:0]).dtype)
+
+
 def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None, after_piece=None) -> dict:
     """NEES of a Method 2 trace against the trial's truth, at the truth's epochs (at most one a second);
     adds ``consistency/*`` series.
@@ -236,23 +257,20 @@ def evaluate_consistency(trace: Trace, trial, outage_start_ns: int | None = None
         return {}
     imu_truth = trial.streams.get("truth_imu_error") or None
     truth = truth_at_imu(truth, trial, inp.get("r_ant"))
-    t = truth.t_ns
     lo = max(int(inp["t_ns"][0]), int(inp["out_t_ns"][0]))
     hi = min(int(inp["t_ns"][-1]), int(inp["out_t_ns"][-1]))
-    t = t[(t >= lo) & (t <= hi)]
+    t = nees_epochs(truth.t_ns, lo, hi)
     if len(t) == 0:
         return {}
-    # at most one truth epoch a second (the first of each): NEES ten times a second is the same statistic
-    # (its samples are correlated over far longer) at ten times the cost (1.1 s of a 70-min replay)
-    sec = (t - t[0]) // NEES_EPOCH_NS
-    t = t[np.r_[True, sec[1:] != sec[:-1]]]
     out: dict = {}
     # the truth's own uncertainty, when the dataset states it (seatrial check --apply: calibration.reference)
     stated = ((getattr(trial, "info", None) or {}).get("calibration") or {}).get("reference") or {}
     time_sd, vel_sd = float(stated.get("time_sd_s", 0.0)), float(stated.get("velocity_sd_mps", 0.0))
     C_bs = imu_case_mounting(trial)
 
-    unwrapped = np.unwrap(inp["out_nav"][:, 6:9], axis=0)       # once, not a piece
+    unwrapped = unwrap_rows(inp["out_nav"][:, 6:9])            # once, not a piece (np.unwrap's, by pieces)
+    if after_piece is not None:
+        after_piece()
 
     def piece(tp):
         nav, C_nb, P = estimate_at(tp, inp, unwrapped)

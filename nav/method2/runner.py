@@ -115,6 +115,7 @@ class Method2State:
     derive_attitude: bool = False                    # live: the step takes its complementary roll/pitch rows itself
     live_grow: dict = field(default_factory=dict)    # live: the growing buffers behind the aids and kind times
     live_dvl_from: int = 0                           # live: a valid DVL row at or before the last sample stepped
+    spill: object = None                             # the block replay's nav.spill.Spill (the trace's big arrays)
 
 
 #: the alignment is tried on the data up to each whole second of this from the first IMU sample (s)

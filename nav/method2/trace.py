@@ -62,9 +62,13 @@ def build(state, ev, out) -> Trace:
         return t0 + np.round(np.asarray(t_rel) * 1e9).astype(np.int64)
 
     tr = Trace(method=NAME)
+    store = getattr(state, "spill", None)     # the block replay's nav.spill.Spill: its pages let go between parts
+    release = store.release if store is not None else (lambda: None)
     T = ns(out.t)
     sol_T, sol_nav, smoothed = _solution(tr, state, out, T, ns)
-    _states(tr, cfg, out, T)
+    release()
+    _states(tr, cfg, out, T, store)
+    release()
     dvl = per_kind(ev, out, DVL, len(inp.dv_t))
     Td = ns(inp.dv_t)
     _dvl(tr, state, dvl, Td)
@@ -80,6 +84,7 @@ def build(state, ev, out) -> Trace:
         tr.add("gnss/velocity_nis", ns(inp.gv_t)[s], gv["nis"][s], "", role="statistic", bounds=chi2_bounds(3))
     hd = per_kind(ev, out, HEADING, len(state.hd_t))
     summary = _attitude(tr, state, out, T, ns, hd, sol_T, sol_nav)
+    release()
 
     # consistency against truth (NEES): here when the trial has truth, else by the runner's
     # post-evaluation hook (nav.replay blinds the trial: no truth for the method)
@@ -126,10 +131,19 @@ def _solution(tr, state, out, T, ns):
     return sol_T, sol_nav, smoothed
 
 
-def _states(tr, cfg, out, T) -> None:
-    """Biases, DVL mount estimates and the covariance diagonal, with sd."""
-    sd = np.maximum(out.pd, 0.0)
-    np.sqrt(sd, out=sd)                 # in place: one array the size of the run's covariance diagonal, not two
+def _sd(pd: np.ndarray) -> np.ndarray:
+    """The sd of a covariance diagonal (negative rounding taken as 0), computed in place of its copy."""
+    sd = np.maximum(pd, 0.0)
+    np.sqrt(sd, out=sd)
+    return sd
+
+
+def _states(tr, cfg, out, T, store=None) -> None:
+    """Biases, DVL mount estimates and the covariance diagonal, with sd (``store``, a :class:`nav.spill.Spill`:
+    computed piece by piece onto its disk, :func:`nav.spill.map_rows`)."""
+    from nav.spill import map_rows
+
+    sd = map_rows(store, _sd, out.pd)   # one array the size of the run's covariance diagonal, not two
     tr.add("bias/gyro_rad_s", T, out.xe[:, 0:3], "rad/s", ("x", "y", "z"), panel="bias")
     tr.add("bias/gyro_sd_rad_s", T, sd[:, BG:BG + 3], "rad/s", ("x", "y", "z"), role="sd", of="bias/gyro_rad_s")
     tr.add("bias/accel_mps2", T, out.xe[:, 3:6], "m/s^2", ("x", "y", "z"), panel="bias")
