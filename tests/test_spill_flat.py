@@ -1,0 +1,118 @@
+"""Flat memory in the trial's length (issue 19): what the block replay computes piece by piece is, bit for bit,
+what it computed whole, and Method 1's state over blocks holds a window of its IMU-rate and step-rate arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nav import stream_replay as S
+from nav.spill import Spill, _on_disk, map_rows, unwrap_rows
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).view(np.uint8)
+
+
+@pytest.mark.parametrize("shape", [(50_001,), (50_001, 3)])
+def test_unwrap_by_pieces_is_np_unwrap_bit_for_bit(shape):
+    rng = np.random.default_rng(7)
+    p = np.cumsum(rng.normal(0.0, 1.2, shape), axis=0)        # jumps over pi, both ways
+    p = (p + np.pi) % (2 * np.pi) - np.pi
+    p[3] = np.pi                                                # on the boundary numpy corrects by its sign
+    p[4] = -np.pi
+    whole = np.unwrap(p, axis=0)
+    assert np.array_equal(_bits(unwrap_rows(p, rows=997)), _bits(whole))
+    got, carry = [], None                                       # a column read in parts, the sum carried
+    for a in range(0, len(p), 8_000):
+        lo = max(a - 1, 0)
+        up, carry = unwrap_rows(p[lo:a + 8_000], rows=1_500, carry=carry, with_carry=True)
+        got.append(up[a - lo:])
+    assert np.array_equal(_bits(np.concatenate(got)), _bits(whole))
+
+
+def test_map_rows_goes_to_disk_with_the_same_bits():
+    rng = np.random.default_rng(2)
+    pd = rng.normal(0.0, 1.0, (20_000, 21))
+    store = Spill(0)
+    try:
+        sd = map_rows(store, lambda x: np.sqrt(np.maximum(x, 0.0)), pd, rows=3_000)
+        assert _on_disk(sd) and sd.shape == pd.shape
+        ref = np.maximum(pd, 0.0)
+        np.sqrt(ref, out=ref)
+        assert np.array_equal(_bits(sd), _bits(ref))
+        plain = map_rows(None, np.negative, pd, rows=10)          # no store: f(a), in memory
+        assert not _on_disk(plain) and np.array_equal(plain, -pd)
+    finally:
+        store.close()
+
+
+def test_nees_epochs_by_pieces_are_the_epochs_of_the_whole_column():
+    from nav.method2.consistency import NEES_EPOCH_NS, nees_epochs
+
+    rng = np.random.default_rng(4)
+    t = np.cumsum(rng.integers(1, 30_000_000, 40_000)).astype(np.int64) + 10**18
+    lo, hi = int(t[1234]) + 5, int(t[-777])
+    sel = t[(t >= lo) & (t <= hi)]
+    sec = (sel - sel[0]) // NEES_EPOCH_NS
+    old = sel[np.r_[True, sec[1:] != sec[:-1]]]
+    for rows in (1 << 20, 4_096, 333):
+        assert np.array_equal(nees_epochs(t, lo, hi, rows=rows), old)
+
+
+def test_the_reference_at_its_rows_interpolates_as_the_whole_reference(sim_result):
+    """evaluate.reference(..., at=times) holds the truth only at the rows around those times, and gives there,
+    bit for bit, the interpolated position, speed, attitude and (unwrapped) heading of the whole truth."""
+    from nav import evaluate as E
+    from nav.replay import resolve_outage_start
+
+    trial = sim_result("tokyo-bay-clean", seed=1, duration_s=900.0).as_trial()
+    t_out = resolve_outage_start(trial, None)
+    rng = np.random.default_rng(9)
+    q = np.sort(rng.integers(t_out - 10**9, int(trial.truth.t_ns[-1]) + 10**9, 200))     # beyond either end too
+    q2 = trial.truth.t_ns[::50]                                                             # on rows exactly
+    whole = E.reference(trial, t_out)
+    part = E.reference(trial, t_out, at=[q, q2], heading_hint=None)
+    assert part["heading_unwrapped"] and len(part["t_ns"]) < len(whole["t_ns"]) / 3
+    for x in (q, q2):
+        for k in ("lat", "lon", "height", "speed", "roll", "pitch"):
+            assert np.array_equal(_bits(np.interp(x, part["t_ns"], part[k])),
+                                  _bits(np.interp(x, whole["t_ns"], whole[k]))), k
+        assert np.array_equal(_bits(E._interp_angle(x, part["t_ns"], part["heading"], True)),
+                              _bits(E._interp_angle(x, whole["t_ns"], whole["heading"])))
+
+
+def test_method1_over_blocks_holds_a_window_not_the_trial(sim_result, tmp_path, monkeypatch):
+    """Before its finish, Method 1 stepped over blocks (its columns on disk past 0 bytes) holds a few seconds of
+    its IMU times and of its speed filter's steps and inputs, not the trial's; its trace is the same."""
+    import sim
+    from nav.replay import replay
+
+    result = sim_result("tokyo-bay-clean", seed=1, duration_s=900.0)
+    files, _ = sim.writer.write_trial_set(result, lambda k: tmp_path / f"trial-{k:03d}.mcap", 300.0)
+    monkeypatch.setattr(S, "BLOCK_BYTES", 512 * 1024)
+    _, whole_traces, _ = replay(tmp_path, "method1", stream=True)
+    monkeypatch.setattr(S, "SPILL_BYTES", 0)
+    held = {}
+    finish = S._Method1.finish
+
+    def spy(self):
+        st = self.state
+        for name in ("imu_t_g", "step_idx", "step_t_g", "w_k", "f_k", "v_k", "a_k", "measured_k", "kf_xs"):
+            g = getattr(st, name)
+            held[name] = (g._held(), len(g))
+        held["window"] = round(float(st.cfg["dzupt_window_s"]) * st.imu_rate)   # a DZUPT window open: its start read
+        return finish(self)
+
+    monkeypatch.setattr(S._Method1, "finish", spy)
+    _, traces, _ = replay(tmp_path, "method1", stream=True)
+    window = held.pop("window")
+    n_imu, n_steps = held["imu_t_g"][1], held["step_idx"][1]
+    assert n_imu > 60_000 and n_steps > 6_000
+    for name, (h, n) in held.items():   # seconds (the latency, a DZUPT window of IMU times), not the trial
+        assert n >= n_steps - 100 and h <= (window + 1_000 if n == n_imu else 100), (name, h, n)
+    a, b = whole_traces["method1"], traces["method1"]
+    assert set(a.series) == set(b.series)
+    for key in a.series:
+        assert np.array_equal(a[key].t_ns, b[key].t_ns), key
+        assert np.array_equal(a[key].values, b[key].values, equal_nan=True), key
