@@ -72,9 +72,10 @@ TRUTH_PIECE_ROWS = 1 << 20
 
 
 def bracket_rows(tp: np.ndarray, at: list) -> np.ndarray:
-    """The rows of ``tp`` (sorted, strictly increasing) on either side of each time in ``at`` (arrays of times),
-    and its first and last: ``np.interp(x, tp[rows], fp[rows])`` is ``np.interp(x, tp, fp)``, bit for bit,
-    for every such x (numpy's interp reads the two rows around x only, and its slope from them)."""
+    """The rows of ``tp`` (sorted, strictly increasing) on either side of each time in ``at`` (arrays of times; the
+    row itself for a time on a row), and its first and last: ``np.interp(x, tp[rows], fp[rows])`` is
+    ``np.interp(x, tp, fp)``, bit for bit, for every such x (numpy's interp reads the two rows around x only,
+    and its slope from them; at a row, that row's value)."""
     n = len(tp)
     if n < 3:
         return np.arange(n)
@@ -89,7 +90,7 @@ def bracket_rows(tp: np.ndarray, at: list) -> np.ndarray:
         if q.size:
             j = np.clip(np.searchsorted(tp, q.ravel(), "right") - 1, 0, n - 2)
             mark[j] = True
-            mark[j + 1] = True
+            mark[(j + 1)[tp[j] != q.ravel()]] = True     # a time on a row reads that row only
     return np.flatnonzero(mark[:n])
 
 

@@ -207,14 +207,15 @@ class _EvalImu:
     A block's rows are chosen when the next block's query times are known (a window reaches over a block's end).
     """
 
-    def __init__(self, from_ns: int | None = None):
+    def __init__(self, from_ns: int | None = None, store=None):
         self.from_ns = -2**63 if from_ns is None else int(from_ns)   # queries before this are never read
         self.truth = False
         self.prev = None          # (t_ns, omega) of the block waiting for the next block's queries
         self.prev_q = np.zeros(0, np.int64)
         self.older_q = np.zeros(0, np.int64)
         self.open_q = np.zeros(0, np.int64)   # queries whose first row at or after them is not found yet
-        self.kept: list[tuple[np.ndarray, np.ndarray]] = []
+        store = Spill(None) if store is None else store           # the rows kept: on disk past its limit
+        self.kept_t, self.kept_w = store.column(), store.column()
 
     def add(self, block: Trial) -> None:
         q = [np.zeros(0, np.int64)]
@@ -253,15 +254,15 @@ class _EvalImu:
             keep[k[found]] = True
             self.open_q = self.open_q[~found]
         keep[-1] = True           # the trial's last row is the nearest sample of a query no row follows
-        self.kept.append((t[keep], w[keep]))
+        self.kept_t.add(t[keep])
+        self.kept_w.add(w[keep])
 
     def stream(self) -> Stream:
         if self.prev is not None:
             self._emit(np.concatenate([self.older_q, self.prev_q]))
-        if not self.kept:
+        t, w = self.kept_t.whole(), self.kept_w.whole()
+        if t is None:
             return Stream(t_ns=np.zeros(0, np.int64), omega_ib_b=np.zeros((0, 3)))
-        t = np.concatenate([k[0] for k in self.kept])
-        w = np.concatenate([k[1] for k in self.kept])
         return Stream(t_ns=t, omega_ib_b=w)
 
 
@@ -278,7 +279,10 @@ class _Method2:
         self.prefix: list[Trial] = []
         self.pending: dict[str, list[Stream]] = {}
         self.hd_prev: Stream | None = None      # the last gyrocompass row taken (its decimation looks at it)
-        self.imu_t: list[np.ndarray] = []       # the IMU sample times (s from t0) the trace reads (:meth:`_trace_rows`)
+        # the IMU sample times (s from t0) the trace reads (:meth:`_trace_rows`) and the complementary filter's
+        # roll/pitch there: columns of ``store`` (on disk past its limit); the state keeps the last row only
+        self.imu_t = (store if store is not None else Spill(None)).column()
+        self.cf = (store if store is not None else Spill(None)).column()
         self.fog_ns: list[np.ndarray] = []      # the FOG's times (the trace compares the complementary filter there)
         self.store = store
         self.outputs = Columns(store)            # the steps' Outputs (10 Hz, per DVL ping) and Events, appended
@@ -349,8 +353,7 @@ class _Method2:
             imu = whole.streams["imu"]
             good = np.isfinite(imu["omega_ib_b"]).all(axis=1) & np.isfinite(imu["f_ib_b"]).all(axis=1)
             row = int(np.searchsorted(np.cumsum(good), st.al.i0 + 1)) + 1
-            t_kept, st.cf_parts[0] = self._trace_rows(_rel(imu.t_ns[:row][good[:row]], t0), st.cf_parts[0])
-            self.imu_t.append(t_kept)
+            self._keep(*self._trace_rows(_rel(imu.t_ns[:row][good[:row]], t0), st.cf_parts[0]))
             self.pending["imu"] = [imu.slice(slice(row, None))]
         else:
             for g in ("imu", "gnss_fix", "gnss_vel", "dvl", "heading"):
@@ -401,8 +404,14 @@ class _Method2:
         self.state, _ = runner.step(st, runner.Block(block, meas))
         self._collect(st)
         # the step appended the complementary filter's rows at each of its samples: the trace keeps some of them
-        t_kept, st.cf_parts[-1] = self._trace_rows(t, st.cf_parts[-1])
-        self.imu_t.append(t_kept)
+        self._keep(*self._trace_rows(t, st.cf_parts[-1]))
+
+    def _keep(self, t_kept: np.ndarray, cf_kept: np.ndarray) -> None:
+        """The trace's rows of a step into the columns; of the complementary filter's rows the state keeps the
+        last (the next step continues from it: nav.method2.runner.step)."""
+        self.imu_t.add(t_kept)
+        self.cf.add(cf_kept)
+        self.state.cf_parts = [cf_kept[-1:]]
 
     def _collect(self, st) -> None:
         """The step's outputs and events moved into the growing columns (the state's lists emptied)."""
@@ -454,12 +463,12 @@ class _Method2:
         if cut is not None:
             fix, vel = fix.between(None, cut), vel.between(None, cut)
         t0 = st.inp.t0
-        imu_t = np.concatenate(self.imu_t)
+        imu_t = self.imu_t.whole()
         old = st.inp
         st.inp = Inputs(t0, imu_t, np.zeros((0, 3)), np.zeros((0, 3)), old.dt_nom, *gnss_fix_rows(fix, t0, cfg),
                         *gnss_velocity_rows(vel, t0, cfg), *dvl_rows(seen.dvl, t0, cfg), old.r_dvl, old.mis_dvl,
                         old.r_ant)
-        cf = np.concatenate(st.cf_parts)
+        cf = self.cf.whole()
         if len(cf) != len(imu_t):
             raise Method2Error(f"the block run kept {len(cf)} complementary rows for {len(imu_t)} IMU samples")
         st.complementary, st.cf_parts = cf, []
@@ -679,7 +688,7 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
             info0 = info_now
             start_ns = _first_t(block)
             t_out = _outage(info_now, annotations_now, outage_start, start_ns)
-            eval_imu = _EvalImu(t_out - 1_000_000_000)    # the evaluation reads from a second before the outage
+            eval_imu = _EvalImu(t_out - 1_000_000_000, store)    # the evaluation reads from a second before the outage
         last = _last_t(block)
         end_ns = last if end_ns is None else max(end_ns, last)
         for g, s in block.streams.items():

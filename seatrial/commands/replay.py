@@ -85,8 +85,9 @@ def run(args) -> int:
     source, outage_start, integrity = args.path, args.outage_start, None
     if args.integrity:
         source, outage_start, integrity = integrity_outage(args.path, args.outage_start)
-    # streamed (flat memory) unless the recording needs the whole trial's streams
-    trial, traces, summary = replay(source, names, outage_start=outage_start, config=config, stream=not args.rrd)
+    # streamed (flat memory), --rrd too: the recording draws the non-IMU streams and the traces, which the block
+    # replay gives (on disk past a bounded memory, nav.spill), not the IMU's raw samples
+    trial, traces, summary = replay(source, names, outage_start=outage_start, config=config, stream=True)
     if integrity is not None:
         summary["integrity"] = integrity
     say_mounting(trial)
