@@ -39,8 +39,9 @@ import weakref
 import numpy as np
 
 #: the bytes of rows a column holds in memory before it writes them to its file (the block replay's columns:
-#: about 60, so at most 60 MB in all); an array smaller than this is not moved to disk by put()
-SPILL_BYTES = 2**20
+#: about 100, so at most 25 MB in all: at 1 MB a column a 10 Hz one took 3.6 hours to fill, and the peak of a
+#: day's replay was 75 MB over an hour's); an array smaller than this is not moved to disk by put()
+SPILL_BYTES = 2**18
 #: the rows of a piece of :func:`map_rows` (65536 rows of 21 doubles: 11 MB)
 PIECE_ROWS = 65536
 
@@ -218,13 +219,14 @@ def unwrap_rows(p, rows: int = PIECE_ROWS, carry=None, with_carry: bool = False)
             cs = ph.cumsum(axis=0)
         up[a + 1:b + 1] = seg[1:] + cs
         carry = cs[-1].copy()
+        release_mapped()           # p on disk (the block replay's): the pages of this piece let go
     return (up, carry) if with_carry else up
 
 
 def _failed(exc: OSError, path: str | None) -> OSError:
     """The error of a write to the spill folder, naming the file and what to do (a full disk, a read-only /tmp)."""
     why = exc.strerror or str(exc)
-    return OSError(exc.errno, f"{why} (replay's results kept on disk past {SPILL_BYTES >> 20} MB a column; "
+    return OSError(exc.errno, f"{why} (replay's results kept on disk past {SPILL_BYTES >> 10} kB a column; "
                               "point TMPDIR at a disk with room)", path)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from nav import earth
 from nav.error_model import STATE_NAMES
 from nav.kalman import chi2_bounds
-from nav.spill import unwrap_rows
+from nav.spill import release_mapped, unwrap_rows
 from nav.evaluate import truth_at_imu  # noqa: F401  (its home is nav.evaluate: both methods' errors use it)
 from nav.trace import Trace
 
@@ -231,6 +231,7 @@ def nees_epochs(t_ns: np.ndarray, lo: int, hi: int, rows: int = 1 << 20) -> np.n
         first = np.r_[sec[0] != last if last is not None else True, sec[1:] != sec[:-1]]
         kept.append(t[first])
         last = sec[-1]
+        release_mapped()          # a truth on disk (the block replay's): the pages of this piece let go
     return np.concatenate(kept) if kept else np.zeros(0, np.asarray(t_ns[:0]).dtype)
 
 
