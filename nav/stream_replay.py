@@ -638,7 +638,8 @@ def _outage(info: dict, annotations: list, spec, start_ns: int) -> int:
 def replay_blocks(path, methods=("method1",), outage_start=None, config=None):
     """Replay ``path`` over blocks (module docstring); None when it cannot be (the caller loads it whole)."""
     names = method_names(methods)
-    if any(n not in STEPPED for n in names):
+    # the steppers step nav.method1 and nav.method2 themselves: a method name pointed at another module is run whole
+    if any(n not in STEPPED or getattr(load_method(n), "__name__", None) != f"nav.{n}" for n in names):
         return None
     try:
         return _replay_blocks(path, names, outage_start, dict(config or {}))
