@@ -71,8 +71,8 @@ def _malloc_trim():
 
 
 _TRIM = _malloc_trim()
-#: the stores alive (:func:`release_mapped`)
-_STORES: "weakref.WeakSet[Spill]" = weakref.WeakSet()
+#: every mapping made, of every store (:func:`release_mapped`: the arrays over them outlive their store)
+_ALL_MAPS: list = []
 
 
 def trim_heap() -> None:
@@ -97,7 +97,6 @@ class Spill:
         self.count = 0
         self.bytes_written = 0
         self._finalizer = None
-        _STORES.add(self)
 
     def _path(self) -> str:
         if self.folder is None:
@@ -119,6 +118,7 @@ class Spill:
         except OSError:        # a system that keeps a mapped file: removed with the folder
             pass
         self.maps.append(weakref.ref(mm))
+        _ALL_MAPS.append(self.maps[-1])
         a = np.frombuffer(mm, dtype=dtype, count=n).reshape(shape)
         return a
 
@@ -165,11 +165,18 @@ class Spill:
 
 
 def release_mapped() -> None:
-    """The pages read of every live store's arrays on disk let go (:meth:`Spill.release` without the heap's
-    trim): for code that reads long arrays it was handed, which may be on disk, not knowing the store
-    (:mod:`nav.evaluate` reading a day of truth a piece at a time). Nothing when no store is alive."""
-    for store in list(_STORES):
-        store.release(trim=False)
+    """The pages read of every array on disk still alive let go (as :meth:`Spill.release`, without the heap's
+    trim, whatever store made it, closed or not): for code that reads long arrays it was handed, which may be
+    on disk, not knowing the store (:mod:`nav.evaluate` reading a day of truth a piece at a time, the
+    recording of a streamed replay). Nothing when no array on disk is alive."""
+    alive = []
+    for ref in _ALL_MAPS:
+        mm = ref()
+        if mm is None or mm.closed:
+            continue
+        mm.madvise(mmap.MADV_DONTNEED)
+        alive.append(ref)
+    _ALL_MAPS[:] = alive
 
 
 def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:

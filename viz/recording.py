@@ -69,15 +69,19 @@ class _Plan:
             self.ranges[path] = (float(v.min()), float(v.max()))
 
     def add(self, path: str, step: Callable[[Any], None], rows: int = 1) -> None:
-        from nav.spill import release_mapped
+        from nav.spill import release_mapped, trim_heap
 
         if path not in self.paths:
             self.paths.append(path)
         self.rows[path] = self.rows.get(path, 0) + rows
         self.steps.append(step)
-        # what planning this entity read of the replay's arrays on disk (a streamed replay's streams and series,
-        # nav.spill) let go: the plan keeps the thinned rows it sends, the pages of a day's 100 Hz truth add up
-        release_mapped()
+        # every 16 entities, what planning them read of the replay's arrays on disk (a streamed replay's streams
+        # and series, nav.spill) let go, and the C heap the envelopes' temporaries freed (nav.spill.trim_heap):
+        # the plan keeps the thinned rows it sends, the pages of a day's 100 Hz series add up (1.4 GB at 24 h;
+        # after every entity the page walks cost 40 s of CPU)
+        if len(self.steps) % 16 == 0:
+            release_mapped()
+            trim_heap()
 
 
 def stride_for(t_ns: np.ndarray, max_rate_hz: float | None) -> int:
