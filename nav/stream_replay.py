@@ -36,9 +36,14 @@ each method's trace after its finish and its evaluation), and the pages read
 back from there, and the C heap's free pages, are let go before the finishes,
 after each of these and after each NEES piece. What is returned (the lean
 trial's streams, the traces' series) is then read-only arrays over those
-files. The rest of Method 1's state at the IMU and step rates stays in
-memory (its stages read it back while stepping), and its GNSS leg (the
-trial up to the outage start) is held whole until its init.
+files. Method 1's state at the IMU and step rates is held as a window
+behind its stages' cursors (``method1.state.TAILS``, ``method1._forget_steps``),
+Method 2's trace rows of the IMU and the evaluation's IMU rows go to spill
+columns, and the finishes and the evaluation read the long arrays piece by
+piece (``nav.spill.map_rows``, ``unwrap_rows``, ``release_mapped``;
+``nav.evaluate.bracket_rows``). Method 1's GNSS leg (the trial up to the
+outage start) is held whole until its init. What grows with the trial is
+the finishes' and the evaluation's arrays at the trace rate (docs/nav.md).
 
 Returns None (the caller loads the trial whole) when the trial cannot be
 replayed this way: a method without init/step, a file whose rows come too
