@@ -289,8 +289,10 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     ref_ned = lla_to_ned(ref["lat"], ref["lon"], ref["height"], lat0, lon0, h0)
     ref_n = np.interp(t, rt, ref_ned[:, 0])
     ref_e = np.interp(t, rt, ref_ned[:, 1])
+    ref["lat"] = ref["lon"] = ref["height"] = None     # read no more (a day's solution epochs: 7 MB a column)
     sol_ned = lla_to_ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
     dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
+    del sol_ned
     hor = np.hypot(dn, de)
     trace.add("error/north_m", t, dn, "m", role="error")
     trace.add("error/east_m", t, de, "m", role="error")
