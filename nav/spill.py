@@ -6,6 +6,7 @@ Interface::
     col = store.column()                       # rows appended: col.add(rows); col.whole() -> the rows, one array
     a = store.put(array)                       # the array moved to disk: a read-only array of the same values
     store.release()                            # the pages of the arrays on disk dropped from this process
+    b = map_rows(store, f, a)                  # f over a's rows piece by piece, into a column (f(a) without a store)
     store.close()                              # the folder removed (the arrays handed out stay valid)
 
 An array on disk is a file in the store's folder, written with ``ndarray.tofile``, mapped read-only
@@ -38,8 +39,11 @@ import weakref
 import numpy as np
 
 #: the bytes of rows a column holds in memory before it writes them to its file (the block replay's columns:
-#: about 60, so at most 60 MB in all); an array smaller than this is not moved to disk by put()
-SPILL_BYTES = 2**20
+#: about 100, so at most 25 MB in all: at 1 MB a column a 10 Hz one took 3.6 hours to fill, and the peak of a
+#: day's replay was 75 MB over an hour's); an array smaller than this is not moved to disk by put()
+SPILL_BYTES = 2**18
+#: the rows of a piece of :func:`map_rows` (65536 rows of 21 doubles: 11 MB)
+PIECE_ROWS = 65536
 
 
 def _on_disk(a: np.ndarray) -> bool:
@@ -67,6 +71,8 @@ def _malloc_trim():
 
 
 _TRIM = _malloc_trim()
+#: every mapping made, of every store (:func:`release_mapped`: the arrays over them outlive their store)
+_ALL_MAPS: list = []
 
 
 def trim_heap() -> None:
@@ -112,6 +118,7 @@ class Spill:
         except OSError:        # a system that keeps a mapped file: removed with the folder
             pass
         self.maps.append(weakref.ref(mm))
+        _ALL_MAPS.append(self.maps[-1])
         a = np.frombuffer(mm, dtype=dtype, count=n).reshape(shape)
         return a
 
@@ -135,10 +142,12 @@ class Spill:
     def column(self) -> Column:
         return Column(self)
 
-    def release(self) -> None:
+    def release(self, trim: bool = True) -> None:
         """Every mapping's pages dropped from this process (they stay in the file and the page cache), and the
-        free memory at the top and in the middle of the C heap given back to the system (:func:`trim_heap`)."""
-        trim_heap()
+        free memory at the top and in the middle of the C heap given back to the system (:func:`trim_heap`;
+        ``trim`` False: not the heap)."""
+        if trim:
+            trim_heap()
         alive = []
         for ref in self.maps:
             mm = ref()
@@ -155,10 +164,76 @@ class Spill:
         self.folder = None
 
 
+def release_mapped() -> None:
+    """The pages read of every array on disk still alive let go (as :meth:`Spill.release`, without the heap's
+    trim, whatever store made it, closed or not): for code that reads long arrays it was handed, which may be
+    on disk, not knowing the store (:mod:`nav.evaluate` reading a day of truth a piece at a time, the
+    recording of a streamed replay). Nothing when no array on disk is alive."""
+    alive = []
+    for ref in _ALL_MAPS:
+        mm = ref()
+        if mm is None or mm.closed:
+            continue
+        mm.madvise(mmap.MADV_DONTNEED)
+        alive.append(ref)
+    _ALL_MAPS[:] = alive
+
+
+def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:
+    """``f(a)`` for an ``f`` that works row by row (``f(a[i:j])`` is ``f(a)[i:j]``, bit for bit: numpy's
+    elementwise functions), without ``a`` and ``f(a)`` in memory at once: ``f`` over pieces of ``rows`` rows
+    into a column of ``store`` (on disk past its limit), the pages read of the arrays on disk let go after
+    each piece (:meth:`Spill.release`, the heap not trimmed). ``store`` None or without a limit: ``f(a)``."""
+    if store is None or store.limit_bytes is None or len(a) <= rows:
+        return f(a)
+    col = store.column()
+    for i in range(0, len(a), rows):
+        col.add(f(a[i:i + rows]))
+        store.release(trim=False)
+    return col.whole()
+
+
+def unwrap_rows(p, rows: int = PIECE_ROWS, carry=None, with_carry: bool = False):
+    """``np.unwrap(p, axis=0)`` (period 2 pi), bit for bit, computed piece by piece: numpy's steps on each piece
+    of ``rows`` rows, the corrections' running sum carried from piece to piece (the one cumulative sum, its
+    additions in the same order), so that the temporaries are a piece's, not five arrays the size of ``p``.
+
+    ``carry``: ``p`` continues a column unwrapped before, its first row that part's last, and ``carry`` the
+    running sum there (what ``with_carry`` gives: ``(unwrapped, the running sum at the last row)``); the rows
+    after the first are then the whole column's unwrapped values."""
+    p = np.asarray(p) if not isinstance(p, np.ndarray) else p
+    n = len(p)
+    if n <= rows + 1 and carry is None and not with_carry:
+        return np.unwrap(p, axis=0)
+    period = 2 * np.pi
+    high = period / 2
+    low = -high
+    up = np.empty(p.shape, np.result_type(p.dtype, period))
+    if n:
+        up[0] = p[0] if carry is None else p[0] + carry
+    for a in range(0, n - 1, rows):
+        b = min(a + rows, n - 1)
+        seg = p[a:b + 1]
+        dd = np.diff(seg, axis=0)
+        ddmod = np.mod(dd - low, period) + low
+        np.copyto(ddmod, high, where=(ddmod == low) & (dd > 0))
+        ph = ddmod - dd
+        np.copyto(ph, 0, where=abs(dd) < high)
+        if carry is None:
+            cs = ph.cumsum(axis=0)
+        else:                      # the running sum continued: carry + ph[0], then + ph[1], ... as one cumsum adds
+            ph[0] += carry
+            cs = ph.cumsum(axis=0)
+        up[a + 1:b + 1] = seg[1:] + cs
+        carry = cs[-1].copy()
+        release_mapped()           # p on disk (the block replay's): the pages of this piece let go
+    return (up, carry) if with_carry else up
+
+
 def _failed(exc: OSError, path: str | None) -> OSError:
     """The error of a write to the spill folder, naming the file and what to do (a full disk, a read-only /tmp)."""
     why = exc.strerror or str(exc)
-    return OSError(exc.errno, f"{why} (replay's results kept on disk past {SPILL_BYTES >> 20} MB a column; "
+    return OSError(exc.errno, f"{why} (replay's results kept on disk past {SPILL_BYTES >> 10} kB a column; "
                               "point TMPDIR at a disk with room)", path)
 
 
@@ -236,4 +311,4 @@ class Column:
         return self.store._map(self.path, self.dtype, (self.on_disk,) + self.tail)
 
 
-__all__ = ["SPILL_BYTES", "Column", "Spill"]
+__all__ = ["PIECE_ROWS", "SPILL_BYTES", "Column", "Spill", "map_rows", "release_mapped", "unwrap_rows"]
