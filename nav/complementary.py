@@ -36,7 +36,7 @@ def _step(roll, pitch, p, q, r, fx, fy, fz, vx, vy, vz, dt, gain):
     return roll_g + gain * d_roll, pitch_g + gain * (pitch_a - pitch_g)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _run(t_s, omega_ib_b, f_ib_b, v_b, gain, roll0, pitch0, out):
     n = t_s.shape[0]
     roll, pitch = roll0, pitch0

@@ -146,7 +146,7 @@ def window_starts(t_s: np.ndarray, window_s: float) -> tuple[np.ndarray, float]:
     return np.searchsorted(t_s, t_s - (window_s - 0.5 * dt), "left"), dt
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _window_max_min(values, lo):
     n = values.shape[0]
     vmax = np.empty(n)
@@ -187,7 +187,7 @@ def _rolling_window_stats(t_s, cog_unwrapped, omega, lo, complete):
     return {k: np.where(complete, v, np.nan) for k, v in stats.items()}
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _direction_loop(t_s, cog, yaw_rate, geom_ok, w_mean, slope, w_max, w_min, thr, R, Q, P0, bias_init):
     n = cog.shape[0]
     xs = np.full((n, 2), np.nan)

@@ -93,7 +93,7 @@ def new_state(heading0_rad: float, bias0_rad_s: float) -> tuple[np.ndarray, np.n
             np.zeros(5, dtype=np.int64))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _heading_loop(t_s, omega, smooth_raw, st, sti, thr, window_s, enabled, max_windows, leg_mean):
     """Eq. 12-14 over one block of samples, resumable: ``st``, ``sti`` (:func:`new_state`) are carried in
     and out in place. Window indices count samples from the first one ever given."""

@@ -413,22 +413,40 @@ class _Method2:
 
 
 class _Method1:
-    """Method 1 from the outage start: init on the GNSS leg, then a step per poll."""
+    """Method 1 from the outage start: init on the GNSS leg, then a step per poll.
+
+    The start (``init`` on the GNSS leg and the steps until the method is
+    calibrated: the speed filter over the leg, the alignment, the ship model's
+    verdict) costs time in proportion to the leg (2.9 s after 6 h of recording
+    here). With ``background`` it runs in a worker thread, on the data up to
+    the horizon of the poll that started it, while the polls go on (the
+    writer loop and Method 2 do not wait; the machine code it calls releases
+    the GIL): Method 1 has no state and gives no rows until the poll that
+    finds the worker done, which then steps it over the data that came
+    meanwhile. The same calls on the same rows: the same result as in line.
+    """
 
     NAME = "method1"
 
-    def __init__(self, config: dict | None):
+    def __init__(self, config: dict | None, background: bool = False):
         from nav import method1
 
         method1._config(config)     # a bad key is said now, not at the outage
         self.config = config
+        self.background = background
         self.state = None
         self.fed_ns = None          # the IMU and DVL rows before this were stepped
         self.t_out = None
+        self.job = None             # the start running in a worker thread: a _Start
+        self.starts_in_thread = 0   # calls of init/step the workers made (for the tests)
+
+    def starting(self) -> bool:
+        """Whether the start is running in its worker thread."""
+        return self.job is not None
 
     def rewind(self, cut_ns: int) -> None:
         if self.t_out is None or cut_ns < self.t_out:
-            self.state, self.fed_ns, self.t_out = None, None, None
+            self.state, self.fed_ns, self.t_out, self.job = None, None, None, None   # a worker's result: dropped
 
     def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
         from nav import method1
@@ -438,18 +456,30 @@ class _Method1:
         imu = store.stream("imu")
         if not len(imu):
             return []
+        outs = []
+        if self.job is not None:
+            if not final and self.job.thread.is_alive():
+                return []
+            outs += self._collect()
+        end = int(imu.t_ns[-1]) + 1 if final else horizon_ns + 1
         if self.state is None:
             if not final and horizon_ns < cut_ns:
                 return []
             leg = store.trial(info, annotations, gnss_before_ns=cut_ns)
+            if self.background and not final:
+                self.t_out = cut_ns
+                self._submit(_snapshot(leg, end), cut_ns, end, first=True)
+                return outs
             self.state = method1.init(self.config, leg, cut_ns)
             self.fed_ns, self.t_out = cut_ns, cut_ns
-        trial = store.trial(info, annotations)
-        end = int(imu.t_ns[-1]) + 1 if final else horizon_ns + 1
         if self.fed_ns is None:
-            return []
-        outs = []
+            return outs
+        trial = store.trial(info, annotations)
         if end > self.fed_ns:
+            if self.background and not final and not self.state.calibrated:
+                # the first steps calibrate on the whole leg: in the worker too
+                self._submit(_snapshot(trial, end), self.fed_ns, end, first=False)
+                return outs
             self.state, out = method1.step(self.state, method1.after(trial, self.fed_ns, end))
             self.fed_ns = end
             outs.append(out)
@@ -457,6 +487,37 @@ class _Method1:
             out, self.trace = method1.finish(self.state)
             outs.append(out)
         return outs
+
+    def _submit(self, trial: Trial, start_ns: int, end_ns: int, first: bool) -> None:
+        """Start a worker on ``trial`` (rows before ``end_ns``): ``init`` (``first``) and a step over
+        [start_ns, end_ns); the state is the worker's until :meth:`_collect`."""
+        import threading
+
+        from nav import method1
+
+        job = _Start(None, self.state, None, None, end_ns)
+        self.state = None           # the worker's now: no provisional row, no monitor view of it meanwhile
+
+        def work():
+            try:
+                st = method1.init(self.config, trial, start_ns) if first else job.state
+                st, out = method1.step(st, method1.after(trial, start_ns, end_ns))
+                job.state, job.out = st, out
+            except Exception as exc:  # noqa: BLE001 - said by the poll that collects it
+                job.error = exc
+
+        job.thread = threading.Thread(target=work, name="method1-start", daemon=True)
+        self.job = job
+        self.starts_in_thread += 1
+        job.thread.start()
+
+    def _collect(self) -> list:
+        job, self.job = self.job, None
+        job.thread.join()
+        if job.error is not None:
+            raise job.error
+        self.state, self.fed_ns = job.state, job.end_ns
+        return [job.out]
 
     def solutions(self, outs, cut_ns) -> list[NavSolution]:
         msgs = []
@@ -487,6 +548,21 @@ class _Method1:
         return getattr(self, "trace", None)
 
 
+class _Start:
+    """Method 1's start in a worker thread (:meth:`_Method1._submit`)."""
+
+    def __init__(self, thread, state, out, error, end_ns):
+        self.thread, self.state, self.out, self.error, self.end_ns = thread, state, out, error, end_ns
+
+
+def _snapshot(trial: Trial, end_ns: int) -> Trial:
+    """The rows of ``trial`` before ``end_ns``, as views: rows already at or before the horizon are not written
+    again by the store (a later row that precedes them is counted late), so a worker may read them while the
+    store grows."""
+    streams = {g: s.between(None, end_ns) for g, s in trial.streams.items()}
+    return Trial(streams=streams, info=trial.info, annotations=list(trial.annotations), path=trial.path)
+
+
 _RUNNERS = {"method1": _Method1, "method2": _Method2}
 
 
@@ -505,11 +581,14 @@ class LiveNav:
     checkpoint_s : data time between Method 2's checkpoints (s)
     keep_s : how far back a cut may reach through the checkpoints (s); further back Method 2 re-runs from its start
     on_block : callable(LiveBlock) for a monitor, or None
+    background_start : Method 1's start (its initialisation on the GNSS leg, whose cost grows with the leg) in a
+        worker thread while the polls go on (``record --nav`` sets it; :class:`_Method1`); False: within the poll
+        that reaches the outage start (a feed faster than real time then sees the same rows at the same polls)
     """
 
     def __init__(self, methods, info: dict | None = None, config: dict | None = None, *,
                  gnss_until=None, holdback_s: float = 0.2, checkpoint_s: float = 10.0,
-                 keep_s: float = 300.0, on_block=None):
+                 keep_s: float = 300.0, on_block=None, background_start: bool = False):
         from nav.replay import ReplayError, method_names
 
         try:
@@ -523,7 +602,8 @@ class LiveNav:
         if holdback_s < 0 or checkpoint_s <= 0 or keep_s < 0:
             raise LiveNavError("holdback_s and keep_s must be >= 0, checkpoint_s > 0")
         self.info = _as_read(dict(info or {}))
-        self.runners = {n: _RUNNERS[n](config.get(n)) for n in names}
+        self.runners = {n: _Method1(config.get(n), background_start) if n == "method1" else _RUNNERS[n](config.get(n))
+                        for n in names}
         self.cut_ns = None
         self._until = gnss_until
         if gnss_until is not None and not isinstance(gnss_until, (int, np.integer)):

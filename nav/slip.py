@@ -42,7 +42,7 @@ DEFAULTS = {
 }
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lowpass(t_s, x, tau_s):
     """First-order lag (exact discretization for a piecewise-constant input)."""
     y = np.empty_like(x)
@@ -57,7 +57,7 @@ def lowpass(t_s, x, tau_s):
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lowpass_block(t_s, x, tau_s, y_prev, t_prev):
     """:func:`lowpass` over one block, resumed after the output ``y_prev`` at ``t_prev`` (same numbers)."""
     if tau_s <= 0.0:

@@ -112,7 +112,7 @@ def _axis_update(st, P, ax, which, y, r):
     return joseph_update_scalar(st, P, ax if which == 0 else ax + 2, y, r)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _speed_loop(t_s, acc, omega_z, dvl_step, dvl_v, x0, P0, q, r_dvl, r_acc, gate, rot_terms, acc_interval):
     """The whole filter from (x0, P0) (:func:`_speed_block` over one block)."""
     x = x0.copy()
@@ -121,7 +121,7 @@ def _speed_loop(t_s, acc, omega_z, dvl_step, dvl_v, x0, P0, q, r_dvl, r_acc, gat
                         acc_interval)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _speed_block(t_s, acc, omega_z, dvl_step, dvl_v, x, P, t_prev, resumed, q, r_dvl, r_acc, gate, rot_terms,
                  acc_interval):
     """The filter of Eq. 16-17 over one block of steps, resumable: ``x``, ``P`` (updated in place) are the

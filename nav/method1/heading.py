@@ -44,7 +44,7 @@ def _yaw_rate(r: State, t_ns: np.ndarray, omega_b: np.ndarray, f_b: np.ndarray) 
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _euler_yaw_rate(t_s, omega_b, f_b, gain, st, out):
     """:func:`_yaw_rate`'s loop: the complementary filter's sample (:func:`nav.complementary._step`, no
     acceleration correction) and the Euler yaw rate with its roll and pitch; ``st`` [roll, pitch, last time]

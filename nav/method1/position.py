@@ -54,7 +54,7 @@ def _measured(r: State, j0: int, j1: int) -> np.ndarray:
     return np.ascontiguousarray(r.measured_k.view()[j0:j1])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, measured, st, sti, speed, v_ne, ned):
     """Eq. 18-19 at the IMU rate: speed, velocity over ground (north, east) and the plane north/east.
 
@@ -126,7 +126,7 @@ def _dead_reckon_block(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, 
     return speed, v_ne, ned
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dead_reckon(t_s, kf_t_s, kf_x, heading, beta, crab, mode, current_n, measured):
     """:func:`_dead_reckon_block` over all the samples at once."""
     n = t_s.shape[0]

@@ -232,7 +232,7 @@ def _speed(r: State) -> None:
     r.n_dvl_kf = j1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _add_gravity(a_xy, roll_pitch, g):
     """a_b = f_b + g_b with g_b = g [-sin(pitch), sin(roll) cos(pitch), ...] (Groves Eq. 5.xx), x and y, in place."""
     for k in range(a_xy.shape[0]):

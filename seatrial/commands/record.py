@@ -191,7 +191,7 @@ def _live_nav(spec: str, config):
     try:
         nav = LiveNav(spec, config.dataset_info(), {"method1": n.method1, "method2": n.method2},
                       gnss_until=n.gnss_until, holdback_s=n.holdback_s, checkpoint_s=n.checkpoint_s, keep_s=n.keep_s,
-                      on_block=guard)
+                      on_block=guard, background_start=True)
     except (LiveNavError, Method2Error, ValueError) as exc:
         raise ConfigError(config.path, f"--nav {spec}: {exc}") from None
     nav.guard = guard
