@@ -306,3 +306,65 @@ def test_method1_provisional_rows_move_the_marker_in_the_rerun_view(tmp_path):
     t, _ = temporal(ents, "/speed/method1", "Scalars:scalars")
     assert sorted(t) == [t0 + k * 100_000_000 for k in range(200)]            # the plots: the final rows
     assert "/map/method1" in ents                     # the track (final rows)
+
+
+def test_method1_start_runs_off_the_poll_and_gives_the_same_rows(trial_file, monkeypatch):
+    """``background_start`` (what ``record --nav`` sets): Method 1's start (init on the whole GNSS leg and the steps
+    until calibrated, whose work grows with the leg: 2.9 s after 6 h) runs in a worker thread. Here the worker's
+    init is held until the feed has gone 3 s of data (60 polls) past the outage start: the polls go on meanwhile
+    (they would wait forever in line), Method 2 keeps giving rows, and once the worker is let go Method 1's rows
+    are replay's. What the poll thread gives Method 1 after the start is bounded: the steps it makes there take
+    only the rows that came since the last (no whole-leg call on it: init and every uncalibrated step are the
+    worker's)."""
+    import threading
+
+    from nav import method1
+
+    method1.warm_up()       # as record --nav does: the machine code loaded before the worker needs it
+    trial = load(trial_file)
+    t_cut = trial.start_ns + int(CUT_S * 1e9)
+    release = threading.Event()
+    calls = []          # (what, on the main thread, state calibrated before, IMU rows of the block)
+    real_init, real_step = method1.init, method1.step
+
+    def init(config, leg, t_ns):
+        calls.append(("init", threading.current_thread() is threading.main_thread(), False, len(leg.imu)))
+        assert release.wait(60.0)
+        return real_init(config, leg, t_ns)
+
+    def step(state, block):
+        calls.append(("step", threading.current_thread() is threading.main_thread(), state.calibrated,
+                      len(block.imu)))
+        return real_step(state, block)
+
+    monkeypatch.setattr(method1, "init", init)
+    monkeypatch.setattr(method1, "step", step)
+    nav = LiveNav("both", trial.info, gnss_until=t_cut, background_start=True)
+    msgs, last, m2_while = [], None, 0
+    for topic, m, raw in DatasetReader(trial_file).decoded():
+        nav.add(topic, m, raw.log_time)
+        if topic == "/imu" and (last is None or m.time_ns - last >= 50_000_000):
+            last = m.time_ns
+            got = nav.poll()
+            msgs += got
+            if nav.runners["method1"].starting() and not release.is_set():
+                m2_while += sum(1 for tp, _ in got if tp == "/nav/method2/solution")
+                assert not any(tp.startswith("/nav/method1/") for tp, _ in got)
+                if m.time_ns > t_cut + 3 * 10**9:
+                    release.set()
+    release.set()
+    msgs += nav.finish()
+    assert not nav.errors and nav.store.late == 0
+    assert m2_while >= 25                     # 3 s of Method 2's 10 Hz rows while Method 1 was starting
+    assert calls[0][:2] == ("init", False) and calls[0][3] > 100 * CUT_S * 0.99     # the whole leg, in the worker
+    pre = [c for c in calls if c[0] == "step" and not c[2]]
+    assert pre and not any(main for _, main, _, _ in pre)     # every calibrating step in the worker
+    on_main = [n for what, main, _, n in calls if what == "step" and main]
+    assert on_main and max(on_main) <= 100 * 6                # at most the rows since the worker's start (~3.5 s)
+    assert sorted(on_main)[len(on_main) // 2] <= 6            # then a poll's rows (50 ms at 100 Hz)
+    _, traces, _ = replay.replay(trial_file, "1", outage_start=CUT_S)
+    ref = traces["method1"]["solution/lat_rad"]
+    t_f = np.array([m.time_ns for tp, m in msgs if tp == "/nav/method1/solution"])
+    assert np.array_equal(t_f, ref.t_ns)
+    assert np.array_equal(nav.traces["method1"]["solution/lat_rad"].values, ref.values)
+    assert np.array_equal(nav.traces["method1"]["solution/lon_rad"].values, traces["method1"]["solution/lon_rad"].values)
