@@ -1,7 +1,7 @@
 """Benchmark: live navigation (``seatrial record --nav both``) on a 100 Hz trial: lag and CPU.
 
     python bench/bench_live_nav.py [--duration 1800] [--outage 900] [--seed 1] [--nav both] [--cut-back 60]
-                                   [--no-integrity] [--holdback 0.2] [--poll 0.05]
+                                   [--no-integrity] [--holdback 0.2] [--poll 0.05] [--inline-start]
 
 The simulated tokyo-bay-clean trial is written to MCAP and its messages are
 handed to :class:`nav.live.LiveNav` in file order, as the recorder's writer
@@ -15,6 +15,12 @@ holds, not the whole file: the full garbage collections walk what it holds). GNS
 (``[nav] gnss_until``); with ``--cut-back S`` it is instead cut by
 ``cut_gnss_from`` S seconds in the past when the data reach ``--outage`` s
 (the integrity monitor's way: a rewind and a re-run).
+Method 1's start (its initialisation on the GNSS leg) runs in a worker thread
+as ``record --nav`` runs it (``LiveNav(background_start=True)``); while it
+runs the messages are handed over at real time (a poll every ``--poll`` s of
+wall time), as the devices would give them, not as fast as the file reads.
+``--inline-start``: the start within the poll that reaches the outage start
+(as before).
 
 Lag of a method after each poll, behind the newest IMU sample handed over:
 the newest IMU time less the newest solution time given out (and, "data
@@ -47,6 +53,7 @@ def main() -> int:
     p.add_argument("--holdback", type=float, default=0.2)
     p.add_argument("--cut-back", type=float, default=None)
     p.add_argument("--no-integrity", action="store_true", help="without the GNSS integrity monitor")
+    p.add_argument("--inline-start", action="store_true", help="Method 1's start within the poll, not in a worker")
     args = p.parse_args()
 
     import gc
@@ -84,7 +91,8 @@ def main() -> int:
     if guard is not None:
         monitor.tap = guard.tap
     nav = LiveNav(args.nav, imu_only.info, gnss_until=until, holdback_s=args.holdback,
-                  on_block=monitor if (args.cut_back or guard is not None) else None)
+                  on_block=monitor if (args.cut_back or guard is not None) else None,
+                  background_start=not args.inline_start)
     nav.guard = guard
     if guard is not None:
         guard.nav = nav
@@ -113,7 +121,8 @@ def main() -> int:
     polls, poll_wall = 0, []
     step = int(args.poll * 1e9)
     last = None
-    wall0 = time.perf_counter()
+    m1 = nav.runners.get("method1")
+    w_last = wall0 = time.perf_counter()
     for topic, m, raw in DatasetReader(path).decoded():
         n_messages += 1
         nav.add(topic, m, raw.log_time)
@@ -121,7 +130,9 @@ def main() -> int:
             continue
         last = m.time_ns
         gc_t[1] = (m.time_ns - t0) / 1e9
-        w = time.perf_counter()
+        if m1 is not None and m1.starting():    # real time while the worker runs: the data come as devices give them
+            time.sleep(max(0.0, args.poll - (time.perf_counter() - w_last)))
+        w = w_last = time.perf_counter()
         out = nav.poll()
         dw = time.perf_counter() - w
         poll_wall.append((dw, (m.time_ns - t0) / 1e9))
@@ -182,6 +193,9 @@ def main() -> int:
         print("  full garbage collections: none")
     if guard is not None:
         print(f"  integrity monitor: {len(guard.alarms)} alarms{'' if not nav.monitor_error else ', ' + nav.monitor_error}")
+    if m1 is not None:
+        print(f"  method1 start: {'within the poll' if args.inline_start else 'in a worker thread'}"
+              f"{'' if args.inline_start else f', {m1.starts_in_thread} workers, {m1.start_wall_s:.3f} s wall in all'}")
     print(f"  errors: {nav.errors or 'none'}; late rows: {nav.store.late}; rewinds: {nav.rewinds}")
     return 0
 

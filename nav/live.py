@@ -26,7 +26,10 @@ the same positions:
   the outage start. When the horizon passes the start it is initialised on
   the GNSS leg (all the data before it) and stepped from there; its rows come
   out with the method's latency (:func:`nav.method1.latency_ns`, the wait for
-  the next DVL ping).
+  the next DVL ping). The start's work grows with the leg (its calibrations
+  read the whole leg: 0.05 s for 15 min, 2.7 s for 6 h, 18 s for 24 h here);
+  with ``background_start`` (``record --nav``) it runs in a worker thread
+  while the polls go on, Method 1 giving no rows until it is done.
 
 Method 1's **provisional** position (``/nav/method1/provisional``, the
 crew's current position: :data:`PROVISIONAL`, :meth:`LiveNav.live_topic`):
@@ -50,7 +53,7 @@ the kept data with GNSS removed from the cut (further back than the kept
 checkpoints: from its initialisation), in pieces of ``CATCH_UP_NS`` of data,
 as many a poll as fit in ``CATCH_UP_S`` of wall time (a piece of 10 s costs
 about 5 ms here: a cut 60 s back is caught up within the poll that takes it);
-Method 1 is initialised at the cut.
+Method 1 is initialised at the cut (in its worker, with ``background_start``).
 Solution rows already given out are not given again: the corrected past is in
 :meth:`finish`'s traces (and in replay).
 
@@ -417,13 +420,14 @@ class _Method1:
 
     The start (``init`` on the GNSS leg and the steps until the method is
     calibrated: the speed filter over the leg, the alignment, the ship model's
-    verdict) costs time in proportion to the leg (2.9 s after 6 h of recording
-    here). With ``background`` it runs in a worker thread, on the data up to
-    the horizon of the poll that started it, while the polls go on (the
-    writer loop and Method 2 do not wait; the machine code it calls releases
-    the GIL): Method 1 has no state and gives no rows until the poll that
-    finds the worker done, which then steps it over the data that came
-    meanwhile. The same calls on the same rows: the same result as in line.
+    verdict) costs time in proportion to the leg (2.7 s after 6 h of recording
+    here, 18 s after 24 h: ``bench/bench_method1_start.py``). With
+    ``background`` it runs in a worker thread, on the data up to the horizon
+    of the poll that started it, while the polls go on (the writer loop and
+    Method 2 do not wait; the numba loops it calls release the GIL): Method 1
+    has no state and gives no rows until the poll that finds the worker done,
+    which then steps it over the data that came meanwhile. The same calls on
+    the same rows: the same result as in line.
     """
 
     NAME = "method1"
@@ -438,7 +442,8 @@ class _Method1:
         self.fed_ns = None          # the IMU and DVL rows before this were stepped
         self.t_out = None
         self.job = None             # the start running in a worker thread: a _Start
-        self.starts_in_thread = 0   # calls of init/step the workers made (for the tests)
+        self.starts_in_thread = 0   # workers started
+        self.start_wall_s = 0.0     # the workers' wall time, in all (s)
 
     def starting(self) -> bool:
         """Whether the start is running in its worker thread."""
@@ -499,12 +504,14 @@ class _Method1:
         self.state = None           # the worker's now: no provisional row, no monitor view of it meanwhile
 
         def work():
+            t = time.perf_counter()
             try:
                 st = method1.init(self.config, trial, start_ns) if first else job.state
                 st, out = method1.step(st, method1.after(trial, start_ns, end_ns))
                 job.state, job.out = st, out
             except Exception as exc:  # noqa: BLE001 - said by the poll that collects it
                 job.error = exc
+            job.wall_s = time.perf_counter() - t
 
         job.thread = threading.Thread(target=work, name="method1-start", daemon=True)
         self.job = job
@@ -514,6 +521,7 @@ class _Method1:
     def _collect(self) -> list:
         job, self.job = self.job, None
         job.thread.join()
+        self.start_wall_s += job.wall_s
         if job.error is not None:
             raise job.error
         self.state, self.fed_ns = job.state, job.end_ns
@@ -553,6 +561,7 @@ class _Start:
 
     def __init__(self, thread, state, out, error, end_ns):
         self.thread, self.state, self.out, self.error, self.end_ns = thread, state, out, error, end_ns
+        self.wall_s = 0.0
 
 
 def _snapshot(trial: Trial, end_ns: int) -> Trial:

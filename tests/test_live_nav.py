@@ -310,7 +310,7 @@ def test_method1_provisional_rows_move_the_marker_in_the_rerun_view(tmp_path):
 
 def test_method1_start_runs_off_the_poll_and_gives_the_same_rows(trial_file, monkeypatch):
     """``background_start`` (what ``record --nav`` sets): Method 1's start (init on the whole GNSS leg and the steps
-    until calibrated, whose work grows with the leg: 2.9 s after 6 h) runs in a worker thread. Here the worker's
+    until calibrated, whose work grows with the leg: 2.7 s after 6 h, 18 s after 24 h) runs in a worker thread. Here the worker's
     init is held until the feed has gone 3 s of data (60 polls) past the outage start: the polls go on meanwhile
     (they would wait forever in line), Method 2 keeps giving rows, and once the worker is let go Method 1's rows
     are replay's. What the poll thread gives Method 1 after the start is bounded: the steps it makes there take
