@@ -328,8 +328,9 @@ def test_method1_start_runs_off_the_poll_and_gives_the_same_rows(trial_file, mon
     real_init, real_step = method1.init, method1.step
 
     def init(config, leg, t_ns):
-        calls.append(("init", threading.current_thread() is threading.main_thread(), False, len(leg.imu)))
-        assert release.wait(60.0)
+        main = threading.current_thread() is threading.main_thread()
+        calls.append(("init", main, False, len(leg.imu)))
+        assert main or release.wait(60.0)     # (in line it would hold the feed: said below, not waited for)
         return real_init(config, leg, t_ns)
 
     def step(state, block):
