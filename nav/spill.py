@@ -193,6 +193,25 @@ def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:
     return col.whole()
 
 
+def interp_sorted(x, xp, fp, rows: int = PIECE_ROWS) -> np.ndarray:
+    """``np.interp(x, xp, fp)``, bit for bit, for ``x`` sorted (non-decreasing), over pieces of ``rows`` of ``x``:
+    each piece reads only the rows of ``xp`` and ``fp`` from the one at or before its first time to the one at
+    or after its last (numpy's interp takes a value from the two rows around it only, or the end rows outside
+    ``xp``), the pages read of the arrays on disk let go after each (:func:`release_mapped`)."""
+    x = np.asarray(x)
+    n = len(xp)
+    if len(x) <= rows or n < 2:
+        return np.interp(x, xp, fp)
+    out = np.empty(len(x), np.result_type(np.asarray(fp[:1]).dtype, np.float64))
+    for a in range(0, len(x), rows):
+        q = x[a:a + rows]
+        lo = max(int(np.searchsorted(xp, q[0], "right")) - 1, 0)
+        hi = min(int(np.searchsorted(xp, q[-1], "left")) + 1, n)
+        out[a:a + len(q)] = np.interp(q, xp[lo:hi], fp[lo:hi])
+        release_mapped()
+    return out
+
+
 def unwrap_rows(p, rows: int = PIECE_ROWS, carry=None, with_carry: bool = False):
     """``np.unwrap(p, axis=0)`` (period 2 pi), bit for bit, computed piece by piece: numpy's steps on each piece
     of ``rows`` rows, the corrections' running sum carried from piece to piece (the one cumulative sum, its
@@ -311,4 +330,4 @@ class Column:
         return self.store._map(self.path, self.dtype, (self.on_disk,) + self.tail)
 
 
-__all__ = ["PIECE_ROWS", "SPILL_BYTES", "Column", "Spill", "map_rows", "release_mapped", "unwrap_rows"]
+__all__ = ["PIECE_ROWS", "SPILL_BYTES", "Column", "Spill", "interp_sorted", "map_rows", "release_mapped", "unwrap_rows"]

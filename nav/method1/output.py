@@ -9,6 +9,7 @@ from nav.earth import ned_to_lla
 from nav.method1.config import DEG
 from nav.method1.position import _down0
 from nav.method1.state import P_DIAGONAL, P_PACKED, State
+from nav.spill import map_rows, release_mapped
 
 
 def _outputs(r: State, n0: int) -> dict:
@@ -61,6 +62,19 @@ def _assemble(r: State) -> None:
     assert len(r.ned_g) == len(t_out) and len(r.ned) == len(r.out_sel)
 
 
+def _rows(r: State, f, a) -> np.ndarray:
+    """``f(a)`` for a row-wise ``f``, over pieces of ``a`` into a column of the block replay's store (on disk past
+    its limit, :func:`nav.spill.map_rows`: the same bits), the pages read let go after each; else ``f(a)``."""
+    return map_rows(r.store, f, a)
+
+
+def _let_go(r: State) -> None:
+    """The pages read of the arrays on disk let go (the block replay's: a day of 10 Hz results is read whole
+    by the trace's series one after the other, each would stay resident until the trace is spilled)."""
+    if r.store is not None:
+        release_mapped()
+
+
 def _write_trace(r: State) -> None:
     """Every intermediate into the trace (module docstring), the solution at ``trace_rate_hz``."""
     trace, d, s, h = r.trace, r.d, r.s, r.h
@@ -69,13 +83,15 @@ def _write_trace(r: State) -> None:
     trace.add("solution/lat_rad", ts, lat, "rad")
     trace.add("solution/lon_rad", ts, lon, "rad")
     trace.add("solution/heading_rad", ts, h.heading_rad, "rad")
-    v_n, v_e = np.ascontiguousarray(r.v_ne[:, 0]), np.ascontiguousarray(r.v_ne[:, 1])   # as the columns of v_ne[sel]
-    trace.add("solution/course_rad", ts, np.arctan2(v_e, v_n), "rad")
+    # (the columns of v_ne[sel], contiguous: the same bits)
+    trace.add("solution/course_rad", ts, _rows(r, lambda v: np.arctan2(np.ascontiguousarray(v[:, 1]),
+                                                                      np.ascontiguousarray(v[:, 0])), r.v_ne), "rad")
     trace.add("solution/speed_mps", ts, r.speed, "m/s")
     trace.add("position/ned_m", ts, r.ned[:, :2], "m", ("north", "east"))
-    lat_b, lon_b, _ = ned_to_lla(_down0(r.ned_plain), *r.origin)
-    trace.add("baseline/lat_rad", ts, lat_b, "rad")
-    trace.add("baseline/lon_rad", ts, lon_b, "rad")
+    lat_lon_b = _rows(r, lambda ne: np.column_stack(ned_to_lla(_down0(ne), *r.origin)[:2]), r.ned_plain)
+    trace.add("baseline/lat_rad", ts, lat_lon_b[:, 0], "rad")
+    trace.add("baseline/lon_rad", ts, lat_lon_b[:, 1], "rad")
+    _let_go(r)
     g = np.isfinite(d.x[:, 0])
     trace.add("direction_kf/direction_rad", d.t_ns[g], d.x[g, 0], "rad")
     trace.add("direction_kf/yaw_rate_rad_s", d.t_ns[g], d.x[g, 1], "rad/s")
@@ -106,18 +122,21 @@ def _write_trace(r: State) -> None:
     after = r.temp_t >= r.outage_start_ns
     trace.add("temperature/imu_c", r.temp_t[after], r.temp_1s[after], "C")
     trace.add("temperature/change_c", r.temp_t[after], r.temp_change, "C")
+    _let_go(r)
 
 
 def _write_speed_trace(r: State) -> None:
     trace, s = r.trace, r.s
     trace.add("speed_kf/state", s.t_ns, s.x, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
     iu = P_PACKED                        # s.P: the upper triangle of each step's covariance (_assemble)
-    trace.add("speed_kf/sd", s.t_ns, np.sqrt(np.stack([s.P[:, k] for k in P_DIAGONAL], axis=1)), "",
-              ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
+    trace.add("speed_kf/sd", s.t_ns, _rows(r, lambda P: np.sqrt(np.stack([P[:, k] for k in P_DIAGONAL], axis=1)), s.P),
+              "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
+    _let_go(r)
     names = ("vx", "vy", "ax", "ay")
     trace.add("speed_kf/covariance", s.t_ns, s.P, "",
               tuple(f"P_{names[i]}_{names[j]}" for i, j in zip(*iu)))
-    trace.add("speed_kf/speed_mps", s.t_ns, np.hypot(s.x[:, 0], s.x[:, 1]), "m/s")
+    trace.add("speed_kf/speed_mps", s.t_ns, _rows(r, lambda x: np.hypot(x[:, 0], x[:, 1]), s.x), "m/s")
+    _let_go(r)
     trace.add("dvl/velocity_b", r.dvl_t, r.v_ref_b[:, :2], "m/s", ("vx", "vy"))
     trace.add("dvl/speed_mps", r.dvl_t, np.hypot(r.v_ref_b[:, 0], r.v_ref_b[:, 1]), "m/s")
     trace.add("dvl/innovation", s.dvl_t_ns, s.dvl_innovation, "m/s", ("vx", "vy"))

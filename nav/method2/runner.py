@@ -179,14 +179,22 @@ def _dvl_held_b(imu_t: np.ndarray, dv_t: np.ndarray, dv_v: np.ndarray, dv_ok: np
     return out
 
 
-def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Indices of the first sample in each 1/rate bin."""
+def _decimate(t_s: np.ndarray, rate_hz: float, rows: int = 1 << 20) -> np.ndarray:
+    """Indices of the first sample in each 1/rate bin (over pieces of ``rows`` samples, each with the one before
+    it: a day of 100 Hz times costs a piece's temporaries, the same indices)."""
     if t_s.size == 0:
         return np.zeros(0, dtype=np.int64)
-    bins = np.floor(t_s * rate_hz + 1e-9).astype(np.int64)
-    keep = np.ones(t_s.size, dtype=bool)
-    keep[1:] = bins[1:] != bins[:-1]
-    return np.nonzero(keep)[0]
+    from nav.spill import release_mapped
+
+    parts = []
+    for a in range(0, t_s.size, rows):
+        lo = max(a - 1, 0)
+        bins = np.floor(t_s[lo:a + rows] * rate_hz + 1e-9).astype(np.int64)
+        keep = np.ones(bins.size, dtype=bool)
+        keep[1:] = bins[1:] != bins[:-1]
+        parts.append(np.nonzero(keep[a - lo:])[0] + a)
+        release_mapped()          # t_s on disk (the block replay's): the pages of this piece let go
+    return np.concatenate(parts)
 
 
 def _config(config) -> Method2Config:

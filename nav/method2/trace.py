@@ -21,6 +21,7 @@ from nav.error_model import BA, BG, BGC, DKS, DPSI, KGZ, MXZ, STATE_NAMES
 from nav.kalman import chi2_bounds, chi2_gate
 from nav.measurements.dvl import misalignment_dcm
 from nav.method2.consistency import evaluate_consistency
+from nav.spill import interp_sorted, map_rows, unwrap_rows
 from nav.method2.models import APPLIED, DVL, GNSS_POSITION, GNSS_VELOCITY, HEADING, NO_LOCK, NOT_SEEN, REJECTED, REOPENED
 from nav.trace import Trace
 
@@ -141,7 +142,6 @@ def _sd(pd: np.ndarray) -> np.ndarray:
 def _states(tr, cfg, out, T, store=None) -> None:
     """Biases, DVL mount estimates and the covariance diagonal, with sd (``store``, a :class:`nav.spill.Spill`:
     computed piece by piece onto its disk, :func:`nav.spill.map_rows`)."""
-    from nav.spill import map_rows
 
     sd = map_rows(store, _sd, out.pd)   # one array the size of the run's covariance diagonal, not two
     tr.add("bias/gyro_rad_s", T, out.xe[:, 0:3], "rad/s", ("x", "y", "z"), panel="bias")
@@ -218,7 +218,7 @@ def _attitude(tr, state, out, T, ns, hd, sol_T, sol_nav) -> dict:
     heading = trial.streams.get("heading")
     if heading:
         tr.add("heading/gyrocompass_rad", heading.t_ns, heading["heading_rad"], "rad")
-        yaw_i = np.interp(heading.t_ns.astype(float), T.astype(float), np.unwrap(out.nav[:, 8]))
+        yaw_i = np.interp(heading.t_ns.astype(float), T.astype(float), unwrap_rows(out.nav[:, 8]))
         tr.add("heading/ins_minus_gyrocompass_rad", heading.t_ns, earth.wrap_pi(yaw_i - heading["heading_rad"]), "rad")
     if len(state.hd_t):
         s = hd["status"] != NOT_SEEN
@@ -243,8 +243,12 @@ def _attitude(tr, state, out, T, ns, hd, sol_T, sol_nav) -> dict:
             tr.add("attitude/pitch_error_rad", att.t_ns[inside], ep, "rad")
             summary["max_roll_error_vs_fog_deg"] = float(np.degrees(np.max(np.abs(er))))
             summary["max_pitch_error_vs_fog_deg"] = float(np.degrees(np.max(np.abs(ep))))
-            cfr = np.interp(ta[inside], inp.imu_t * 1e9 + inp.t0, cf[:, 0]) - att["roll_rad"][inside]
-            cfp = np.interp(ta[inside], inp.imu_t * 1e9 + inp.t0, cf[:, 1]) - att["pitch_rad"][inside]
+            # (the IMU's times as the interpolation reads them, onto disk piece by piece; read at the rows
+            # around the FOG's epochs only: the same bits, nav.spill)
+            t_imu = map_rows(getattr(state, "spill", None), lambda t: t * 1e9 + inp.t0, inp.imu_t)
+            cfr = interp_sorted(ta[inside], t_imu, cf[:, 0]) - att["roll_rad"][inside]
+            cfp = interp_sorted(ta[inside], t_imu, cf[:, 1]) - att["pitch_rad"][inside]
+            del t_imu
             summary["complementary_max_roll_error_deg"] = float(np.degrees(np.max(np.abs(cfr))))
             summary["complementary_max_pitch_error_deg"] = float(np.degrees(np.max(np.abs(cfp))))
     return summary
