@@ -41,6 +41,23 @@ def rate_at(imu_t_ns: np.ndarray, omega_b: np.ndarray, t_ns: np.ndarray, window_
     near = np.clip(np.searchsorted(imu_t_ns, t_ns), 0, max(n - 1, 0))
     if width == 0:
         return omega_b[near]
+    if len(t_ns) <= RATE_PIECE_ROWS:
+        return _window_mean(omega_b, lo, hi, near, width, n)
+    # the queries a piece at a time, each with the whole's window width (the same sums, bit for bit): the
+    # (queries, width, 3) temporaries of a day's pings are a piece's
+    out = np.empty((len(t_ns),) + np.shape(omega_b)[1:], np.result_type(np.asarray(omega_b[:1]).dtype, np.float64))
+    for a in range(0, len(t_ns), RATE_PIECE_ROWS):
+        b = a + RATE_PIECE_ROWS
+        out[a:b] = _window_mean(omega_b, lo[a:b], hi[a:b], near[a:b], width, n)
+    return out
+
+
+#: the queries :func:`rate_at` takes at a time (its temporaries: rows x window width x 3 doubles)
+RATE_PIECE_ROWS = 1 << 15
+
+
+def _window_mean(omega_b, lo, hi, near, width: int, n: int) -> np.ndarray:
+    """:func:`rate_at`'s mean of the samples ``lo`` to ``hi`` (exclusive) of each query, over ``width`` rows."""
     idx = lo[:, None] + np.arange(width)[None, :]
     inside = idx < hi[:, None]
     vals = omega_b[np.minimum(idx, n - 1)] * inside[:, :, None]

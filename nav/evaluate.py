@@ -53,6 +53,7 @@ from nav.dvl_mount import dvl_velocity_at_reference, rate_at
 from nav.mounting import device_mounting
 from nav.rotations import euler_zyx_to_dcm
 from nav.earth import lla_to_ned, ned_to_lla, wrap_pi
+from nav.spill import release_mapped
 from nav.trace import Trace
 
 DEG = np.pi / 180.0
@@ -161,27 +162,40 @@ def reference(trial: Trial, outage_start_ns: int, heading_hint: tuple[np.ndarray
 
 def _truth_at_rows(tr, rows: np.ndarray) -> dict:
     """:func:`reference` of the truth ``tr`` at its ``rows`` (sorted): every column but the heading taken at the
-    rows (each value a row's own), the heading unwrapped over every row (a running sum) piece by piece."""
+    rows (each value a row's own), the heading unwrapped over every row (a running sum) piece by piece; each
+    piece's values written into arrays of the rows' length (no list of pieces joined at the end: that held
+    every column twice), the speed taken from a piece's velocity at once (elementwise: the same bits)."""
     from nav.spill import release_mapped, unwrap_rows
 
-    cols = [c for c in ("lat_rad", "lon_rad", "height_m", "v_n", "roll_rad", "pitch_rad") if c in tr]
-    got: dict = {c: [] for c in cols + ["t_ns", "yaw"]}
-    yaw, carry = tr["yaw_rad"], None
+    n = len(rows)
+    cols = [c for c in ("lat_rad", "lon_rad", "height_m", "roll_rad", "pitch_rad") if c in tr]
+
+    def empty(a):
+        a = np.asarray(a[:1])
+        return np.empty((n,) + a.shape[1:], a.dtype)
+
+    got = {c: empty(tr[c]) for c in cols}
+    t_ns = np.empty(n, tr.t_ns.dtype)
+    heading = np.empty(n)
+    speed = np.empty(n)
+    yaw, carry, k = tr["yaw_rad"], None, 0
     for a in range(0, len(yaw), TRUTH_PIECE_ROWS):
         b, lo = min(a + TRUTH_PIECE_ROWS, len(yaw)), max(a - 1, 0)
         r = rows[(rows >= a) & (rows < b)]
+        m = k + len(r)
         for c in cols:
-            got[c].append(np.asarray(tr[c][r]))
-        got["t_ns"].append(tr.t_ns[r])
+            got[c][k:m] = tr[c][r]
+        t_ns[k:m] = tr.t_ns[r]
+        v = np.asarray(tr["v_n"][r], float).reshape(len(r), -1)
+        speed[k:m] = np.hypot(v[:, 0], v[:, 1])
         # the piece and the row before it, np.unwrap's running sum of corrections carried from there
         up, carry = unwrap_rows(np.asarray(yaw[lo:b], float), carry=carry, with_carry=True)
-        got["yaw"].append(up[r - lo])
+        heading[k:m] = up[r - lo]
+        k = m
         release_mapped()          # a truth on disk (the block replay's): the pages of this piece let go
-    got = {c: np.concatenate(v) if v else np.zeros(0) for c, v in got.items()}
-    v = np.asarray(got["v_n"], float).reshape(len(rows), -1) if len(rows) else np.zeros((0, 3))
-    return {"kind": "truth", "t_ns": got["t_ns"].astype(tr.t_ns.dtype, copy=False), "lat": got["lat_rad"],
-            "lon": got["lon_rad"], "height": got["height_m"], "heading": got["yaw"], "heading_unwrapped": True,
-            "speed": np.hypot(v[:, 0], v[:, 1]), "roll": got.get("roll_rad"), "pitch": got.get("pitch_rad")}
+    return {"kind": "truth", "t_ns": t_ns, "lat": got["lat_rad"], "lon": got["lon_rad"],
+            "height": got["height_m"], "heading": heading, "heading_unwrapped": True,
+            "speed": speed, "roll": got.get("roll_rad"), "pitch": got.get("pitch_rad")}
 
 
 def truth_at_imu(truth, trial, r_ant):
@@ -234,6 +248,26 @@ def dvl_speed(trial: Trial, device: str = "dvl") -> tuple[np.ndarray, np.ndarray
     return t, np.hypot(v[:, 0], v[:, 1])
 
 
+#: the rows of a piece of :func:`_ned` (its temporaries: about ten arrays of a piece)
+NED_PIECE_ROWS = 1 << 16
+
+
+def _ned(lat, lon, height, lat0, lon0, h0) -> np.ndarray:
+    """:func:`nav.earth.lla_to_ned` over pieces of ``NED_PIECE_ROWS`` points (the same bits: each point's
+    coordinates are its own), so that a day's 10 Hz epochs cost a piece's temporaries; ``height`` an array
+    or one value."""
+    n = len(lat)
+    if n <= NED_PIECE_ROWS:
+        return lla_to_ned(lat, lon, height, lat0, lon0, h0)
+    out = np.empty((n, 3))
+    one = np.ndim(height) == 0
+    for a in range(0, n, NED_PIECE_ROWS):
+        b = a + NED_PIECE_ROWS
+        out[a:b] = lla_to_ned(lat[a:b], lon[a:b], height if one else height[a:b], lat0, lon0, h0)
+        release_mapped()          # a solution on disk (the block replay's): the pages of this piece let go
+    return out
+
+
 def _f(x) -> float | None:
     x = float(x)
     return x if np.isfinite(x) else None
@@ -253,13 +287,18 @@ def _baseline_errors(trace: Trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns:
     sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
     if not sel.any():
         return {}
-    ned = lla_to_ned(lat_b.values[sel], lon_b.values[sel], h0, lat0, lon0, h0)
+    ned = _ned(lat_b.values[sel], lon_b.values[sel], h0, lat0, lon0, h0)
     hor = np.hypot(ned[:, 0] - np.interp(t[sel], rt, ref_ned[:, 0]), ned[:, 1] - np.interp(t[sel], rt, ref_ned[:, 1]))
     return {"baseline_final_horizontal_error_m": float(hor[-1]), "baseline_max_horizontal_error_m": float(hor.max())}
 
 
-def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
-    """Compare ``trace``'s solution with the reference; add error series to it; return the metrics."""
+def evaluate(trace: Trace, trial: Trial, outage_start_ns: int, put=None) -> dict:
+    """Compare ``trace``'s solution with the reference; add error series to it; return the metrics.
+
+    ``put`` (optional; the block replay's :meth:`nav.spill.Spill.put`): each series' arrays handed to it as
+    they are added (on disk, the same values), the metrics taken from them before, so that a day's errors at
+    the trace rate are not held in memory one after the other until the evaluation ends."""
+    keep = put if put is not None else (lambda a: a)
     outage_start_ns = int(outage_start_ns)
     for name in ("solution/lat_rad", "solution/lon_rad"):
         if name not in trace:
@@ -271,9 +310,11 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
         "baseline/lat_rad", "solution/heading_rad", "solution/speed_mps", "solution/roll_rad", "solution/pitch_rad")
         if k in trace]
     dvl_sp = dvl_speed(trial) if trial.has_truth else None
+    release_mapped()          # what it read of the IMU rows on disk (the block replay's)
     if dvl_sp is not None:
         at.append(dvl_sp[0])
     ref = reference(trial, outage_start_ns, hint, at=at)
+    release_mapped()
     unwrapped = bool(ref.get("heading_unwrapped"))
     rt = ref["t_ns"]
     t = lat_s.t_ns
@@ -286,20 +327,24 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
     lat0 = float(np.interp(t_org, rt, ref["lat"]))
     lon0 = float(np.interp(t_org, rt, ref["lon"]))
     h0 = float(np.interp(t_org, rt, ref["height"]))
-    ref_ned = lla_to_ned(ref["lat"], ref["lon"], ref["height"], lat0, lon0, h0)
+    ref_ned = _ned(ref["lat"], ref["lon"], ref["height"], lat0, lon0, h0)
     ref_n = np.interp(t, rt, ref_ned[:, 0])
     ref_e = np.interp(t, rt, ref_ned[:, 1])
     ref["lat"] = ref["lon"] = ref["height"] = None     # read no more (a day's solution epochs: 7 MB a column)
-    sol_ned = lla_to_ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
+    sol_ned = _ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
     dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
     del sol_ned
+    release_mapped()
     hor = np.hypot(dn, de)
-    trace.add("error/north_m", t, dn, "m", role="error")
-    trace.add("error/east_m", t, de, "m", role="error")
-    trace.add("error/horizontal_m", t, hor, "m", role="error")
-    trace.add("reference/ned_m", t, np.column_stack([ref_n, ref_e]), "m", ("north", "east"),
+    t = keep(t)
+    trace.add("error/north_m", t, keep(dn), "m", role="error")
+    trace.add("error/east_m", t, keep(de), "m", role="error")
+    trace.add("error/horizontal_m", t, keep(hor), "m", role="error")
+    trace.add("reference/ned_m", t, keep(np.column_stack([ref_n, ref_e])), "m", ("north", "east"),
               role="truth", of="position/ned_m" if "position/ned_m" in trace else None)
     baseline = _baseline_errors(trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns)
+    del ref_ned
+    release_mapped()
     m: dict = {
         "reference": ref["kind"],
         "outage_s": (int(t[-1]) - outage_start_ns) * 1e-9,
@@ -311,6 +356,7 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
         "final_east_error_m": float(de[-1]),
         "runtime_s": trace.summary.get("runtime_s"),
     }
+    del dn, de, hor, ref_n, ref_e
     # heading
     m["max_heading_error_deg"] = None
     if "solution/heading_rad" in trace and ref["heading"] is not None:
@@ -323,8 +369,10 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             h_t, h_v = rt, ref["heading"]
         if len(th) and len(h_t) > 1:
             err = wrap_pi(hv - _interp_angle(th, h_t, h_v, unwrapped and not isinstance(ref["heading"], tuple)))
-            trace.add("error/heading_rad", th, err, "rad", role="error")
+            trace.add("error/heading_rad", keep(th), keep(err), "rad", role="error")
             m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
+            del th, hv, err
+        release_mapped()
     # speed
     m["speed_error_sd_mps"] = m["speed_error_max_mps"] = m["dvl_speed_error_sd_mps"] = None
     if ref["speed"] is not None:
@@ -334,15 +382,18 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (ss.t_ns >= max(outage_start_ns, sp_t[0])) & (ss.t_ns <= sp_t[-1])
             if k.any():
                 err = ss.values[k] - np.interp(ss.t_ns[k], sp_t, ref["speed"])
-                trace.add("error/speed_mps", ss.t_ns[k], err, "m/s", role="error")
                 m["speed_error_sd_mps"] = float(np.std(err))
                 m["speed_error_max_mps"] = float(np.max(np.abs(err)))
+                trace.add("error/speed_mps", keep(ss.t_ns[k]), keep(err), "m/s", role="error")
+                del err
         dt_, dv_ = dvl_sp if dvl_sp is not None else dvl_speed(trial)
         k = (dt_ >= max(outage_start_ns, sp_t[0])) & (dt_ <= sp_t[-1])
         if k.any():
             err = dv_[k] - np.interp(dt_[k], sp_t, ref["speed"])
-            trace.add("error/dvl_speed_mps", dt_[k], err, "m/s", role="error")
             m["dvl_speed_error_sd_mps"] = float(np.std(err))
+            trace.add("error/dvl_speed_mps", keep(dt_[k]), keep(err), "m/s", role="error")
+            del err
+        release_mapped()
     # roll and pitch
     for axis in ("roll", "pitch"):
         key = f"solution/{axis}_rad"
@@ -352,8 +403,10 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int) -> dict:
             k = (s_.t_ns >= max(outage_start_ns, a_t[0])) & (s_.t_ns <= a_t[-1])
             if k.any():
                 err = wrap_pi(s_.values[k] - np.interp(s_.t_ns[k], a_t, ref[axis]))
-                trace.add(f"error/{axis}_rad", s_.t_ns[k], err, "rad", role="error")
                 m[f"max_{axis}_error_deg"] = float(np.max(np.abs(err)) / DEG)
+                trace.add(f"error/{axis}_rad", keep(s_.t_ns[k]), keep(err), "rad", role="error")
+                del err
+            release_mapped()
     for k, v in trace.summary.items():
         m.setdefault(k, v)
     m = {k: (_f(v) if isinstance(v, (float, np.floating)) else (int(v) if isinstance(v, np.integer) else v)) for k, v in m.items()}

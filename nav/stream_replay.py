@@ -752,7 +752,7 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
             trace.summary["method2_runtime_s"] = wall
         trace = _spilled(trace, store)      # the method's series on disk (past the store's limit), and
         store.release()                     # what its finish read of the arrays there let go
-        metrics[n] = evaluate(trace, trial, t_out)
+        metrics[n] = evaluate(trace, trial, t_out, put=store.put)   # its series onto disk as they come
         metrics[n]["compile_s"] = c
         extra = getattr(modules[n], "evaluate_consistency", None)
         if callable(extra):

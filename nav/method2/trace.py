@@ -237,8 +237,11 @@ def _attitude(tr, state, out, T, ns, hd, sol_T, sol_nav) -> dict:
         if state.outage_start_ns is not None:
             inside &= att.t_ns >= state.outage_start_ns
         if inside.any():
-            er = earth.wrap_pi(np.interp(ta[inside], sol_T.astype(float), sol_nav[:, 6]) - att["roll_rad"][inside])
-            ep = earth.wrap_pi(np.interp(ta[inside], sol_T.astype(float), sol_nav[:, 7]) - att["pitch_rad"][inside])
+            # (the solution's rows around the FOG's epochs only, each piece's pages of it let go: nav.spill)
+            sol_t = sol_T.astype(float)
+            er = earth.wrap_pi(interp_sorted(ta[inside], sol_t, sol_nav[:, 6]) - att["roll_rad"][inside])
+            ep = earth.wrap_pi(interp_sorted(ta[inside], sol_t, sol_nav[:, 7]) - att["pitch_rad"][inside])
+            del sol_t
             tr.add("attitude/roll_error_rad", att.t_ns[inside], er, "rad")
             tr.add("attitude/pitch_error_rad", att.t_ns[inside], ep, "rad")
             summary["max_roll_error_vs_fog_deg"] = float(np.degrees(np.max(np.abs(er))))
