@@ -69,7 +69,7 @@ def _interp_angle(t, tp, ang, unwrapped: bool = False):
 
 
 #: the truth rows read a piece at a time when only some are kept (:func:`reference`'s ``at``)
-TRUTH_PIECE_ROWS = 1 << 20
+TRUTH_PIECE_ROWS = 1 << 16
 
 
 def bracket_rows(tp: np.ndarray, at: list) -> np.ndarray:
