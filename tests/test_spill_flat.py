@@ -116,3 +116,128 @@ def test_method1_over_blocks_holds_a_window_not_the_trial(sim_result, tmp_path, 
     for key in a.series:
         assert np.array_equal(a[key].t_ns, b[key].t_ns), key
         assert np.array_equal(a[key].values, b[key].values, equal_nan=True), key
+
+
+def test_interp_sorted_by_pieces_is_np_interp_bit_for_bit():
+    from nav.spill import interp_sorted
+
+    rng = np.random.default_rng(11)
+    xp = np.cumsum(rng.uniform(0.001, 0.02, 30_000)) + 1e9      # float times, as the trace builds give them
+    fp = rng.normal(0.0, 1.0, (len(xp), 2))[:, 1]                # a strided column, as cf[:, 1]
+    x = np.sort(np.concatenate([rng.uniform(xp[0] - 5.0, xp[-1] + 5.0, 20_000), xp[::7], [xp[0], xp[-1]]]))
+    whole = np.interp(x, xp, fp)
+    for rows in (10**9, 4_096, 1):
+        assert np.array_equal(_bits(interp_sorted(x, xp, fp, rows=rows)), _bits(whole))
+    store = Spill(0)                                             # xp and fp on disk, as the block replay's
+    try:
+        got = interp_sorted(x, store.put(xp), store.put(np.ascontiguousarray(fp)), rows=999)
+        assert np.array_equal(_bits(got), _bits(whole))
+    finally:
+        store.close()
+
+
+def test_decimate_by_pieces_is_the_whole_decimation():
+    from nav.method2.runner import _decimate
+
+    rng = np.random.default_rng(12)
+    t = np.cumsum(rng.uniform(0.004, 0.016, 50_000))            # s, jittered 100 Hz
+    bins = np.floor(t * 10.0 + 1e-9).astype(np.int64)
+    whole = np.nonzero(np.r_[True, bins[1:] != bins[:-1]])[0]
+    for rows in (1 << 20, 1_000, 7, 1):
+        assert np.array_equal(_decimate(t, 10.0, rows=rows), whole)
+
+
+def test_rate_at_by_pieces_of_queries_is_the_whole_window_mean(monkeypatch):
+    from nav import dvl_mount
+
+    rng = np.random.default_rng(13)
+    t = np.cumsum(rng.integers(8_000_000, 12_000_000, 30_000)).astype(np.int64)
+    w = rng.normal(0.0, 0.01, (len(t), 3))
+    q = np.sort(rng.integers(int(t[0]) - 10**8, int(t[-1]) + 10**8, 5_001))
+    monkeypatch.setattr(dvl_mount, "RATE_PIECE_ROWS", 10**9)
+    whole = dvl_mount.rate_at(t, w, q)
+    for rows in (1_000, 5_000, 1):                               # the last piece a single query
+        monkeypatch.setattr(dvl_mount, "RATE_PIECE_ROWS", rows)
+        assert np.array_equal(_bits(dvl_mount.rate_at(t, w, q)), _bits(whole))
+
+
+def test_plane_coordinates_by_pieces_are_lla_to_ned_bit_for_bit(monkeypatch):
+    from nav import evaluate as E
+    from nav.earth import lla_to_ned
+
+    rng = np.random.default_rng(14)
+    n = 20_003
+    lat, lon = 0.61 + rng.normal(0.0, 1e-3, n), 2.43 + rng.normal(0.0, 1e-3, n)
+    h = rng.normal(0.0, 2.0, n)
+    monkeypatch.setattr(E, "NED_PIECE_ROWS", 1_000)
+    for height in (h, 0.5):                                      # a column, or one value (the solution's)
+        assert np.array_equal(_bits(E._ned(lat, lon, height, 0.61, 2.43, 0.5)),
+                              _bits(lla_to_ned(lat, lon, height, 0.61, 2.43, 0.5)))
+
+
+def test_evaluate_by_pieces_onto_disk_is_the_whole_evaluation(sim_result, monkeypatch):
+    """evaluate() with its truth, plane coordinates and rates read in small pieces and its series put on disk
+    gives the metrics and every series of the whole computation, bit for bit."""
+    from nav import dvl_mount
+    from nav import evaluate as E
+    from nav.earth import ned_to_lla
+    from nav.replay import resolve_outage_start
+    from nav.trace import Trace
+
+    trial = sim_result("tokyo-bay-clean", seed=1, duration_s=900.0).as_trial()
+    t_out = resolve_outage_start(trial, None)
+    rng = np.random.default_rng(15)
+
+    def trace():
+        tr = trial.truth.between(t_out, None)
+        t, n = tr.t_ns[::3] + 7_000_000, len(tr.t_ns[::3])     # between the truth's rows
+        lat0, lon0 = float(tr["lat_rad"][0]), float(tr["lon_rad"][0])
+        ned = E.lla_to_ned(tr["lat_rad"][::3], tr["lon_rad"][::3], 0.0, lat0, lon0, 0.0)
+        lat, lon, _ = ned_to_lla(ned + np.cumsum(rng.normal(0.0, 0.05, (n, 3)), axis=0), lat0, lon0, 0.0)
+        out = Trace("pieces")
+        out.add("solution/lat_rad", t, lat, "rad")
+        out.add("solution/lon_rad", t, lon, "rad")
+        out.add("baseline/lat_rad", t, lat + 1e-7, "rad")
+        out.add("baseline/lon_rad", t, lon - 1e-7, "rad")
+        for k, col in (("heading", "yaw_rad"), ("roll", "roll_rad"), ("pitch", "pitch_rad")):
+            out.add(f"solution/{k}_rad", t, np.asarray(tr[col][::3]) + rng.normal(0.0, 0.01, n), "rad")
+        v = np.asarray(tr["v_n"][::3])
+        out.add("solution/speed_mps", t, np.hypot(v[:, 0], v[:, 1]) + rng.normal(0.0, 0.02, n), "m/s")
+        out.summary["runtime_s"] = 0.1
+        return out
+
+    a = trace()
+    rng = np.random.default_rng(15)
+    b = trace()
+    whole = E.evaluate(a, trial, t_out)
+    monkeypatch.setattr(E, "TRUTH_PIECE_ROWS", 777)
+    monkeypatch.setattr(E, "NED_PIECE_ROWS", 1_000)
+    monkeypatch.setattr(dvl_mount, "RATE_PIECE_ROWS", 50)
+    store = Spill(0)
+    try:
+        part = E.evaluate(b, trial, t_out, put=store.put)
+        assert part == whole and whole["max_roll_error_deg"] is not None
+        assert _on_disk(b["error/horizontal_m"].values) and set(a.series) == set(b.series)
+        for k, s in a.series.items():
+            assert np.array_equal(_bits(s.t_ns), _bits(b[k].t_ns)), k
+            assert np.array_equal(_bits(s.values), _bits(b[k].values)), k
+    finally:
+        store.close()
+
+
+def test_method1_baseline_by_pieces_is_ned_to_lla_bit_for_bit():
+    """Method 1's trace build: its plain track's latitude and longitude computed over pieces onto disk."""
+    from nav.earth import ned_to_lla
+    from nav.method1.position import _down0
+
+    rng = np.random.default_rng(16)
+    ne = np.cumsum(rng.normal(0.0, 0.5, (30_001, 2)), axis=0)
+    origin = (0.61, 2.43, 0.0)
+    lat, lon, _ = ned_to_lla(_down0(ne), *origin)
+    store = Spill(0)
+    try:
+        got = map_rows(store, lambda x: np.column_stack(ned_to_lla(_down0(x), *origin)[:2]), ne, rows=4_000)
+        assert _on_disk(got)
+        assert np.array_equal(_bits(got[:, 0]), _bits(lat)) and np.array_equal(_bits(got[:, 1]), _bits(lon))
+    finally:
+        store.close()
