@@ -361,17 +361,26 @@ def evaluate(trace: Trace, trial: Trial, outage_start_ns: int, put=None) -> dict
     m["max_heading_error_deg"] = None
     if "solution/heading_rad" in trace and ref["heading"] is not None:
         hs = trace["solution/heading_rad"]
-        th = hs.t_ns[(hs.t_ns >= t[0]) & (hs.t_ns <= t[-1])]
-        hv = hs.values[(hs.t_ns >= t[0]) & (hs.t_ns <= t[-1])]
+        inside = (hs.t_ns >= t[0]) & (hs.t_ns <= t[-1])
+        th = hs.t_ns[inside]
+        hv = hs.values[inside]
+        del inside
         if isinstance(ref["heading"], tuple):
             h_t, h_v = ref["heading"]
         else:
             h_t, h_v = rt, ref["heading"]
         if len(th) and len(h_t) > 1:
-            err = wrap_pi(hv - _interp_angle(th, h_t, h_v, unwrapped and not isinstance(ref["heading"], tuple)))
-            trace.add("error/heading_rad", keep(th), keep(err), "rad", role="error")
+            if not (unwrapped and not isinstance(ref["heading"], tuple)):
+                h_v = np.unwrap(h_v)         # what _interp_angle unwraps, once
+            # over pieces of the epochs (np.interp's and wrap_pi's values are each epoch's own: the same bits)
+            err = np.empty(len(th))
+            for a in range(0, len(th), NED_PIECE_ROWS):
+                b = a + NED_PIECE_ROWS
+                err[a:b] = wrap_pi(hv[a:b] - _interp_angle(th[a:b], h_t, h_v, True))
             m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
-            del th, hv, err
+            trace.add("error/heading_rad", keep(th), keep(err), "rad", role="error")
+            del err
+        del th, hv
         release_mapped()
     # speed
     m["speed_error_sd_mps"] = m["speed_error_max_mps"] = m["dvl_speed_error_sd_mps"] = None
