@@ -40,10 +40,12 @@ files. Method 1's state at the IMU and step rates is held as a window
 behind its stages' cursors (``method1.state.TAILS``, ``method1._forget_steps``),
 Method 2's trace rows of the IMU and the evaluation's IMU rows go to spill
 columns, and the finishes and the evaluation read the long arrays piece by
-piece (``nav.spill.map_rows``, ``unwrap_rows``, ``release_mapped``;
-``nav.evaluate.bracket_rows``). Method 1's GNSS leg (the trial up to the
-outage start) is held whole until its init. What grows with the trial is
-the finishes' and the evaluation's arrays at the trace rate (docs/nav.md).
+piece (``nav.spill.map_rows``, ``unwrap_rows``, ``interp_sorted``,
+``release_mapped``; ``nav.evaluate.bracket_rows``), the evaluation putting its
+error series on disk as it adds them (``evaluate(..., put=store.put)``).
+Method 1's GNSS leg (the trial up to the outage start) is held whole until its
+init. What still grows with the trial is the evaluation's reference at the
+truth's rows and its error sections at the trace rate (docs/nav.md).
 
 Returns None (the caller loads the trial whole) when the trial cannot be
 replayed this way: a method without init/step, a file whose rows come too
