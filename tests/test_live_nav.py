@@ -348,6 +348,11 @@ def test_method1_start_runs_off_the_poll_and_gives_the_same_rows(trial_file, mon
             last = m.time_ns
             got = nav.poll()
             msgs += got
+            job = nav.runners["method1"].job
+            if release.is_set() and job is not None:
+                # once let go, the worker is waited for before more is fed: how many rows the poll thread's
+                # steps take then does not depend on how fast the worker runs beside this loop (the load)
+                job.thread.join()
             if nav.runners["method1"].starting() and not release.is_set():
                 m2_while += sum(1 for tp, _ in got if tp == "/nav/method2/solution")
                 assert not any(tp.startswith("/nav/method1/") for tp, _ in got)
@@ -361,7 +366,7 @@ def test_method1_start_runs_off_the_poll_and_gives_the_same_rows(trial_file, mon
     pre = [c for c in calls if c[0] == "step" and not c[2]]
     assert pre and not any(main for _, main, _, _ in pre)     # every calibrating step in the worker
     on_main = [n for what, main, _, n in calls if what == "step" and main]
-    assert on_main and max(on_main) <= 100 * 6                # at most the rows since the worker's start (~3.5 s)
+    assert on_main and max(on_main) <= 100 * 6                # the rows since the worker's last horizon, not the leg
     assert sorted(on_main)[len(on_main) // 2] <= 6            # then a poll's rows (50 ms at 100 Hz)
     _, traces, _ = replay.replay(trial_file, "1", outage_start=CUT_S)
     ref = traces["method1"]["solution/lat_rad"]
