@@ -260,8 +260,7 @@ class _Method2:
         """Whether a (non-final) :meth:`advance` to the horizon has IMU rows left to step (a re-run in pieces)."""
         if self.state is None:
             return False
-        imu = store.stream("imu")
-        return self.imu_row < min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
+        return self.imu_row < _horizon_end(store.stream("imu"), horizon_ns)
 
     def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
         """Step up to the horizon, at most ``CATCH_UP_NS`` of data (unless final); returns the Outputs of the steps
@@ -301,8 +300,7 @@ class _Method2:
         st.outage_start_ns = cut_ns
         imu = store.stream("imu")
         t0 = st.inp.t0
-        # the last sample is left for the final block (the kernel closes the run on it, as replay's last block)
-        end = len(imu) if final else min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
+        end = len(imu) if final else _horizon_end(imu, horizon_ns)
         if not final and end > self.imu_row:    # a catch-up (after a rewind) in pieces (LiveNav._poll: CATCH_UP_S)
             end = min(end, int(np.searchsorted(imu.t_ns, imu.t_ns[self.imu_row] + CATCH_UP_NS, side="left")) + 1)
         if end <= self.imu_row:
@@ -413,6 +411,12 @@ class _Method2:
             return None
         self.state.trial = store.trial(info, annotations)
         return runner.finish(self.state)
+
+
+def _horizon_end(imu: Stream, horizon_ns: int) -> int:
+    """The end of the IMU rows a non-final step of Method 2 takes: those at or before the horizon, less the last
+    sample, which is left for the final block (the kernel closes the run on it, as replay's last block)."""
+    return min(len(imu) - 1, int(np.searchsorted(imu.t_ns, horizon_ns, side="right")))
 
 
 class _Method1:
