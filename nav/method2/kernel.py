@@ -78,8 +78,8 @@ Schedule = namedtuple("Schedule", "i0 n_prop n_outstep smooth")
 #: qdiag (15,) white-noise PSDs (nav.error_model.noise_covariance), Gauss-Markov tau (3,), (3,), (3,) s;
 #: n_est: the states from n_est on are consider parameters (carried in P, never corrected; N_STATES: none)
 Noise = namedtuple("Noise", "qdiag tau_g tau_a tau_x n_est")
-#: nav (10,) q_nb_wxyz, v_n, lat, lon, h (strapdown order); xe (10,) gyro bias, accel bias, gyrocompass bias,
-#: DVL scale, DVL yaw, z-gyro scale factor; P, Phi_acc (19, 19);
+#: nav (10,) q_nb_wxyz, v_n, lat, lon, h (strapdown order); xe (12,) gyro bias, accel bias, gyrocompass bias,
+#: DVL scale, DVL yaw, z-gyro scale factor, x and y gyros' coupling to the z rate; P, Phi_acc (21, 21);
 #: prev (2, 3) last angle and velocity increments; fn_sum (8,) the velocity increments in n and the angle
 #: increments in b summed since the last propagation (for F), and the horizontal velocity corrections of the
 #: updates since then (north, east, m/s);
