@@ -216,6 +216,10 @@ class Method2Config:
         return asdict(self)
 
 
+#: the ``[imu.gyro]`` keys of one number each (an ``[imu]`` table's and a grade's), and the config fields they set
+_GYRO_SCALARS = {"scale_factor_sd_ppm": "gyro_scale_factor_sd_ppm", "cross_coupling_sd_mrad": "gyro_cross_coupling_sd_mrad"}
+
+
 def _imu_table_to_fields(imu: dict) -> dict:
     """The ``[imu]`` table of ``seatrial allan``'s snippet, mapped onto config fields."""
     out = {}
@@ -231,10 +235,9 @@ def _imu_table_to_fields(imu: dict) -> dict:
         ("accel", "static_bias_mps2"): "accel_static_bias_mps2",
         ("accel", "bias_tau_s"): "accel_bias_tau_s",
     }
-    if "scale_factor_sd_ppm" in imu.get("gyro", {}):
-        out["gyro_scale_factor_sd_ppm"] = float(abs(float(imu["gyro"]["scale_factor_sd_ppm"])))
-    if "cross_coupling_sd_mrad" in imu.get("gyro", {}):
-        out["gyro_cross_coupling_sd_mrad"] = float(abs(float(imu["gyro"]["cross_coupling_sd_mrad"])))
+    for key, name in _GYRO_SCALARS.items():
+        if key in imu.get("gyro", {}):
+            out[name] = float(abs(float(imu["gyro"][key])))
     for (group, key), name in mapping.items():
         g = imu.get(group, {})
         if key in g:
@@ -283,10 +286,9 @@ def load_imu_grade(name: str) -> dict:
                                     "rate_random_walk_mps2_rth"))):
         for k in names:
             out[_GRADE_KEYS[group, k]] = tuple(float(x) for x in imu[group][k])
-    if "scale_factor_sd_ppm" in imu["gyro"]:
-        out["gyro_scale_factor_sd_ppm"] = float(imu["gyro"]["scale_factor_sd_ppm"])
-    if "cross_coupling_sd_mrad" in imu["gyro"]:
-        out["gyro_cross_coupling_sd_mrad"] = float(imu["gyro"]["cross_coupling_sd_mrad"])
+    for key, name in _GYRO_SCALARS.items():
+        if key in imu["gyro"]:
+            out[name] = float(imu["gyro"][key])
     return out
 
 
