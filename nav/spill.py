@@ -193,6 +193,14 @@ def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:
     return col.whole()
 
 
+def rows_around(xp, first, last) -> slice:
+    """The rows of a sorted ``xp`` that ``np.interp`` reads for values in [first, last]: from the one at or before
+    ``first`` to the one at or after ``last`` (numpy's interp takes a value from the two rows around it only, or
+    the end rows outside ``xp``)."""
+    return slice(max(int(np.searchsorted(xp, first, "right")) - 1, 0),
+                 min(int(np.searchsorted(xp, last, "left")) + 1, len(xp)))
+
+
 def interp_sorted(x, xp, fp, rows: int = PIECE_ROWS) -> np.ndarray:
     """``np.interp(x, xp, fp)``, bit for bit, for ``x`` sorted (non-decreasing), over pieces of ``rows`` of ``x``:
     each piece reads only the rows of ``xp`` and ``fp`` from the one at or before its first time to the one at
@@ -205,9 +213,8 @@ def interp_sorted(x, xp, fp, rows: int = PIECE_ROWS) -> np.ndarray:
     out = np.empty(len(x), np.result_type(np.asarray(fp[:1]).dtype, np.float64))
     for a in range(0, len(x), rows):
         q = x[a:a + rows]
-        lo = max(int(np.searchsorted(xp, q[0], "right")) - 1, 0)
-        hi = min(int(np.searchsorted(xp, q[-1], "left")) + 1, n)
-        out[a:a + len(q)] = np.interp(q, xp[lo:hi], fp[lo:hi])
+        near = rows_around(xp, q[0], q[-1])
+        out[a:a + len(q)] = np.interp(q, xp[near], fp[near])
         release_mapped()
     return out
 

@@ -20,7 +20,7 @@ import numpy as np
 from nav import earth
 from nav.error_model import STATE_NAMES
 from nav.kalman import chi2_bounds
-from nav.spill import release_mapped, unwrap_rows
+from nav.spill import release_mapped, rows_around, unwrap_rows
 from nav.evaluate import truth_at_imu  # noqa: F401  (its home is nav.evaluate: both methods' errors use it)
 from nav.trace import Trace
 
@@ -125,8 +125,7 @@ def estimate_at(t_ns, inp, unwrapped=None) -> tuple[np.ndarray, np.ndarray, np.n
         unwrapped = np.unwrap(xo[:, 6:9], axis=0)
     rows = slice(None)
     if len(t_ns):
-        rows = slice(max(int(np.searchsorted(to, np.min(t_ns), "right")) - 1, 0),
-                     min(int(np.searchsorted(to, np.max(t_ns), "left")) + 1, len(to)))
+        rows = rows_around(to, np.min(t_ns), np.max(t_ns))
     to = to[rows]
     nav = np.empty((len(t_ns), 12))
     nav[:, 0:6] = _interp_columns(t_ns, to, xo[rows, 0:6])
