@@ -110,7 +110,7 @@ def _interp_covariance(t, tp, P):
 
 
 def estimate_at(t_ns, inp, unwrapped=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The filter's estimate at ``t_ns`` (inside the output and snapshot spans): ``(nav (M, 12), C_nb (M, 3, 3), P (M, 18, 18))``.
+    """The filter's estimate at ``t_ns`` (inside the output and snapshot spans): ``(nav (M, 12), C_nb (M, 3, 3), P (M, 21, 21))``.
 
     ``nav``: lat, lon, h, v_n (3), gyro bias (3), accel bias (3), as
     :func:`error_state_against_truth` reads it. ``unwrapped``: the output attitude (roll, pitch, yaw) unwrapped
