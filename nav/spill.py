@@ -148,14 +148,7 @@ class Spill:
         ``trim`` False: not the heap)."""
         if trim:
             trim_heap()
-        alive = []
-        for ref in self.maps:
-            mm = ref()
-            if mm is None or mm.closed:
-                continue
-            mm.madvise(mmap.MADV_DONTNEED)
-            alive.append(ref)
-        self.maps = alive
+        self.maps = _drop_pages(self.maps)
 
     def close(self) -> None:
         """The folder removed; the arrays handed out stay valid (their files are unlinked, their mappings kept)."""
@@ -169,14 +162,19 @@ def release_mapped() -> None:
     trim, whatever store made it, closed or not): for code that reads long arrays it was handed, which may be
     on disk, not knowing the store (:mod:`nav.evaluate` reading a day of truth a piece at a time, the
     recording of a streamed replay). Nothing when no array on disk is alive."""
+    _ALL_MAPS[:] = _drop_pages(_ALL_MAPS)
+
+
+def _drop_pages(refs: list) -> list:
+    """``madvise(MADV_DONTNEED)`` on each mapping of ``refs`` (weak references) still open; the ones alive."""
     alive = []
-    for ref in _ALL_MAPS:
+    for ref in refs:
         mm = ref()
         if mm is None or mm.closed:
             continue
         mm.madvise(mmap.MADV_DONTNEED)
         alive.append(ref)
-    _ALL_MAPS[:] = alive
+    return alive
 
 
 def map_rows(store: Spill | None, f, a, rows: int = PIECE_ROWS) -> np.ndarray:
