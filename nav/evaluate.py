@@ -53,7 +53,7 @@ from nav.dvl_mount import dvl_velocity_at_reference, rate_at
 from nav.mounting import device_mounting
 from nav.rotations import euler_zyx_to_dcm
 from nav.earth import lla_to_ned, ned_to_lla, wrap_pi
-from nav.spill import release_mapped
+from nav.spill import release_mapped, unwrap_rows
 from nav.trace import Trace
 
 DEG = np.pi / 180.0
@@ -165,8 +165,6 @@ def _truth_at_rows(tr, rows: np.ndarray) -> dict:
     rows (each value a row's own), the heading unwrapped over every row (a running sum) piece by piece; each
     piece's values written into arrays of the rows' length (no list of pieces joined at the end: that held
     every column twice), the speed taken from a piece's velocity at once (elementwise: the same bits)."""
-    from nav.spill import release_mapped, unwrap_rows
-
     n = len(rows)
     cols = [c for c in ("lat_rad", "lon_rad", "height_m", "roll_rad", "pitch_rad") if c in tr]
 
