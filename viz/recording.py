@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from nav.mounting import MountingError, device_mounting
+from nav.spill import release_mapped, trim_heap
 from viz import layout as L
 from viz.errors import NothingToDrawError, VizError
 
@@ -69,8 +70,6 @@ class _Plan:
             self.ranges[path] = (float(v.min()), float(v.max()))
 
     def add(self, path: str, step: Callable[[Any], None], rows: int = 1) -> None:
-        from nav.spill import release_mapped, trim_heap
-
         if path not in self.paths:
             self.paths.append(path)
         self.rows[path] = self.rows.get(path, 0) + rows
