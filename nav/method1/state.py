@@ -92,10 +92,10 @@ class _Grow:
         return self._a[lo: self.n]
 
     def last(self):
-        """The last row appended (the run's, :class:`_Tail` too)."""
+        """The last row appended (the run's)."""
         if not self.n:
             raise IndexError("no row appended yet")
-        return self._a[self.n - 1 - getattr(self, "base", 0)]
+        return self._a[self.n - 1]
 
     def __len__(self) -> int:
         return self.n
@@ -313,6 +313,11 @@ class _Tail(_Grow):
 
     def _held(self) -> int:
         return self.n - self.base
+
+    def last(self):
+        if not self.n:
+            raise IndexError("no row appended yet")
+        return self._a[self._held() - 1]
 
     def extend(self, rows, fresh: bool = False) -> None:
         n, self.n = self.n, self._held()
