@@ -62,12 +62,6 @@ def _assemble(r: State) -> None:
     assert len(r.ned_g) == len(t_out) and len(r.ned) == len(r.out_sel)
 
 
-def _rows(r: State, f, a) -> np.ndarray:
-    """``f(a)`` for a row-wise ``f``, over pieces of ``a`` into a column of the block replay's store (on disk past
-    its limit, :func:`nav.spill.map_rows`: the same bits), the pages read let go after each; else ``f(a)``."""
-    return map_rows(r.store, f, a)
-
-
 def _let_go(r: State) -> None:
     """The pages read of the arrays on disk let go (the block replay's: a day of 10 Hz results is read whole
     by the trace's series one after the other, each would stay resident until the trace is spilled)."""
@@ -84,11 +78,12 @@ def _write_trace(r: State) -> None:
     trace.add("solution/lon_rad", ts, lon, "rad")
     trace.add("solution/heading_rad", ts, h.heading_rad, "rad")
     # (the columns of v_ne[sel], contiguous: the same bits)
-    trace.add("solution/course_rad", ts, _rows(r, lambda v: np.arctan2(np.ascontiguousarray(v[:, 1]),
-                                                                      np.ascontiguousarray(v[:, 0])), r.v_ne), "rad")
+    trace.add("solution/course_rad", ts, map_rows(r.store, lambda v: np.arctan2(np.ascontiguousarray(v[:, 1]),
+                                                                             np.ascontiguousarray(v[:, 0])), r.v_ne),
+              "rad")
     trace.add("solution/speed_mps", ts, r.speed, "m/s")
     trace.add("position/ned_m", ts, r.ned[:, :2], "m", ("north", "east"))
-    lat_lon_b = _rows(r, lambda ne: np.column_stack(ned_to_lla(_down0(ne), *r.origin)[:2]), r.ned_plain)
+    lat_lon_b = map_rows(r.store, lambda ne: np.column_stack(ned_to_lla(_down0(ne), *r.origin)[:2]), r.ned_plain)
     trace.add("baseline/lat_rad", ts, lat_lon_b[:, 0], "rad")
     trace.add("baseline/lon_rad", ts, lat_lon_b[:, 1], "rad")
     _let_go(r)
@@ -129,13 +124,13 @@ def _write_speed_trace(r: State) -> None:
     trace, s = r.trace, r.s
     trace.add("speed_kf/state", s.t_ns, s.x, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"))
     iu = P_PACKED                        # s.P: the upper triangle of each step's covariance (_assemble)
-    trace.add("speed_kf/sd", s.t_ns, _rows(r, lambda P: np.sqrt(np.stack([P[:, k] for k in P_DIAGONAL], axis=1)), s.P),
-              "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
+    sd = map_rows(r.store, lambda P: np.sqrt(np.stack([P[:, k] for k in P_DIAGONAL], axis=1)), s.P)
+    trace.add("speed_kf/sd", s.t_ns, sd, "", ("vx_mps", "vy_mps", "ax_mps2", "ay_mps2"), role="sd", of="speed_kf/state")
     _let_go(r)
     names = ("vx", "vy", "ax", "ay")
     trace.add("speed_kf/covariance", s.t_ns, s.P, "",
               tuple(f"P_{names[i]}_{names[j]}" for i, j in zip(*iu)))
-    trace.add("speed_kf/speed_mps", s.t_ns, _rows(r, lambda x: np.hypot(x[:, 0], x[:, 1]), s.x), "m/s")
+    trace.add("speed_kf/speed_mps", s.t_ns, map_rows(r.store, lambda x: np.hypot(x[:, 0], x[:, 1]), s.x), "m/s")
     _let_go(r)
     trace.add("dvl/velocity_b", r.dvl_t, r.v_ref_b[:, :2], "m/s", ("vx", "vy"))
     trace.add("dvl/speed_mps", r.dvl_t, np.hypot(r.v_ref_b[:, 0], r.v_ref_b[:, 1]), "m/s")
