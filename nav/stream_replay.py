@@ -288,8 +288,8 @@ class _Method2:
         self.hd_prev: Stream | None = None      # the last gyrocompass row taken (its decimation looks at it)
         # the IMU sample times (s from t0) the trace reads (:meth:`_trace_rows`) and the complementary filter's
         # roll/pitch there: columns of ``store`` (on disk past its limit); the state keeps the last row only
-        self.imu_t = (store if store is not None else Spill(None)).column()
-        self.cf = (store if store is not None else Spill(None)).column()
+        cols = store if store is not None else Spill(None)
+        self.imu_t, self.cf = cols.column(), cols.column()
         self.fog_ns: list[np.ndarray] = []      # the FOG's times (the trace compares the complementary filter there)
         self.store = store
         self.outputs = Columns(store)            # the steps' Outputs (10 Hz, per DVL ping) and Events, appended
