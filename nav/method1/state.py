@@ -188,6 +188,12 @@ class _Window:
         return i - self.lo
 
 
+def _column_whole(col, dtype, tail: tuple) -> np.ndarray:
+    """The rows of ``col`` (:meth:`nav.spill.Column.whole`, which ends it), an empty array when none were added."""
+    w = col.whole()
+    return np.empty((0,) + tuple(tail), dtype) if w is None else w
+
+
 class _Spilled(_Grow):
     """A :class:`_Grow` of results no stage reads before the run is over (the trace's: ``RESULT_COLUMNS``), its
     rows in a :class:`nav.spill.Column` of ``store`` (on disk past the store's limit, :mod:`nav.spill`).
@@ -230,8 +236,7 @@ class _Spilled(_Grow):
     @property
     def a(self) -> np.ndarray:
         if self._whole is None:
-            w = self._col.whole()
-            self._whole = np.empty((0,) + self._tail, self._dtype) if w is None else w
+            self._whole = _column_whole(self._col, self._dtype, self._tail)
         return self._whole
 
 
@@ -409,8 +414,7 @@ class _SpilledTail(_Tail):
         if self._whole is None:
             if not self.base:               # nothing let go yet: the rows in memory
                 return self._a[: self.n]
-            w = self._col.whole()
-            self._whole = np.empty((0,) + self._a.shape[1:], self._a.dtype) if w is None else w
+            self._whole = _column_whole(self._col, self._a.dtype, self._a.shape[1:])
             self._a, self.base = self._a[:0], self.n
         return self._whole
 
