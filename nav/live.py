@@ -204,7 +204,7 @@ class _Method2:
 
     NAME = "method2"
 
-    def __init__(self, config: dict | None):
+    def __init__(self, config: dict | None, *, checkpoint_ns: int, keep_ns: int, **_):
         from nav.method2.config import Method2Config
 
         cfg = Method2Config.from_dict(dict(config or {})) if not isinstance(config, Method2Config) else config
@@ -215,6 +215,8 @@ class _Method2:
         self.imu_row = 0                    # store IMU rows fed
         self.checkpoints: list = []         # (data time ns of the last sample, state copy, fed, imu_row, joined)
         self.joined: dict = {}              # state list -> how many of its first entries are joined runs
+        self.checkpoint_ns = int(checkpoint_ns)   # data time between checkpoints
+        self.keep_ns = int(keep_ns)               # how far back a cut may reach through them
         self.next_checkpoint_ns = None
         self.last_try_ns = None
         self.waiting = "no data yet"        # why there is no state yet
@@ -242,6 +244,18 @@ class _Method2:
         while len(self.checkpoints) > 2 and self.checkpoints[1][0] < t_ns - keep_ns:
             self.checkpoints.pop(0)
 
+    def _checkpoint_due(self) -> None:
+        """A checkpoint when the data stepped have reached the next ``checkpoint_ns`` boundary."""
+        t_ns = self.taken_ns()
+        if self.next_checkpoint_ns is None or t_ns >= self.next_checkpoint_ns:
+            self.checkpoint(t_ns, self.keep_ns)
+            self.next_checkpoint_ns = (t_ns // self.checkpoint_ns + 1) * self.checkpoint_ns
+
+    def taken_ns(self) -> int | None:
+        """The data time stepped to (ns), None before the filter starts."""
+        st = self.state
+        return None if st is None else int(st.inp.t0 + round(float(st.live_last_t) * 1e9))
+
     def rewind(self, cut_ns: int) -> bool:
         """Back to the last checkpoint strictly before ``cut_ns`` (True), or to nothing: re-initialise (False)."""
         for t_ns, st, fed, row, joined in reversed(self.checkpoints):
@@ -249,12 +263,31 @@ class _Method2:
                 self.state, self.fed, self.imu_row, self.joined = self._copy(st), dict(fed), row, dict(joined)
                 self.checkpoints = [c for c in self.checkpoints if c[0] <= t_ns]
                 self.state.outage_start_ns = cut_ns
+                self.next_checkpoint_ns = None
                 return True
         self.state, self.fed, self.imu_row, self.checkpoints, self.joined = None, {}, 0, [], {}
         self.last_try_ns = None
+        self.next_checkpoint_ns = None
         return False
 
     # ---- running
+
+    def run(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False) -> list:
+        """One poll's steps: :meth:`advance`, then (a re-run after a rewind) more pieces while ``CATCH_UP_S`` of wall
+        time allows, with a checkpoint at each ``checkpoint_ns`` of data; the Outputs (a list)."""
+        outs = self.advance(store, info, annotations, horizon_ns, cut_ns, final)
+        if self.state is None:
+            return outs
+        self._checkpoint_due()
+        budget = time.perf_counter() + CATCH_UP_S
+        while self.behind(store, horizon_ns) and time.perf_counter() < budget:
+            outs += self.advance(store, info, annotations, horizon_ns, cut_ns, final)
+            self._checkpoint_due()
+        return outs
+
+    def provisional(self, cut_ns) -> list:
+        """Method 2 has no provisional rows (its rows are final as they come)."""
+        return []
 
     def behind(self, store: _Store, horizon_ns: int) -> bool:
         """Whether a (non-final) :meth:`advance` to the horizon has IMU rows left to step (a re-run in pieces)."""
@@ -436,7 +469,7 @@ class _Method1:
 
     NAME = "method1"
 
-    def __init__(self, config: dict | None, background: bool = False):
+    def __init__(self, config: dict | None, *, background: bool = False, **_):
         from nav import method1
 
         method1._config(config)     # a bad key is said now, not at the outage
@@ -456,6 +489,14 @@ class _Method1:
     def rewind(self, cut_ns: int) -> None:
         if self.t_out is None or cut_ns < self.t_out:
             self.state, self.fed_ns, self.t_out, self.job = None, None, None, None   # a worker's result: dropped
+
+    def taken_ns(self) -> int | None:
+        """The data time stepped to (ns), None before it runs."""
+        return None if self.fed_ns is None else int(self.fed_ns - 1)
+
+    def run(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False) -> list:
+        """One poll's steps (:meth:`advance`; its start may be in a worker thread)."""
+        return self.advance(store, info, annotations, horizon_ns, cut_ns, final)
 
     def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
         from nav import method1
@@ -615,7 +656,9 @@ class LiveNav:
         if holdback_s < 0 or checkpoint_s <= 0 or keep_s < 0:
             raise LiveNavError("holdback_s and keep_s must be >= 0, checkpoint_s > 0")
         self.info = _as_read(dict(info or {}))
-        self.runners = {n: _Method1(config.get(n), background_start) if n == "method1" else _RUNNERS[n](config.get(n))
+        self.holdback_ns = int(holdback_s * 1e9)
+        self.runners = {n: _RUNNERS[n](config.get(n), background=background_start,
+                                       checkpoint_ns=int(checkpoint_s * 1e9), keep_ns=int(keep_s * 1e9))
                         for n in names}
         self.cut_ns = None
         self._until = gnss_until
@@ -626,9 +669,6 @@ class LiveNav:
                 parse_time(gnss_until, 0, "[nav] gnss_until")
             except ReplayError as exc:
                 raise LiveNavError(str(exc)) from None
-        self.holdback_ns = int(holdback_s * 1e9)
-        self.checkpoint_ns = int(checkpoint_s * 1e9)
-        self.keep_ns = int(keep_s * 1e9)
         self.on_block = on_block
         self.guard = None                           # the GNSS integrity monitor feeding on on_block (nav.integrity.live), if any
         self.store = _Store()
@@ -722,15 +762,9 @@ class LiveNav:
             if name in self.errors:
                 continue
             try:
-                outs = r.advance(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
-                if r.NAME == "method2" and r.state is not None:
-                    self._checkpoint(r)
-                    budget = time.perf_counter() + CATCH_UP_S      # a re-run: more pieces while the time allows
-                    while r.behind(self.store, horizon) and time.perf_counter() < budget:
-                        outs += r.advance(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
-                        self._checkpoint(r)
+                outs = r.run(self.store, self.info, self.annotations, horizon, self.cut_ns, final)
                 msgs = r.solutions(outs, self.cut_ns)
-                prov = r.provisional(self.cut_ns) if name in PROVISIONAL and not final else []
+                prov = [] if final else r.provisional(self.cut_ns)
             except Exception as exc:  # noqa: BLE001 - navigation never stops the recording
                 self.errors[name] = f"{type(exc).__name__}: {exc}"
                 self.failures += 1
@@ -797,13 +831,6 @@ class LiveNav:
             self.failures += 1
             self.on_block = None
 
-    def _checkpoint(self, r: _Method2) -> None:
-        st = r.state
-        t_ns = int(st.inp.t0 + round(float(st.live_last_t) * 1e9))
-        if r.next_checkpoint_ns is None or t_ns >= r.next_checkpoint_ns:
-            r.checkpoint(t_ns, self.keep_ns)
-            r.next_checkpoint_ns = (t_ns // self.checkpoint_ns + 1) * self.checkpoint_ns
-
     def _apply_cut(self) -> None:
         t_ns, self._pending_cut = self._pending_cut, None
         if self.cut_ns is not None and t_ns >= self.cut_ns:
@@ -813,8 +840,6 @@ class LiveNav:
         self._annotate(t_ns, self._cut_text)
         for r in self.runners.values():
             r.rewind(t_ns)
-            if isinstance(r, _Method2):
-                r.next_checkpoint_ns = None
 
     def _annotate(self, t_ns: int, text: str) -> None:
         a = Annotation(start_ns=int(t_ns), end_ns=int(t_ns), label=OUTAGE_START_LABEL, text=text,
@@ -850,10 +875,7 @@ class LiveNav:
 
     def taken_ns(self, name: str) -> int | None:
         """The data time a method has stepped to (ns), None before it runs."""
-        r = self.runners[name]
-        if isinstance(r, _Method2):
-            return None if r.state is None else int(r.state.inp.t0 + round(r.state.live_last_t * 1e9))
-        return None if r.fed_ns is None else int(r.fed_ns - 1)
+        return self.runners[name].taken_ns()
 
     @property
     def lag_ns(self) -> int | None:
