@@ -216,3 +216,22 @@ def test_blocks_on_an_irregular_imu(seen):
     np.testing.assert_array_equal(st.psi_g.a, h.heading_unwrapped_rad)
     np.testing.assert_array_equal(st.out_hrate.a, h.rate_rad_s[st.out_sel.a])   # the rate kept: the trace epochs'
     assert len(st.out_hrate) < len(st.psi_g) // 5
+
+
+def test_the_leg_is_the_last_gnss_leg_s_before_the_outage(seen, one_block):
+    """``gnss_leg_s``: the calibrations read the last that many seconds of the GNSS leg, every stream cut there."""
+    import dataclasses
+
+    trial, out = seen
+    leg_s = 300.0                       # half the short trial's 600 s leg
+    t_from = out - int(leg_s * 1e9)
+    cut = dataclasses.replace(trial, streams={n: s.between(t_from, None) for n, s in trial.streams.items()})
+    windowed = method1.run(trial, out, {"gnss_leg_s": leg_s})
+    _assert_same_trace(windowed, method1.run(cut, out, {"gnss_leg_s": 0.0}))
+    assert windowed["direction_kf/direction_rad"].t_ns[0] >= t_from
+    # a window longer than the leg, and 0, are the whole leg (the default 3600 s on this trial)
+    _assert_same_trace(method1.run(trial, out, {"gnss_leg_s": 0.0}), one_block[2])
+    _assert_same_trace(method1.run(trial, out, {"gnss_leg_s": 5000.0}), one_block[2])
+    assert one_block[2]["direction_kf/direction_rad"].t_ns[0] < t_from
+    with pytest.raises(ValueError, match="gnss_leg_s"):
+        method1.run(trial, out, {"gnss_leg_s": -1.0})

@@ -28,7 +28,8 @@ bottom lock is lost). What the method takes from
 the GNSS leg as a whole (the yaw-rate bias, the x, y gyro biases and the
 accelerometer offset as leg means, the slip model's scale, the ship model's
 verdict, the alignment) ``init`` and the first step compute on the leg alone,
-as the paper does: they are applied causally to the outage. Against the batch
+as the paper does: they are applied causally to the outage. The leg is the
+last ``gnss_leg_s`` (3600 s) before the outage start (0: all of it). Against the batch
 code before the step (same figures to 8 um on the seed-1 hour): the levelling
 lag is ``levelling_accel_s`` at the GNSS leg's step rate (the batch counted
 the rate over the whole file), the DVL interpolation holds over gaps longer
@@ -154,6 +155,7 @@ models of 6), :mod:`~nav.method1.position` (Eq. 18-19), :mod:`~nav.method1.tempe
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -186,6 +188,7 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     cfg = _config(config)
     t_start = time.perf_counter()
     outage_start_ns = int(outage_start_ns)
+    leg = _recent(leg, outage_start_ns, float(cfg["gnss_leg_s"]))
     imu, gvel, gfix = leg.imu.between(None, outage_start_ns), leg.gnss_vel, leg.gnss_fix
     if len(leg.imu) < 2:
         raise Method1Error("method1: the trial has no IMU data")
@@ -237,6 +240,22 @@ def init(config: dict | None, leg: Trial, outage_start_ns: int) -> State:
     _stage(r.stages, stage, None)
     r.runtime_s += time.perf_counter() - t_start
     return r
+
+
+def _recent(leg: Trial, outage_start_ns: int, leg_s: float) -> Trial:
+    """``leg`` from ``leg_s`` before the outage start on (every stream; 0: the whole leg, as given).
+
+    The calibrations are of the sensors as they are at the outage: a bias that
+    wanders is better read on the last hour than as a day's mean, and the
+    start's cost (live, after an alarm) stays that of an hour's leg however
+    long the recording (``bench/bench_method1_start.py``).
+    """
+    if leg_s <= 0 or "imu" not in leg.streams or not len(leg.imu):
+        return leg
+    t_from = outage_start_ns - int(round(leg_s * 1e9))
+    if int(leg.imu.t_ns[0]) >= t_from:
+        return leg
+    return dataclasses.replace(leg, streams={n: s.between(t_from, None) for n, s in leg.streams.items()})
 
 
 def step(state: State, block: Trial) -> tuple[State, dict]:

@@ -38,6 +38,7 @@ DEFAULTS: dict = {
     "complementary_gain": 0.001,
     "levelling_accel_s": 3.0,
     "align_window_s": 10.0,
+    "gnss_leg_s": 3600.0,
     "dvl_interp_max_gap_s": 5.0,
     "initial_bias_rad_s": None,
     "temperature_range_c": 3.0,
@@ -62,6 +63,8 @@ def _config(config: dict | None) -> dict:
         if cfg[key] not in allowed:
             raise ValueError(f"method1: {key} must be {', '.join(map(repr, allowed[:-1]))} or {allowed[-1]!r}, "
                              f"not {cfg[key]!r}")
+    if cfg["gnss_leg_s"] < 0:
+        raise ValueError(f"method1: gnss_leg_s must be >= 0 (0: the whole GNSS leg), not {cfg['gnss_leg_s']!r}")
     if cfg["drift"] not in ("auto", "model", "dvl"):
         raise ValueError(f"method1: drift must be 'auto', 'model' or 'dvl', not {cfg['drift']!r}")
     return cfg
