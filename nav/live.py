@@ -26,8 +26,8 @@ the same positions:
   the outage start. When the horizon passes the start it is initialised on
   the GNSS leg (all the data before it) and stepped from there; its rows come
   out with the method's latency (:func:`nav.method1.latency_ns`, the wait for
-  the next DVL ping). The start's work grows with the leg (its calibrations
-  read the whole leg: 0.05 s for 15 min, 2.7 s for 6 h, 18 s for 24 h here);
+  the next DVL ping). The start's work is that of the leg's last hour
+  (Method 1's ``gnss_leg_s``: 0.05 s for 15 min, 0.2-0.3 s for 1 h to 24 h here);
   with ``background_start`` (``record --nav``) it runs in a worker thread
   while the polls go on, Method 1 giving no rows until it is done.
 
@@ -457,8 +457,8 @@ class _Method1:
 
     The start (``init`` on the GNSS leg and the steps until the method is
     calibrated: the speed filter over the leg, the alignment, the ship model's
-    verdict) costs time in proportion to the leg (2.7 s after 6 h of recording
-    here, 18 s after 24 h: ``bench/bench_method1_start.py``). With
+    verdict) costs time in proportion to the leg it reads, at most the last ``gnss_leg_s`` (an hour: 0.2-0.3 s
+    here, after 1 h or 24 h of recording: ``bench/bench_method1_start.py``). With
     ``background`` it runs in a worker thread, on the data up to the horizon
     of the poll that started it, while the polls go on (the writer loop and
     Method 2 do not wait; the numba loops it calls release the GIL): Method 1
