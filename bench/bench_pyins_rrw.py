@@ -64,14 +64,11 @@ PYINS_RECORDED = {1: (331.0, 31.8), 2: (207.2, 178.1), 3: (110.3, 85.5), 4: (259
 
 
 def stated_imu_table(scenario) -> dict:
-    """The scenario's IMU error model as the ``[imu]`` table of ``seatrial allan`` (what the simulator states)."""
-    g, a = scenario.data["imu"]["gyro"], scenario.data["imu"]["accel"]
-    return {"gyro": {"random_walk_deg_rth": g["random_walk_deg_rth"], "bias_instability_deg_h": g["bias_instability_deg_h"],
-                     "rate_random_walk_deg_h_rth": g["rate_random_walk_deg_h_rth"],
-                     "static_bias_deg_s": [max(abs(x), 1e-3) for x in g["static_bias_deg_s"]]},
-            "accel": {"random_walk_mps_rth": a["random_walk_mps_rth"], "bias_instability_mps2": a["bias_instability_mps2"],
-                      "rate_random_walk_mps2_rth": a["rate_random_walk_mps2_rth"],
-                      "static_bias_mps2": [max(abs(x), 1e-3) for x in a["static_bias_mps2"]]}}
+    """The scenario's IMU error model as the ``[imu]`` table of ``seatrial allan`` (what the simulator states:
+    the dataset's ``imu_noise`` metadata, ``sim.sensors.imu_noise_table``)."""
+    from sim.sensors import imu_noise_table
+
+    return imu_noise_table(scenario.data["imu"])
 
 
 def run_pyins(trial, seen, t_out, imu_table, time_step: float = 1.0, cache: pathlib.Path | None = None):

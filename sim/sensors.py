@@ -50,6 +50,35 @@ def offset_lla(lat, lon, h, d_n):
 # --------------------------------------------------------------------------- IMU
 
 
+def imu_noise_table(imu: dict) -> dict:
+    """The IMU's noise as a datasheet or a bench Allan run states it: the ``[imu]`` table of ``seatrial allan``.
+
+    Angle and velocity random walk (deg/sqrt(h), m/s/sqrt(h)), bias
+    instability (deg/h, m/s^2), rate random walk (deg/h/sqrt(h),
+    m/s^2/sqrt(h)) and static bias (deg/s, m/s^2: what a bench measures; its
+    size is the turn-on uncertainty at sea), per axis x, y, z: the paper's
+    Table 1. The dataset's ``imu_noise`` metadata, which Method 2 takes as its
+    error model where its configuration leaves the defaults
+    (``nav.method2.config.resolve_imu_noise``). The deterministic errors
+    (scale factor, axis non-orthogonality, g-sensitivity, temperature,
+    mounting) are not in it: no Allan run gives them (they stay truth only,
+    ``imu_error_model``). A random walk of zero on an axis is left out: a
+    filter cannot take a white noise of zero.
+    """
+    g, a = imu["gyro"], imu["accel"]
+    out = {"gyro": {}, "accel": {}}
+    for group, src, keys in (("gyro", g, ("random_walk_deg_rth", "bias_instability_deg_h", "rate_random_walk_deg_h_rth",
+                                          "static_bias_deg_s")),
+                             ("accel", a, ("random_walk_mps_rth", "bias_instability_mps2", "rate_random_walk_mps2_rth",
+                                           "static_bias_mps2"))):
+        for k in keys:
+            v = [float(x) for x in src[k]]
+            if k.startswith("random_walk") and not all(x > 0 for x in v):
+                continue
+            out[group][k] = v
+    return out
+
+
 def imu_model_si(imu: dict) -> dict:
     """The IMU error parameters in SI units (rad/s, m/s^2, root-PSD per sqrt(Hz))."""
     g, a = imu["gyro"], imu["accel"]

@@ -334,6 +334,11 @@ def _dataset_info(sc: Scenario, seed: int, start_ns: int, end_ns: int, outage_ns
     }
     if d["imu"]["enabled"]:
         info["imu_error_model"] = sensors.imu_model_si(d["imu"])
+        # what the IMU's datasheet / Allan run states (Table 1), the part of the truth a user of the IMU has:
+        # Method 2's error model where its configuration leaves the defaults
+        # (an ideal trial's sensors have none: it states none, and a filter keeps its own)
+        if not ideal:
+            info["imu_noise"] = sensors.imu_noise_table(d["imu"])
     if d["dvl"]["enabled"]:
         info["dvl_error_model"] = {"noise_mps": d["dvl"]["noise_mps"], "scale_error": d["dvl"]["scale_error"],
                                    "max_bottom_range_m": d["dvl"]["max_bottom_range_m"]}
