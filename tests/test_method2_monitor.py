@@ -19,7 +19,7 @@ def _aids():
     z = np.zeros((1, 3))
     return Aids(z, z, np.zeros(3), z, z, z, np.ones(1, bool), np.zeros(3), np.zeros(2), np.array([SD, SD, 0.05]), 2,
                 0.0, 1.0, 0.3, np.zeros(1), 0.01, np.zeros((1, 2)), 0.01,
-                np.full(N_KINDS, chi2_gate(2, 0.999)), np.zeros(N_KINDS, np.int64), np.zeros(N_KINDS, np.int64))
+                np.full(N_KINDS, chi2_gate(2, 0.999)), np.zeros(N_KINDS, np.int64), np.zeros(N_KINDS, np.int64), True)
 
 
 def _block(nis, s_sd, status=APPLIED):

@@ -87,6 +87,10 @@ class Method2Config:
     #: after this long of DVL pings in a row rejected by the gate (s; 0 disables) the filter, not the DVL,
     #: is taken to have diverged: the next ping is taken with the velocity covariance re-initialized
     dvl_gate_reopen_s: float = 10.0
+    #: a DVL record equal in every axis to the one before it is a held reading (a display transcribed at a rate
+    #: above its reading rate, a repeater), not a new ping: not taken (status "held", summary ``dvl_held``);
+    #: False takes every record (the paper preset, as the paper did)
+    dvl_skip_held: bool = True
     estimate_dvl_scale: bool = True
     dvl_scale_sd: float = 0.01
     dvl_scale_rw: float = 1e-6                              # 1/sqrt(s)

@@ -56,7 +56,7 @@ from nav.error_model import (
     system_matrix,
 )
 from nav.kalman import innovation_stats, joseph_update_schmidt
-from nav.method2.models import APPLIED, REJECTED, REOPENED, UNUSABLE, measure
+from nav.method2.models import APPLIED, HELD, REJECTED, REOPENED, UNUSABLE, held, measure
 from nav.strapdown import (
     dcm_to_euler,
     gravity_scalar,
@@ -311,7 +311,9 @@ def run_block(imu, st, sched, noise, aids, ev, out):
                         out.e_nu[k, j] = nu[j]
                     for j in range(3):
                         out.e_extra[k, j] = extra[j]
-                    if not ok:
+                    if ok and held(kind, ev.row[k], aids):
+                        out.e_status[k] = HELD
+                    elif not ok:
                         out.e_status[k] = aids.unusable[kind]
                     else:
                         status, nis, S, rej, applied = gated_update(

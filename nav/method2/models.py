@@ -50,8 +50,8 @@ KINDS = (
 )
 N_KINDS = len(KINDS)
 
-#: status codes of a measurement in the trace
-APPLIED, REJECTED, NO_LOCK, NOT_SEEN, UNUSABLE, REOPENED = 0, 1, 2, 3, 4, 5
+#: status codes of a measurement in the trace (HELD: a DVL record the same as the one before it, not a new ping)
+APPLIED, REJECTED, NO_LOCK, NOT_SEEN, UNUSABLE, REOPENED, HELD = 0, 1, 2, 3, 4, 5, 6
 
 #: the measurements and their parameters, one field group per kind (rows index the event table's ``row``)
 Aids = namedtuple("Aids", [
@@ -62,7 +62,29 @@ Aids = namedtuple("Aids", [
     "hd_psi", "hd_sd",                                       # gyrocompass heading (n,) rad, sd rad
     "at_rp", "at_sd",                                        # roll, pitch (n, 2) rad, sd rad
     "gate", "reopen_n", "unusable",                          # per kind: chi-square gate, DVL-style reopening, status
+    "skip_held",                                             # DVL: a record equal to the one before it is not taken
 ])
+
+
+@njit(cache=True)
+def held(kind, row, aids):
+    """Whether event (kind, row) is a DVL record that repeats the record before it in every axis: a held reading.
+
+    A DVL's noise makes two pings' velocities equal in all three axes with
+    probability nil (even at PD0's 1 mm/s resolution); equal, the record is
+    the last reading held by whatever wrote the data (a display read by eye
+    and transcribed at 1 Hz, a repeater or logger at a rate above the
+    ping rate), not a new measurement. Taken as one, its error (the same as
+    the one before's) would count twice as independent: on tokyo-bay (a
+    reading every 1.5 s, held at 1 Hz) the DVL innovations' lag-1
+    autocorrelation was 0.34 and 0.52 and the heading over-confident.
+    """
+    if kind != DVL or not aids.skip_held or row == 0:
+        return False
+    for j in range(3):
+        if not aids.dv_v[row, j] == aids.dv_v[row - 1, j]:
+            return False
+    return True
 
 
 @njit(cache=True)

@@ -269,7 +269,7 @@ def init(config, trial, outage_start_ns: int | None = None, live: bool = False,
                 inp.dv_v, inp.dv_ok, inp.r_dvl, inp.mis_dvl, np.asarray(config.dvl_sd_mps, float), int(config.dvl_axes),
                 al.h_ref, float(config.surface_height_sd_m), float(config.surface_vertical_velocity_sd_mps),
                 hd_psi, config.gyrocompass_sd_deg * DEG, at_rp, config.complementary_sd_deg * DEG,
-                gate, reopen, np.array([k.unusable_status for k in KINDS], np.int64))
+                gate, reopen, np.array([k.unusable_status for k in KINDS], np.int64), bool(config.dvl_skip_held))
     kinds = [(GNSS_POSITION, inp.gp_t), (GNSS_VELOCITY, inp.gv_t), (DVL, inp.dv_t), (HEADING, hd_t), (ATTITUDE, at_t)]
     if config.surface_constraint:
         kinds.append((SURFACE, inp.dv_t))

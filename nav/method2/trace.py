@@ -22,7 +22,7 @@ from nav.kalman import chi2_bounds, chi2_gate
 from nav.measurements.dvl import misalignment_dcm
 from nav.method2.consistency import evaluate_consistency
 from nav.spill import interp_sorted, map_rows, unwrap_rows
-from nav.method2.models import APPLIED, DVL, GNSS_POSITION, GNSS_VELOCITY, HEADING, NO_LOCK, NOT_SEEN, REJECTED, REOPENED
+from nav.method2.models import APPLIED, DVL, GNSS_POSITION, GNSS_VELOCITY, HEADING, HELD, NO_LOCK, NOT_SEEN, REJECTED, REOPENED
 from nav.trace import Trace
 
 NAME = "method2"
@@ -331,6 +331,7 @@ def _summary(tr, state, summary, out, T, Td, dvl, gp, gv, hd, smoothed) -> None:
         "dvl_rejected": int(np.sum(rejected)),
         "dvl_rejected_outage": int(np.sum(rejected & in_out)),
         "dvl_no_lock": int(np.sum(nolock)),
+        "dvl_held": int(np.sum(status == HELD)),
         "dvl_nis_mean": float(np.nanmean(dvl["nis"][used])) if used.any() else None,
         "gnss_position_used": int(np.sum(gp["status"] == APPLIED)),
         "gnss_velocity_used": int(np.sum(gv["status"] == APPLIED)),
