@@ -24,7 +24,7 @@ import tempfile
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "akit"
 KEYS = ("final_horizontal_error_m", "max_horizontal_error_m", "nees_nav_mean_outage", "nees_nav_mean_outage_filter_only",
-        "nees_nav_dof", "max_heading_error_deg", "heading_sd_at_outage_deg", "dvl_rejected", "dvl_updates_after_outage",
+        "nees_nav_dof", "max_heading_error_deg", "heading_sd_at_outage_deg", "dvl_rejected", "dvl_held", "dvl_updates_after_outage",
         "truth_sd")
 
 
@@ -68,7 +68,7 @@ def main() -> None:
               f"NEES nav {row['nees_nav_mean_outage']:9.1f} (dof {row['nees_nav_dof']}"
               f"{'' if alone is None else f'; filter sd alone {alone:.1f}'})  heading err "
               f"{row['max_heading_error_deg']:6.2f} deg (sd {row['heading_sd_at_outage_deg']:.2f})  DVL rejected "
-              f"{row['dvl_rejected']:3d}  warnings {','.join(row['warnings']) or '-'}", flush=True)
+              f"{row['dvl_rejected']:3d}  held {row['dvl_held']}  warnings {','.join(row['warnings']) or '-'}", flush=True)
     fin = [r["final_horizontal_error_m"] for r in rows]
     print(f"final error mean {sum(fin) / len(fin):.2f} m, worst {max(fin):.2f} m")
     if rows[0].get("truth_sd"):
