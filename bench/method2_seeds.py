@@ -46,7 +46,8 @@ def main() -> int:
     aids = ["none", "gyrocompass"] if args.heading_aid == "both" else [args.heading_aid]
     rows: dict[str, list[dict]] = {a: [] for a in aids}
     keys = ("max_horizontal_error_m", "p95_horizontal_error_m", "final_horizontal_error_m", "max_heading_error_deg",
-            "max_roll_error_deg", "max_pitch_error_deg", "dvl_rejected", "nees_mean", "nees_nav_mean", "runtime_s")
+            "max_roll_error_deg", "max_pitch_error_deg", "dvl_rejected", "dvl_held", "nees_mean", "nees_nav_mean",
+            "nees_nav_mean_outage", "runtime_s")
     for seed in _seeds(args.seeds):
         t = time.perf_counter()
         trial = sim.simulate(args.scenario, seed).as_trial()
@@ -59,7 +60,8 @@ def main() -> int:
                   f"{row['p95_horizontal_error_m']:7.1f} m  final {row['final_horizontal_error_m']:7.1f} m  heading "
                   f"{row['max_heading_error_deg']:5.2f} deg  roll {row['max_roll_error_deg']:.2f} pitch "
                   f"{row['max_pitch_error_deg']:.2f} deg  rejected {row['dvl_rejected']:3d}  NEES {row['nees_mean']:.1f} "
-                  f"(nav {row['nees_nav_mean']:.1f})  {row['runtime_s']:.2f} s", flush=True)
+                  f"(nav {row['nees_nav_mean']:.1f}, outage {row['nees_nav_mean_outage']:.1f})  held {row['dvl_held']}  "
+                  f"{row['runtime_s']:.2f} s", flush=True)
         _ = t
     summary = {}
     for aid, rs in rows.items():
@@ -73,12 +75,18 @@ def main() -> int:
             "p95_horizontal_error_m_mean": float(p95.mean()),
             "max_roll_error_deg_worst": float(max(r["max_roll_error_deg"] for r in rs)),
             "max_pitch_error_deg_worst": float(max(r["max_pitch_error_deg"] for r in rs)),
+            "nees_nav_mean": float(np.mean([r["nees_nav_mean"] for r in rs])),
+            "nees_nav_mean_outage": float(np.mean([r["nees_nav_mean_outage"] for r in rs])),
+            "nees_nav_mean_outage_worst": float(max(r["nees_nav_mean_outage"] for r in rs)),
+            "nees_nav_outage_within_27": int(sum(r["nees_nav_mean_outage"] <= 27.0 for r in rs)),
         }
         s = summary[aid]
         print(f"{aid}: {s['seeds']} seeds, max horizontal error worst {s['max_horizontal_error_m_worst']:.1f} m "
               f"(mean {s['max_horizontal_error_m_mean']:.1f}), p95 worst {s['p95_horizontal_error_m_worst']:.1f} m "
               f"(mean {s['p95_horizontal_error_m_mean']:.1f}), roll/pitch worst {s['max_roll_error_deg_worst']:.2f}/"
-              f"{s['max_pitch_error_deg_worst']:.2f} deg")
+              f"{s['max_pitch_error_deg_worst']:.2f} deg; NEES nav mean {s['nees_nav_mean']:.1f}, over the outage "
+              f"{s['nees_nav_mean_outage']:.1f} (worst {s['nees_nav_mean_outage_worst']:.1f}, within 27 on "
+              f"{s['nees_nav_outage_within_27']} of {s['seeds']})")
     if args.output:
         import matplotlib
 
