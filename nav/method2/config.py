@@ -25,9 +25,11 @@ class Method2Error(Exception):
 class Method2Config:
     """Parameters of Method 2. SI units and radians (``*_deg`` fields are degrees for a person).
 
-    The IMU block is the paper's Table 1 as ``seatrial allan`` writes it (its
+    The IMU block is in the form of the paper's Table 1 as ``seatrial allan`` writes it (its
     TOML snippet loads with :meth:`from_toml`); the bias correlation times are
-    Table 2's role (first-order Gauss-Markov).
+    Table 2's role (first-order Gauss-Markov). The default figures are the
+    ``industrial-mems`` grade's (tokyo-bay-clean's IMU), not the paper's
+    Table 1 (tokyo-bay's, which that dataset states: :func:`resolve_imu_noise`).
     """
 
     # IMU noise (Table 1): root-PSD, per axis x, y, z
@@ -327,7 +329,7 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
             grade, source = str(given), "dataset metadata"
     default = Method2Config()
     changed = [f for f in IMU_FIELDS if _value(getattr(config, f)) != _value(getattr(default, f))]
-    used = {"grade": None, "source": "defaults (the paper's Table 1)" if not changed else "configuration"}
+    used = {"grade": None, "source": "defaults (the industrial-mems grade's figures, tokyo-bay-clean's IMU)" if not changed else "configuration"}
     table = info.get("imu_noise")
     if grade is None and table:
         # the dataset states its IMU's noise (an [imu] table as `seatrial allan` writes it, e.g. an import
