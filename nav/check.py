@@ -1049,7 +1049,6 @@ def check(trial: Trial) -> Report:
     t0 = int(trial.imu.t_ns[0])
     _rates(trial, report)
     _lever_arms(trial, report)
-    _imu_grade(trial, report)
 
     def corrected() -> Trial:
         return apply(trial, Report(findings=list(report.findings)).calibration())  # found so far, on the stored
@@ -1059,6 +1058,7 @@ def check(trial: Trial) -> Report:
     work = corrected()
     ref = _reference(work)
     if ref is None:
+        _imu_grade(work, report)
         report.summary["note"] = "no reference attitude (truth, heading or GNSS course): axes and clocks not checked"
         return report
     report.summary["reference"] = ref.stream
@@ -1068,6 +1068,9 @@ def check(trial: Trial) -> Report:
     shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
     _axis_checks(work, shifted, report, t0, "gyro")
     work = corrected()  # the accelerometers' reference velocity moves the GNSS antenna to the IMU with the gyro
+    # the gyros' white noise on the samples as corrected so far: a unit or scale found is not noise (degrees
+    # given as radians read 57 times the stated angle random walk)
+    _imu_grade(work, report)
     shifted = _Reference(ref.stream, ref.t_ns - round(coarse * 1e9), ref.roll, ref.pitch, ref.yaw, ref.v_n)
     _axis_checks(work, _with_velocity(work, shifted, t0), report, t0, "accel")
     for step in (_ref_time_offset, _heading_time_offset, _dvl_time_offset, _lever_arm, _gnss_time_offset,
