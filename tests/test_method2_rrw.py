@@ -40,9 +40,6 @@ def runs(sim_result):
     for seed in SEEDS:
         r = sim_result("tokyo-bay-rrw", seed=seed, duration_s=SHORT_S)
         trial = r.as_trial()
-        # each run gets its table alone: the dataset's own statement (imu_noise, the rate random walk) would
-        # fill the constant-bias table's zeros, which are the defaults' (resolve_imu_noise)
-        trial.info.pop("imu_noise")
         t_out = trial.outage_start_ns
         seen = blind(trial, t_out)
         for rrw in (True, False):

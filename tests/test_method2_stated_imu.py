@@ -38,6 +38,11 @@ def test_the_simulated_dataset_states_its_imus_allan_figures_and_method2_uses_th
     # a configuration that sets a figure keeps it
     cfg, used = resolve_imu_noise(Method2Config(gyro_bias_instability_deg_h=(1.0, 1.0, 1.0)), trial)
     assert cfg.gyro_bias_instability_deg_h == (1.0, 1.0, 1.0) and "from the configuration" in used["source"]
+    # a mapping's figure at the default's value is given too: a rate random walk of 0 stays 0 (a constant bias)
+    rrw = sim.simulate("tokyo-bay-rrw", 1, duration_s=30.0).as_trial()
+    cfg, _ = resolve_imu_noise(Method2Config.from_dict({"gyro_rate_random_walk_deg_h_rth": [0.0, 0.0, 0.0]}), rrw)
+    assert cfg.gyro_rate_random_walk_deg_h_rth == (0.0, 0.0, 0.0)
+    assert resolve_imu_noise(Method2Config(), rrw)[0].gyro_rate_random_walk_deg_h_rth == (3.0, 3.0, 30.0)
     # an ideal trial has no noise to state: the filter keeps its own
     assert "imu_noise" not in sim.simulate("tokyo-bay", 1, duration_s=30.0, ideal=True).info
 

@@ -199,6 +199,9 @@ class Method2Config:
                 data[k] = tuple(v)
         cfg = cls(**data)
         cfg.validate()
+        # the fields this mapping set, at their default value or not: a figure given is used as given, never
+        # replaced by a grade's or the dataset's (resolve_imu_noise); not a field (asdict, ==, the JSON ignore it)
+        cfg._given = frozenset(data)
         return cfg
 
     @classmethod
@@ -315,7 +318,9 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
     ``seatrial allan``: random walk, bias instability, rate random walk,
     static bias, per axis) when it has one. Their figures replace only the
     IMU fields the configuration leaves at their defaults: a field set
-    explicitly (or by ``seatrial allan``'s table) wins. The gyros' white
+    explicitly (or by ``seatrial allan``'s table) wins, in a mapping
+    (:meth:`Method2Config.from_dict`) even at the default's value (a rate
+    random walk of 0 given is a constant bias, whatever the dataset states). The gyros' white
     noise that ``seatrial check`` measured on the record
     (``calibration.imu_noise``) raises the angle random walk to it where it
     is larger (unless the configuration sets the random walk).
@@ -328,7 +333,8 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
         if given:
             grade, source = str(given), "dataset metadata"
     default = Method2Config()
-    changed = [f for f in IMU_FIELDS if _value(getattr(config, f)) != _value(getattr(default, f))]
+    given = getattr(config, "_given", frozenset())            # from_dict's: set, even at the default's value
+    changed = [f for f in IMU_FIELDS if f in given or _value(getattr(config, f)) != _value(getattr(default, f))]
     used = {"grade": None, "source": "defaults (the industrial-mems grade's figures, tokyo-bay-clean's IMU)" if not changed else "configuration"}
     table = info.get("imu_noise")
     if grade is None and table:
