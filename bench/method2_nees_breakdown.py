@@ -1,6 +1,7 @@
 """Method 2's consistency over the outage, state group by state group and quarter hour by quarter hour (issue 10).
 
     python bench/method2_nees_breakdown.py [--scenario tokyo-bay] [--seeds 1-8] [--variants default,no-dataset-imu,take-held]
+        [--set KEY=JSON ...]
 
 For each seed: simulate the trial, replay it through Method 2 (GNSS cut at
 the outage start), and print the outage mean NEES of the 9 navigation states
@@ -17,11 +18,17 @@ data:
 - ``take-held``: every DVL record taken, held readings too
   (``dvl_skip_held = false``);
 - ``neither``: both of the above.
+
+``--set KEY=JSON`` (repeatable) changes the simulated trial (``sim.simulate``'s
+overrides), e.g. ``--set imu.mounting_misalignment_deg=[0,0,0]`` takes one of
+the simulator's error sources out: which of them the filter's
+over-confidence comes from.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -39,13 +46,13 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
-def breakdown(scenario: str, seed: int, dataset_imu: bool, skip_held: bool) -> dict:
+def breakdown(scenario: str, seed: int, dataset_imu: bool, skip_held: bool, overrides: dict | None = None) -> dict:
     """One seed's outage figures: ``nees`` (mean), ``max_m``, ``final_m``, and per group the rms normalized error
     of each quarter of the outage (measured from the outage start, in minutes)."""
     import sim
     from nav.replay import replay
 
-    trial = sim.simulate(scenario, seed).as_trial()
+    trial = sim.simulate(scenario, seed, overrides=overrides or None).as_trial()
     if not dataset_imu:
         trial.info.pop("imu_noise", None)
     _, traces, summary = replay(trial, "2", config={"method2": {"dvl_skip_held": skip_held}})
@@ -65,16 +72,20 @@ def main() -> int:
     p.add_argument("--scenario", default="tokyo-bay")
     p.add_argument("--seeds", default="1-8")
     p.add_argument("--variants", default="default,no-dataset-imu,take-held")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                   help="a scenario override, e.g. imu.gyro.scale_factor_ppm=[0,0,0] (repeatable)")
     args = p.parse_args()
+    overrides = {k: json.loads(v) for k, _, v in (item.partition("=") for item in args.set)}
     seeds = _seeds(args.seeds)
     quarters = "/".join(f"{a}-{b}" for a, b in QUARTERS_MIN)
-    print(f"{args.scenario}: rms normalized error per group over the outage's minutes {quarters} (1 consistent)")
+    print(f"{args.scenario}{' with ' + json.dumps(overrides) if overrides else ''}: rms normalized error per group "
+          f"over the outage's minutes {quarters} (1 consistent)")
     for name in args.variants.split(","):
         dataset_imu, skip_held = VARIANTS[name]
         rows = []
         t0, c0 = time.perf_counter(), time.process_time()
         for seed in seeds:
-            r = breakdown(args.scenario, seed, dataset_imu, skip_held)
+            r = breakdown(args.scenario, seed, dataset_imu, skip_held, overrides)
             rows.append(r)
             print(f"{name:15s} seed {seed:3d}  NEES {r['nees']:5.1f}  max {r['max_m']:6.1f} m  final {r['final_m']:6.1f} m  "
                   + "  ".join(f"{g} " + "/".join(f"{x:.2f}" for x in r[g]) for g in GROUPS), flush=True)
