@@ -25,9 +25,11 @@ class Method2Error(Exception):
 class Method2Config:
     """Parameters of Method 2. SI units and radians (``*_deg`` fields are degrees for a person).
 
-    The IMU block is the paper's Table 1 as ``seatrial allan`` writes it (its
+    The IMU block is in the form of the paper's Table 1 as ``seatrial allan`` writes it (its
     TOML snippet loads with :meth:`from_toml`); the bias correlation times are
-    Table 2's role (first-order Gauss-Markov).
+    Table 2's role (first-order Gauss-Markov). The default figures are the
+    ``industrial-mems`` grade's (tokyo-bay-clean's IMU), not the paper's
+    Table 1 (tokyo-bay's, which that dataset states: :func:`resolve_imu_noise`).
     """
 
     # IMU noise (Table 1): root-PSD, per axis x, y, z
@@ -87,6 +89,10 @@ class Method2Config:
     #: after this long of DVL pings in a row rejected by the gate (s; 0 disables) the filter, not the DVL,
     #: is taken to have diverged: the next ping is taken with the velocity covariance re-initialized
     dvl_gate_reopen_s: float = 10.0
+    #: a DVL record equal in every axis to the one before it is a held reading (a display transcribed at a rate
+    #: above its reading rate, a repeater), not a new ping: not taken (status "held", summary ``dvl_held``);
+    #: False takes every record (the paper preset, as the paper did)
+    dvl_skip_held: bool = True
     estimate_dvl_scale: bool = True
     dvl_scale_sd: float = 0.01
     dvl_scale_rw: float = 1e-6                              # 1/sqrt(s)
@@ -193,6 +199,9 @@ class Method2Config:
                 data[k] = tuple(v)
         cfg = cls(**data)
         cfg.validate()
+        # the fields this mapping set, at their default value or not: a figure given is used as given, never
+        # replaced by a grade's or the dataset's (resolve_imu_noise); not a field (asdict, ==, the JSON ignore it)
+        cfg._given = frozenset(data)
         return cfg
 
     @classmethod
@@ -309,7 +318,9 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
     ``seatrial allan``: random walk, bias instability, rate random walk,
     static bias, per axis) when it has one. Their figures replace only the
     IMU fields the configuration leaves at their defaults: a field set
-    explicitly (or by ``seatrial allan``'s table) wins. The gyros' white
+    explicitly (or by ``seatrial allan``'s table) wins, in a mapping
+    (:meth:`Method2Config.from_dict`) even at the default's value (a rate
+    random walk of 0 given is a constant bias, whatever the dataset states). The gyros' white
     noise that ``seatrial check`` measured on the record
     (``calibration.imu_noise``) raises the angle random walk to it where it
     is larger (unless the configuration sets the random walk).
@@ -322,8 +333,9 @@ def resolve_imu_noise(config: Method2Config, trial) -> tuple[Method2Config, dict
         if given:
             grade, source = str(given), "dataset metadata"
     default = Method2Config()
-    changed = [f for f in IMU_FIELDS if _value(getattr(config, f)) != _value(getattr(default, f))]
-    used = {"grade": None, "source": "defaults (the paper's Table 1)" if not changed else "configuration"}
+    given = getattr(config, "_given", frozenset())            # from_dict's: set, even at the default's value
+    changed = [f for f in IMU_FIELDS if f in given or _value(getattr(config, f)) != _value(getattr(default, f))]
+    used = {"grade": None, "source": "defaults (the industrial-mems grade's figures, tokyo-bay-clean's IMU)" if not changed else "configuration"}
     table = info.get("imu_noise")
     if grade is None and table:
         # the dataset states its IMU's noise (an [imu] table as `seatrial allan` writes it, e.g. an import
