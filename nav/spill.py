@@ -135,7 +135,7 @@ class Spill:
             path = self._path()
             np.ascontiguousarray(a).tofile(path)
         except OSError as exc:
-            raise _failed(exc, path or self.parent or tempfile.gettempdir()) from exc
+            raise _failed(exc, path or self.parent or tempfile.gettempdir(), self.limit_bytes) from exc
         self.bytes_written += a.nbytes
         return self._map(path, a.dtype, a.shape)
 
@@ -254,11 +254,17 @@ def unwrap_rows(p, rows: int = PIECE_ROWS, carry=None, with_carry: bool = False)
     return (up, carry) if with_carry else up
 
 
-def _failed(exc: OSError, path: str | None) -> OSError:
-    """The error of a write to the spill folder, naming the file and what to do (a full disk, a read-only /tmp)."""
+def _failed(exc: OSError, path: str | None, limit_bytes: int) -> OSError:
+    """The error of a write to the spill folder, naming the file, the store's own limit (``limit_bytes``, B) and
+    what to do (a full disk, a read-only /tmp)."""
     why = exc.strerror or str(exc)
-    return OSError(exc.errno, f"{why} (replay's results kept on disk past {SPILL_BYTES >> 10} kB a column; "
-                              "point TMPDIR at a disk with room)", path)
+    if limit_bytes <= 0:
+        past = "row by row"
+    elif limit_bytes % 1024 == 0:
+        past = f"past {limit_bytes >> 10} kB a column"
+    else:
+        past = f"past {limit_bytes} bytes a column"
+    return OSError(exc.errno, f"{why} (replay's results go to disk {past}; point TMPDIR at a disk with room)", path)
 
 
 class Column:
@@ -286,7 +292,7 @@ class Column:
                 self.file = open(self.path, "wb")
             np.ascontiguousarray(rows).tofile(self.file)
         except OSError as exc:
-            raise _failed(exc, self.path or self.store.parent or tempfile.gettempdir()) from exc
+            raise _failed(exc, self.path or self.store.parent or tempfile.gettempdir(), self.store.limit_bytes) from exc
         self.on_disk += len(rows)
         self.store.bytes_written += rows.nbytes
 

@@ -241,3 +241,18 @@ def test_method1_baseline_by_pieces_is_ned_to_lla_bit_for_bit():
         assert np.array_equal(_bits(got[:, 0]), _bits(lat)) and np.array_equal(_bits(got[:, 1]), _bits(lon))
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("limit, said", [(2**18, "past 256 kB a column"), (1000, "past 1000 bytes a column"),
+                                         (0, "row by row")])
+def test_a_failed_write_names_the_store_s_own_limit(tmp_path, limit, said):
+    blocked = tmp_path / "a-file"  # the spill folder's parent is a file: making the folder fails
+    blocked.write_text("")
+    store = Spill(limit_bytes=limit, folder=blocked)
+    col = store.column()
+    with pytest.raises(OSError) as exc:
+        col.add(np.zeros((limit // 8 + 10, 1)))  # past the buffer: to disk
+        col.whole()
+    assert said in str(exc.value) and "TMPDIR" in str(exc.value), str(exc.value)
+    with pytest.raises(OSError, match=said):
+        store.put(np.zeros(max(limit, 1) // 8 + 10))
