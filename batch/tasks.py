@@ -145,8 +145,11 @@ def content_hash(task: dict) -> str:
     """sha256 of the dataset's bytes, or of the simulated trial's recipe (scenario file, seed, duration, overrides)."""
     h = hashlib.sha256()
     if task.get("path"):
+        from schemas.dataset_set import members
+
         p = pathlib.Path(task["path"])
-        files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+        # a rotated set's folder: its members (what nav.dataset.load reads of it), by name within it
+        files = [pathlib.Path(q) for q in members(p)] if p.is_dir() else [p]
         for q in files:
             h.update(str(q.relative_to(p) if p.is_dir() else "").encode())
             _file_hash(q, h)

@@ -58,8 +58,22 @@ def new_id(a: Annotation, taken: Iterable[str]) -> str:
     return ident
 
 
-def read_annotations(path: str | os.PathLike) -> list[Annotation]:
-    """Every annotation of the dataset, in file order."""
+def read_annotations(path) -> list[Annotation]:
+    """Every annotation of the dataset, in file order; of a rotated set (its files, a glob or its folder:
+    :mod:`schemas.dataset_set`, checked for continuity), its members' in time order, each annotation once
+    (the recorder repeats the ones made before a rotation in every later file, as ``merge`` keeps them)."""
+    from schemas import dataset_set
+
+    path = dataset_set.single(path)
+    if dataset_set.is_set(path):
+        out, seen = [], set()
+        for member in dataset_set.DatasetSet.open(path).paths:
+            for a in read_annotations(member):
+                raw = a.SerializeToString(deterministic=True)
+                if raw not in seen:
+                    seen.add(raw)
+                    out.append(a)
+        return out
     reader = DatasetReader(path)
     out = []
     for channel, message in reader.messages([TOPIC]):

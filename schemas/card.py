@@ -161,8 +161,18 @@ def merge(card: dict, mapping: dict, where: str = "card") -> None:
             raise CardError(f"{where}: {exc}") from None
 
 
-def read_card(path: str | os.PathLike) -> dict:
-    """The dataset's card ({} when it has none)."""
+def read_card(path) -> dict:
+    """The dataset's card ({} when it has none); of a rotated set (:mod:`schemas.dataset_set`, checked for
+    continuity), the card of its first member in time order that has one, as ``nav.dataset.load`` gives it."""
+    from schemas import dataset_set
+
+    path = dataset_set.single(path)
+    if dataset_set.is_set(path):
+        for member in dataset_set.DatasetSet.open(path, say_gaps=False).paths:
+            card = read_card(member)
+            if card:
+                return card
+        return {}
     raw = DatasetReader(path).metadata().get(CARD_METADATA)
     return decode(raw) if raw else {}
 

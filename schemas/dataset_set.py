@@ -3,6 +3,8 @@
     members(spec) -> list[str]            paths, a glob, or a folder -> the files
     DatasetSet.open(spec) -> DatasetSet   the files checked for continuity, in time order
     merge(spec, dst) -> RewriteResult     the set as one file
+    one_file(spec, beside) -> path        (a context) the file itself, or the set merged for a while
+    refuse_set(spec, what)                a command that writes into the trial: one error for a set
 
 The recorder rotates its output (recorder/output.py) and ``seatrial
 simulate --rotate-duration`` writes a set the same way; each member is a
@@ -27,6 +29,7 @@ import glob
 import json
 import os
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,6 +94,38 @@ def single(spec):
     if isinstance(spec, (list, tuple)) and len(spec) == 1:
         return spec[0]
     return spec
+
+
+def refuse_set(spec, what: str) -> None:
+    """The one refusal of a command that writes into the trial (``what``: ``--annotate``, ``annotate add``, ...)
+    when ``spec`` is a set: a DatasetError saying to give one file or merge the set first."""
+    if is_set(spec):
+        raise DatasetError(None, f"{what} writes into one file: give one file of the set, or `seatrial merge` the "
+                                 "set first")
+
+
+@contextmanager
+def one_file(spec, beside: str | os.PathLike):
+    """The dataset as one file, for the commands that rewrite one (cut, reparse): ``spec`` itself when it is
+    one file; a set checked (:meth:`DatasetSet.open`) and merged into a temporary file in the folder of
+    ``beside`` (the output, so the merge is on its disk), removed when the context ends."""
+    spec = single(spec)
+    if not is_set(spec):
+        yield spec
+        return
+    import tempfile
+
+    for m in members(spec):
+        if os.path.exists(beside) and os.path.samefile(m, beside):
+            raise DatasetError(os.fspath(beside), "is a member of the set: the output must not be the input")
+    fd, merged = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(beside)), prefix=".merge-", suffix=".mcap")
+    os.close(fd)
+    try:
+        merge(spec, merged)
+        yield merged
+    finally:
+        if os.path.exists(merged):
+            os.unlink(merged)
 
 
 @dataclass

@@ -212,3 +212,89 @@ def test_view_and_report_take_a_set(one_and_set, tmp_path, capsys):
     assert main(["report", str(folder), "-o", str(tmp_path / "rep"), "--method", "1"]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
     assert f"**Dataset** `{folder}`" in text  # the set, by the name it was given
+
+
+def _copy_set(files, folder):
+    folder.mkdir()
+    for f in files:
+        shutil.copy(f, folder)
+    return folder
+
+
+def test_annotate_list_and_export_of_the_set_equal_the_one_file(one_and_set, tmp_path, capsys):
+    one, folder, files = one_and_set
+    listed = []
+    for spec in ([str(one)], [str(folder)], files[::-1]):
+        assert main(["annotate", *spec, "list", "--json"]) == 0
+        listed.append(json.loads(capsys.readouterr().out))
+    assert listed[0] and listed[0] == listed[1] == listed[2]  # some, each once (not once a member)
+    assert main(["annotate", str(one), "export", str(tmp_path / "a.csv")]) == 0
+    assert main(["annotate", str(folder / "trial-*.mcap"), "export", str(tmp_path / "b.csv")]) == 0
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+    capsys.readouterr()
+    before = [open(f, "rb").read() for f in files]
+    for argv in (["add", "--start", "100", "--label", "turn"], ["remove", listed[0][0]["id"]],
+                 ["import", str(tmp_path / "a.csv")]):
+        assert main(["annotate", str(folder), *argv]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"annotate {argv[0]} writes into one file" in err[0] and "merge" in err[0], err
+    assert [open(f, "rb").read() for f in files] == before  # no member touched
+
+
+def test_card_and_card_check_of_the_set_read_its_card(one_and_set, tmp_path, capsys):
+    one, _, files = one_and_set
+    folder = _copy_set(files, tmp_path / "set")
+    single = tmp_path / "one.mcap"
+    shutil.copy(one, single)
+    keys = ["--set", "vessel.name=Shinyo Maru", "--set", "licence=CC-BY-4.0"]
+    assert main(["card", str(folder), *keys]) == 1  # a set is not written into
+    assert "merge" in capsys.readouterr().err
+    assert main(["card", str(folder), "--json"]) == 0 and json.loads(capsys.readouterr().out) == {}
+    assert main(["card", str(single), *keys]) == 0
+    assert main(["card", str(folder / "trial-001.mcap"), *keys]) == 0  # the card set on one member only
+    capsys.readouterr()
+    assert main(["card", str(single), "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["card", str(folder), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == a and a["vessel"]["name"] == "Shinyo Maru"
+    assert main(["card", str(single), "--check"]) == main(["card", str(folder), "--check"]) == 1  # items missing
+    out = capsys.readouterr().out.splitlines()
+    assert out[: len(out) // 2] == out[len(out) // 2:] and any(line.startswith("missing: ") for line in out)
+    from schemas.dataset import DatasetReader
+
+    assert "seatrial.card" not in DatasetReader(folder / "trial-000.mcap").metadata()  # the other members as they were
+
+
+def test_allan_of_a_static_set_equals_the_one_record(sim_result, sim_trial, tmp_path, capsys):
+    import sim
+    from recorder.output import rotated_name
+
+    one = sim_trial("static", seed=1, duration_s=900.0)
+    files, _ = sim.write_trial_set(sim_result("static", seed=1, duration_s=900.0),
+                                   lambda k: rotated_name(tmp_path / "static.mcap", k), 300.0)
+    assert len(files) == 3
+    assert main(["allan", str(one), "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["allan", str(tmp_path), "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert b.pop("dataset") == str(tmp_path) and a.pop("dataset") == str(one)
+    assert a.pop("config_toml").split("\n", 1)[1] == b.pop("config_toml").split("\n", 1)[1]  # but its name line
+    assert a == b and b["gaps"] == 0 and b["duration_s"] > 899
+
+
+def test_batch_takes_a_set_s_folder_as_one_trial(one_and_set, tmp_path, capsys):
+    pq = pytest.importorskip("pyarrow.parquet")
+    from batch.tasks import is_timing
+
+    one, _, files = one_and_set
+    folder = _copy_set(files, tmp_path / "set")
+    (folder / "notes.txt").write_text("not a member")  # not hashed, not read
+    rows = []
+    for k, spec in enumerate((one, folder)):
+        out = tmp_path / f"out{k}"
+        assert main(["batch", str(spec), "--method", "method2", "--workers", "1", "-o", str(out), "--quiet"]) == 0
+        rows += pq.read_table(out / "results.parquet").to_pylist()
+    assert len(rows) == 2 and rows[1]["input"] == str(folder) and not rows[1]["error"]
+    a, b = ({k: v for k, v in r.items() if k.startswith("method2.") and not is_timing(k)} for r in rows)
+    assert a and a == b
+    capsys.readouterr()

@@ -220,6 +220,17 @@ def test_rotation_by_duration(tmp_path):
         for topic, m, _ in DatasetReader(f).decoded(["/heading", "/raw/gyro"]):
             (heads if topic == "/heading" else raws).append(m)
     assert len(heads) == 150 and [m.sequence for m in raws] == list(range(300))
+    # the set re-parsed as one recording (its files given in any order): one dataset, every raw record once
+    from seatrial.cli import main
+
+    out = tmp_path / "again" / "r.mcap"
+    out.parent.mkdir()
+    assert main(["reparse", *files[::-1], "-o", str(out)]) == 0
+    again = [m for _, m, _ in DatasetReader(out).decoded(["/heading"])]
+    assert [(m.time_ns, m.heading_rad) for m in again] == [(m.time_ns, m.heading_rad) for m in heads]
+    assert main(["reparse", str(tmp_path / "r-*.mcap"), "-o", str(out)]) == 1  # exists: refused before the merge
+    assert sorted(p.name for p in out.parent.iterdir()) == ["r.mcap"]  # the merge let go
+    assert main(["recover", str(tmp_path), "-o", str(tmp_path / "x.mcap")]) == 1  # one damaged file at a time
 
 
 def test_low_disk_warning(tmp_path, monkeypatch):

@@ -39,7 +39,8 @@ OUTPUTS = ("allan.png", "imu.toml", "table1.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="a static IMU record (MCAP)")
+    parser.add_argument("path", nargs="+", help="a static IMU record (MCAP), or a rotated set as one record (hours of "
+                                                "it): its files, a glob or its folder")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("-o", "--output", metavar="DIR", default=None,
                         help="write allan.png, imu.toml (Method 2's config) and table1.json here")
@@ -77,7 +78,11 @@ def run(args) -> int:
         if os.path.exists(args.output) and not os.path.isdir(args.output):
             raise allan.AllanError(f"{args.output}: exists and is not a folder (-o names the folder to write into)")
         refuse_folder(args.output, args.overwrite, OUTPUTS)  # before the work, not after it
+    from schemas.dataset_set import single
+
+    args.path = single(args.path)
     trial = load(args.path, streams=("imu",))
+    args.path = trial.path  # a set: the name it was given by
     imu = trial.streams["imu"]
     if len(imu) < 1000:
         raise allan.AllanError(f"{args.path}: no IMU record long enough for Allan variance ({len(imu)} samples)")

@@ -5,6 +5,7 @@
     seatrial annotate trial.mcap remove ID [ID ...]
     seatrial annotate trial.mcap import marks.csv
     seatrial annotate trial.mcap export marks.csv
+    seatrial annotate 'trial-*.mcap' list          (list and export: a rotated set as one trial)
 
 Times as ``replay --outage-start`` takes them: seconds from the trial start
 (``900``, ``15min``, ``250ms``) or a UTC time (``2023-11-14T22:20:00Z``).
@@ -28,9 +29,38 @@ DESCRIPTION = (
 )
 
 
+ACTIONS = ("add", "list", "remove", "import", "export")
+
+
+def _paths_then_action(parse):
+    """``parser.parse_known_args`` taking every path before the action as the dataset (a set's files).
+
+    argparse splits positionals by their count only: with a dataset of one
+    or more paths, ``a.mcap export b.csv`` would give the dataset ``a.mcap
+    export`` and the action ``b.csv``. So argparse knows one path, and the
+    first word that names an action ends the paths: argparse is given the
+    first of them (and any option among them), the rest are put back after.
+    """
+    def parse_known_args(args=None, namespace=None):
+        import sys
+
+        args = list(sys.argv[1:] if args is None else args)
+        at = next((k for k, a in enumerate(args) if a in ACTIONS), None)
+        paths = [a for a in args[:at] if not a.startswith("-")] if at else []
+        if not paths:
+            return parse(args, namespace)
+        ns, extra = parse([a for a in args[:at] if a.startswith("-")] + paths[:1] + args[at:], namespace)
+        ns.dataset = paths
+        return ns, extra
+
+    return parse_known_args
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
-    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    parser.parse_known_args = _paths_then_action(parser.parse_known_args)
+    parser.add_argument("dataset", metavar="DATASET [DATASET ...]", help="the MCAP file; list and export also take a rotated set as one "
+                                                  "trial: its files, a glob or its folder")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)  # its names: ACTIONS
     p = sub.add_parser("add", help="add one annotation")
     p.add_argument("--start", required=True, metavar="T", help="start: seconds from the trial start (900, 15min) or a UTC time")
     p.add_argument("--end", metavar="T", help="end (default: the start, an instant)")
@@ -55,8 +85,11 @@ def run(args) -> int:
     import time
 
     from schemas import annotations as A
+    from schemas.dataset_set import refuse_set, single
 
-    path = args.dataset
+    path = single(args.dataset)
+    if args.action not in ("list", "export"):
+        refuse_set(path, f"annotate {args.action}")
     anns = A.read_annotations(path)
     if args.action == "list":
         rows = [_as_dict(a, A) for a in anns]

@@ -31,7 +31,8 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("datasets", nargs="*", metavar="DATASET", help="dataset files or globs (quote the glob)")
+    parser.add_argument("datasets", nargs="*", metavar="DATASET", help="dataset files or globs (quote the glob), each a trial; a "
+                        "rotated set as one trial: its folder")
     parser.add_argument("--scenario", default=None, metavar="NAME|FILE.toml", help="simulate this scenario per seed")
     parser.add_argument("--seeds", default=None, metavar="SPEC", help="seeds of --scenario, e.g. 1-200 or 1,4,7-9")
     parser.add_argument("--duration", type=float, default=None, metavar="S",

@@ -22,7 +22,8 @@ DESCRIPTION = (
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("dataset", help="the MCAP file")
+    parser.add_argument("dataset", nargs="+", help="the MCAP file; showing and --check also take a rotated set as one "
+                                                  "trial: its files, a glob or its folder")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="set a key (repeatable)")
     parser.add_argument("--unset", action="append", default=[], metavar="KEY", help="remove a key (repeatable)")
     parser.add_argument("--from", dest="from_file", metavar="CARD.toml", help="set every key of a TOML file")
@@ -36,8 +37,11 @@ def run(args) -> int:
 
     from schemas import card as C
     from schemas.dataset import DATASET_METADATA, DatasetReader, decode_metadata_values
+    from schemas.dataset_set import DatasetSet, is_set, refuse_set, single
 
-    path = args.dataset
+    path = single(args.dataset)
+    if args.set or args.unset or args.from_file:
+        refuse_set(path, "card --set/--unset/--from")
     card = C.read_card(path)
     if args.set or args.unset or args.from_file:
         new = json.loads(json.dumps(card))
@@ -68,7 +72,11 @@ def run(args) -> int:
             print(f"card: started from the dataset's {', '.join(seeded)}", file=sys.stderr)
         print(f"card: {len(C.flatten(card))} keys written to {path}", file=sys.stderr)
     if args.check:
-        info = decode_metadata_values(DatasetReader(path).metadata().get(DATASET_METADATA, {}))
+        if is_set(path):  # the members' seatrial.dataset metadata are the same (DatasetSet.open checks it)
+            ds = DatasetSet.open(path, say_gaps=False)
+            info, path = decode_metadata_values(ds.members[0].info), ds.name
+        else:
+            info = decode_metadata_values(DatasetReader(path).metadata().get(DATASET_METADATA, {}))
         gaps = C.missing(card, info)
         for key, why in gaps:
             print(f"missing: {key}: {why}" if not why.endswith("check it") else f"check: {key}: {why}")
@@ -82,6 +90,8 @@ def run(args) -> int:
         json.dump(card, sys.stdout, indent=2, sort_keys=True)
         sys.stdout.write("\n")
     elif not (args.set or args.unset or args.from_file):
+        if is_set(path):
+            path = DatasetSet.open(path, say_gaps=False).name
         flat = C.flatten(card)
         if not flat:
             print(f"{path}: no card yet (seatrial card {path} --set vessel.name=... ; --check lists the keys)")

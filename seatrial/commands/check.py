@@ -33,11 +33,11 @@ def run(args) -> int:
     from nav.dataset import load
     from schemas.dataset import DatasetError
 
-    from schemas.dataset_set import is_set, single
+    from schemas.dataset_set import refuse_set, single
 
     args.path = single(args.path)
-    if args.apply and is_set(args.path):
-        raise ValueError("--apply writes one corrected file: `seatrial merge` the set first, then check --apply the merge")
+    if args.apply:
+        refuse_set(args.path, "check --apply")
     if args.apply and not args.output:
         raise ValueError("--apply needs -o FILE (the corrected dataset; the input is never changed)")
     if args.output and not args.apply:

@@ -45,25 +45,15 @@ def run(args) -> int:
     from schemas.dataset import DatasetError, DatasetReader
     from schemas.rewrite import rewrite, topics_matching
 
-    from schemas.dataset_set import is_set, single
+    from schemas.dataset_set import DatasetSet, is_set, one_file, single
 
     src, dst = single(args.dataset), args.output
     if is_set(src):  # the set as one file beside the output, cut, then let go
-        import tempfile
-
-        from schemas.dataset_set import DatasetSet, merge
-
         if os.path.exists(dst) and not args.force:
             raise DatasetError(dst, "exists (use --force to replace it)")
-        fd, merged = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(dst)), prefix=".merge-", suffix=".mcap")
-        os.close(fd)
-        try:
-            merge(src, merged)
+        with one_file(src, dst) as merged:
             args.dataset, args.cut_source = merged, [os.path.basename(m) for m in DatasetSet.open(src, say_gaps=False).paths]
             return run(args)
-        finally:
-            if os.path.exists(merged):
-                os.unlink(merged)
     summary = DatasetReader(src).summary()
     data = [c for t, c in summary.channels.items() if not t.startswith("/annotations") and c.first_ns is not None]
     if not data:

@@ -59,11 +59,11 @@ def run(args) -> int:
 
     if not args.gap_factor > 1:
         raise ValueError("--gap-factor must be greater than 1")
-    from schemas.dataset_set import is_set, single
+    from schemas.dataset_set import refuse_set, single
 
     path = single(args.dataset)
-    if args.write and is_set(path):
-        raise ValueError("--write stores annotations in one file: give one file of the set, or `seatrial merge` it first")
+    if args.write:
+        refuse_set(path, "events --write")
     trial = load(path, ("dvl", "gnss_fix", "heading"))
     if not (trial.streams.get("heading") and len(trial.streams["heading"]) > 10):
         trial = load(path, ("dvl", "gnss_fix", "heading", "imu"))

@@ -90,11 +90,11 @@ def run(args) -> int:
 
     from nav.integrity import run as run_monitor
     from schemas import annotations as A
-    from schemas.dataset_set import is_set, single
+    from schemas.dataset_set import refuse_set, single
 
     path = args.path = single(args.path)
-    if args.write and is_set(path):
-        raise ValueError("--write stores annotations in one file: give one file of the set, or `seatrial merge` it first")
+    if args.write:
+        refuse_set(path, "integrity --write")
     result = run_monitor(path)
     summary = result.summary()
     summary["dataset"] = str(path)

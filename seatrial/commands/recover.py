@@ -8,14 +8,19 @@ ORDER = 12
 
 
 def add_arguments(p) -> None:
-    p.add_argument("input", help="the broken MCAP file")
+    p.add_argument("input", help="the broken MCAP file (of a rotated set: the damaged member, one at a time)")
     p.add_argument("-o", "--output", required=True, help="the recovered MCAP file to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file (default: refuse)")
 
 
 def run(args) -> int:
     from recorder.recover import recover
+    from schemas.dataset import DatasetError
+    from schemas.dataset_set import is_set
 
+    if is_set(args.input):
+        raise DatasetError(args.input, "recover takes one file, the set's damaged one (a set reads its files whole); "
+                                       "the recovered file then reads in the set in its place")
     r = recover(args.input, args.output, overwrite=args.overwrite)
     span = ""
     if r.first_ns is not None:

@@ -71,12 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from nav.replay import ReplayError, method_names, replay
-    from schemas.dataset_set import is_set, single
+    from nav.replay import method_names, replay
+    from schemas.dataset_set import refuse_set, single
 
     args.path = single(args.path)
-    if args.annotate and is_set(args.path):
-        raise ReplayError("--annotate writes into one file: give one file of the set, or `seatrial merge` the set first")
+    if args.annotate:
+        refuse_set(args.path, "replay --annotate")
     names = method_names(args.method)
     config = method_configs(args, names)
     if args.rrd:
