@@ -53,7 +53,7 @@ from nav.dvl_mount import dvl_velocity_at_reference, rate_at
 from nav.mounting import device_mounting
 from nav.rotations import euler_zyx_to_dcm
 from nav.earth import lla_to_ned, ned_to_lla, wrap_pi
-from nav.spill import release_mapped, unwrap_rows
+from nav.spill import release_mapped, rows_around, unwrap_rows
 from nav.trace import Trace
 
 DEG = np.pi / 180.0
@@ -271,7 +271,181 @@ def _f(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def _baseline_errors(trace: Trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns: int) -> dict:
+def _span(t: np.ndarray, lo, hi) -> slice:
+    """The rows of the sorted times ``t`` with ``lo <= t <= hi`` (what the mask ``(t >= lo) & (t <= hi)``
+    selects, as a view: a trace's series are in time order)."""
+    return slice(int(np.searchsorted(t, lo, "left")), int(np.searchsorted(t, hi, "right")))
+
+
+def _column(store):
+    """A column of ``store`` (on disk past its limit), or one growing in memory without a store."""
+    from nav.spill import Spill
+
+    return (store if store is not None else Spill(None)).column()
+
+
+class _Unwrapped:
+    """``np.unwrap`` of a column over all its rows (the truth's yaw), bit for bit, computed piece by piece in
+    order as rows are asked for (:func:`nav.spill.unwrap_rows`, its running sum carried); the last piece kept
+    (with the row before it), so that rows asked in non-decreasing order cost one piece's memory."""
+
+    def __init__(self, p):
+        self.p = p
+        self._restart()
+
+    def _restart(self) -> None:
+        self.lo = self.end = 0
+        self.up = self.carry = None
+
+    def at(self, rows: np.ndarray) -> np.ndarray:
+        if self.up is not None and len(rows) and rows[0] < self.lo:   # asked backwards: from the start again
+            self._restart()
+        out = np.empty(len(rows))
+        k = 0
+        while k < len(rows):
+            if self.up is not None:
+                m = int(np.searchsorted(rows, self.end, "left"))
+                out[k:m] = self.up[rows[k:m] - self.lo]
+                k = m
+                if k == len(rows):
+                    break
+            a = self.end
+            b, lo = min(a + TRUTH_PIECE_ROWS, len(self.p)), max(a - 1, 0)
+            # the piece and the row before it, np.unwrap's running sum of corrections carried from there
+            self.up, self.carry = unwrap_rows(np.asarray(self.p[lo:b], float), carry=self.carry, with_carry=True)
+            self.lo, self.end = lo, b
+            release_mapped()
+        return out
+
+
+class _TruthReference:
+    """The truth from the outage start on, read only at the rows around the epochs of each piece asked for
+    (:func:`bracket_rows`): ``np.interp`` of its values there is the interpolation of the whole truth, bit for
+    bit, and a day of a 100 Hz truth is never computed whole (each row's value is its own: the plane
+    coordinates elementwise, the heading unwrapped over every row by :class:`_Unwrapped`)."""
+
+    kind = "truth"
+
+    def __init__(self, trial: Trial, outage_start_ns: int):
+        tr = truth_at_imu(trial.truth, trial, device_mounting(trial, "gnss").lever_arm_b)
+        self.tr = tr.between(outage_start_ns - 1_000_000_000, None)
+        self.t = self.tr.t_ns
+        if len(self.t) == 0:
+            raise EvaluationError("no reference: the truth ends before the outage start")
+        self.first_ns, self.last_ns = int(self.t[0]), int(self.t[-1])
+        self.has_heading = len(self.t) > 1
+        self.has_speed = True
+        self.has = {axis: f"{axis}_rad" in self.tr for axis in ("roll", "pitch")}
+        self._yaw = _Unwrapped(self.tr["yaw_rad"])
+        self.origin = None
+
+    def _rows(self, q) -> np.ndarray:
+        near = rows_around(self.t, q[0], q[-1])
+        return bracket_rows(self.t[near], [q]) + near.start
+
+    def _at(self, q, column: str):
+        r = self._rows(q)
+        return np.interp(q, self.t[r], self.tr[column][r])
+
+    def set_origin(self, t_ns: int) -> tuple[float, float, float]:
+        q = np.array([t_ns])
+        self.origin = tuple(float(self._at(q, c)[0]) for c in ("lat_rad", "lon_rad", "height_m"))
+        return self.origin
+
+    def ned(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """North and east (m) in the plane at the origin, at the sorted times ``q``."""
+        r = self._rows(q)
+        ned = lla_to_ned(self.tr["lat_rad"][r], self.tr["lon_rad"][r], self.tr["height_m"][r], *self.origin)
+        tp = self.t[r]
+        return np.interp(q, tp, ned[:, 0]), np.interp(q, tp, ned[:, 1])
+
+    def heading(self, q) -> np.ndarray:
+        """The heading at ``q``, interpolated unwrapped (rad, wrapped by the caller)."""
+        r = self._rows(q)
+        return np.interp(q, self.t[r], self._yaw.at(r))
+
+    def speed(self, q) -> np.ndarray:
+        r = self._rows(q)
+        v = np.asarray(self.tr["v_n"][r], float).reshape(len(r), -1)
+        return np.interp(q, self.t[r], np.hypot(v[:, 0], v[:, 1]))
+
+    def speed_span(self) -> tuple[int, int]:
+        return self.first_ns, self.last_ns
+
+    def angle(self, axis: str, q) -> np.ndarray:
+        return self._at(q, f"{axis}_rad")
+
+    def angle_span(self, axis: str) -> tuple[int, int]:
+        return self.first_ns, self.last_ns
+
+
+class _ArraysReference:
+    """A reference held whole (:func:`reference`'s arrays: the RTK GNSS of a real trial, a few hertz), asked as
+    :class:`_TruthReference` is."""
+
+    def __init__(self, ref: dict):
+        self.ref, self.kind, self.t = ref, ref["kind"], ref["t_ns"]
+        self.first_ns, self.last_ns = int(self.t[0]), int(self.t[-1])
+        h = ref["heading"]
+        self._heading = None if h is None else (h[0], np.unwrap(h[1]))   # what _interp_angle unwraps, once
+        self.has_heading = self._heading is not None and len(self._heading[0]) > 1
+        self.has_speed = ref["speed"] is not None
+        self.has = {axis: ref[axis] is not None for axis in ("roll", "pitch")}
+        self.origin = self._ned = None
+
+    def set_origin(self, t_ns: int) -> tuple[float, float, float]:
+        self.origin = tuple(float(np.interp(t_ns, self.t, self.ref[c])) for c in ("lat", "lon", "height"))
+        self._ned = _ned(self.ref["lat"], self.ref["lon"], self.ref["height"], *self.origin)
+        return self.origin
+
+    def ned(self, q):
+        return np.interp(q, self.t, self._ned[:, 0]), np.interp(q, self.t, self._ned[:, 1])
+
+    def heading(self, q):
+        return np.interp(q, *self._heading)
+
+    def speed(self, q):
+        return np.interp(q, self.ref.get("speed_t", self.t), self.ref["speed"])
+
+    def speed_span(self):
+        t = self.ref.get("speed_t", self.t)
+        return int(t[0]), int(t[-1])
+
+    def angle(self, axis, q):
+        return np.interp(q, self.ref.get("att_t", self.t), self.ref[axis])
+
+    def angle_span(self, axis):
+        t = self.ref.get("att_t", self.t)
+        return int(t[0]), int(t[-1])
+
+
+def _pieces(n: int):
+    for a in range(0, n, NED_PIECE_ROWS):
+        yield a, min(a + NED_PIECE_ROWS, n)
+
+
+def _errors_over(trace: Trace, name: str, t, values, err_of, unit: str, store) -> np.ndarray | None:
+    """``err_of(times, values)`` over pieces of the epochs ``t`` (a view) into one column added to the trace as
+    ``name`` (the times as they are, on disk when ``store`` puts them there); the column, None if no epoch."""
+    if len(t) == 0:
+        return None
+    col = _column(store)
+    for a, b in _pieces(len(t)):
+        col.add(err_of(t[a:b], values[a:b]))
+        release_mapped()
+    err = col.whole()
+    trace.add(name, store.put(t) if store is not None else t, err, unit, role="error")
+    return err
+
+
+def _max_abs(a: np.ndarray) -> float:
+    """``np.max(np.abs(a))``, a piece of ``a`` at a time (a maximum is exact, a NaN carried: the same value)."""
+    out = float(np.max([np.max(np.abs(a[i:j])) for i, j in _pieces(len(a))]))
+    release_mapped()
+    return out
+
+
+def _baseline_errors(trace: Trace, ref, lat0, lon0, h0, outage_start_ns: int) -> dict:
     """Final and max horizontal error of a method's plain baseline track (``baseline/lat_rad``, ``lon_rad``), if any.
 
     A method may carry, beside its solution, the simplest navigation of the
@@ -281,138 +455,121 @@ def _baseline_errors(trace: Trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns:
     if "baseline/lat_rad" not in trace or "baseline/lon_rad" not in trace:
         return {}
     lat_b, lon_b = trace["baseline/lat_rad"], trace["baseline/lon_rad"]
-    t = lat_b.t_ns
-    sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
-    if not sel.any():
+    span = _span(lat_b.t_ns, max(outage_start_ns, ref.first_ns), ref.last_ns)
+    t, lat, lon = lat_b.t_ns[span], lat_b.values[span], lon_b.values[span]
+    if len(t) == 0:
         return {}
-    ned = _ned(lat_b.values[sel], lon_b.values[sel], h0, lat0, lon0, h0)
-    hor = np.hypot(ned[:, 0] - np.interp(t[sel], rt, ref_ned[:, 0]), ned[:, 1] - np.interp(t[sel], rt, ref_ned[:, 1]))
-    return {"baseline_final_horizontal_error_m": float(hor[-1]), "baseline_max_horizontal_error_m": float(hor.max())}
+    worst, final = [], None
+    for a, b in _pieces(len(t)):
+        ned = lla_to_ned(lat[a:b], lon[a:b], h0, lat0, lon0, h0)
+        ref_n, ref_e = ref.ned(t[a:b])
+        hor = np.hypot(ned[:, 0] - ref_n, ned[:, 1] - ref_e)
+        worst.append(hor.max())
+        final = float(hor[-1])
+        release_mapped()
+    return {"baseline_final_horizontal_error_m": final, "baseline_max_horizontal_error_m": float(np.max(worst))}
 
 
-def evaluate(trace: Trace, trial: Trial, outage_start_ns: int, put=None) -> dict:
+def evaluate(trace: Trace, trial: Trial, outage_start_ns: int, store=None) -> dict:
     """Compare ``trace``'s solution with the reference; add error series to it; return the metrics.
 
-    ``put`` (optional; the block replay's :meth:`nav.spill.Spill.put`): each series' arrays handed to it as
-    they are added (on disk, the same values), the metrics taken from them before, so that a day's errors at
-    the trace rate are not held in memory one after the other until the evaluation ends."""
-    keep = put if put is not None else (lambda a: a)
+    Every series is computed over pieces of its epochs (``NED_PIECE_ROWS``), the truth read at the rows
+    around each piece only (:class:`_TruthReference`): the values are the whole computation's, bit for bit.
+    ``store`` (optional; the block replay's :class:`nav.spill.Spill`): each series written into a column of
+    it as its pieces come (on disk past its limit), the metrics taken from the columns, so that a day's
+    errors at the trace rate are not held in memory; without it, in memory."""
     outage_start_ns = int(outage_start_ns)
     for name in ("solution/lat_rad", "solution/lon_rad"):
         if name not in trace:
             raise EvaluationError(f"{trace.method}: the trace has no {name}")
     lat_s, lon_s = trace["solution/lat_rad"], trace["solution/lon_rad"]
-    hint = (trace["solution/heading_rad"].t_ns, trace["solution/heading_rad"].values) if "solution/heading_rad" in trace else None
-    # the times the reference is interpolated to (a truth is computed at its rows around them only)
-    at = [lat_s.t_ns, np.array([outage_start_ns])] + [trace[k].t_ns for k in (
-        "baseline/lat_rad", "solution/heading_rad", "solution/speed_mps", "solution/roll_rad", "solution/pitch_rad")
-        if k in trace]
-    dvl_sp = dvl_speed(trial) if trial.has_truth else None
-    release_mapped()          # what it read of the IMU rows on disk (the block replay's)
-    if dvl_sp is not None:
-        at.append(dvl_sp[0])
-    ref = reference(trial, outage_start_ns, hint, at=at)
+    if trial.has_truth:
+        ref = _TruthReference(trial, outage_start_ns)
+    else:
+        hint = (trace["solution/heading_rad"].t_ns, trace["solution/heading_rad"].values) if "solution/heading_rad" in trace else None
+        ref = _ArraysReference(reference(trial, outage_start_ns, hint))
     release_mapped()
-    unwrapped = bool(ref.get("heading_unwrapped"))
-    rt = ref["t_ns"]
-    t = lat_s.t_ns
-    sel = (t >= outage_start_ns) & (t >= rt[0]) & (t <= rt[-1])
-    if not sel.any():
+    span = _span(lat_s.t_ns, max(outage_start_ns, ref.first_ns), ref.last_ns)
+    t, lat, lon = lat_s.t_ns[span], lat_s.values[span], lon_s.values[span]
+    if len(t) == 0:
         raise EvaluationError(f"{trace.method}: no solution epoch within the reference's span after the outage start")
-    t = t[sel]
     # reference origin: the reference at the outage start
-    t_org = max(outage_start_ns, int(rt[0]))
-    lat0 = float(np.interp(t_org, rt, ref["lat"]))
-    lon0 = float(np.interp(t_org, rt, ref["lon"]))
-    h0 = float(np.interp(t_org, rt, ref["height"]))
-    ref_ned = _ned(ref["lat"], ref["lon"], ref["height"], lat0, lon0, h0)
-    ref_n = np.interp(t, rt, ref_ned[:, 0])
-    ref_e = np.interp(t, rt, ref_ned[:, 1])
-    ref["lat"] = ref["lon"] = ref["height"] = None     # read no more (a day's solution epochs: 7 MB a column)
-    sol_ned = _ned(lat_s.values[sel], lon_s.values[sel], h0, lat0, lon0, h0)
-    dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
-    del sol_ned
-    release_mapped()
-    hor = np.hypot(dn, de)
-    t = keep(t)
-    trace.add("error/north_m", t, keep(dn), "m", role="error")
-    trace.add("error/east_m", t, keep(de), "m", role="error")
-    trace.add("error/horizontal_m", t, keep(hor), "m", role="error")
-    trace.add("reference/ned_m", t, keep(np.column_stack([ref_n, ref_e])), "m", ("north", "east"),
+    lat0, lon0, h0 = ref.set_origin(max(outage_start_ns, ref.first_ns))
+    cols = [_column(store) for _ in range(4)]      # north, east, horizontal, the reference's (north, east)
+    for a, b in _pieces(len(t)):
+        ref_n, ref_e = ref.ned(t[a:b])
+        sol_ned = lla_to_ned(lat[a:b], lon[a:b], h0, lat0, lon0, h0)
+        dn, de = sol_ned[:, 0] - ref_n, sol_ned[:, 1] - ref_e
+        for col, x in zip(cols, (dn, de, np.hypot(dn, de), np.column_stack([ref_n, ref_e]))):
+            col.add(x)
+        del sol_ned, dn, de, ref_n, ref_e
+        release_mapped()
+    dn, de, hor, ref_ne = (c.whole() for c in cols)
+    t_keep = store.put(t) if store is not None else t
+    trace.add("error/north_m", t_keep, dn, "m", role="error")
+    trace.add("error/east_m", t_keep, de, "m", role="error")
+    trace.add("error/horizontal_m", t_keep, hor, "m", role="error")
+    trace.add("reference/ned_m", t_keep, ref_ne, "m", ("north", "east"),
               role="truth", of="position/ned_m" if "position/ned_m" in trace else None)
-    baseline = _baseline_errors(trace, ref_ned, rt, lat0, lon0, h0, outage_start_ns)
-    del ref_ned
-    release_mapped()
+    del ref_ne
+    baseline = _baseline_errors(trace, ref, lat0, lon0, h0, outage_start_ns)
     m: dict = {
-        "reference": ref["kind"],
+        "reference": ref.kind,
         "outage_s": (int(t[-1]) - outage_start_ns) * 1e-9,
         "final_horizontal_error_m": float(hor[-1]),
-        "max_horizontal_error_m": float(hor.max()),
+        "max_horizontal_error_m": _max_abs(hor),
         **baseline,
         "p95_horizontal_error_m": float(np.percentile(hor, 95)),
         "final_north_error_m": float(dn[-1]),
         "final_east_error_m": float(de[-1]),
         "runtime_s": trace.summary.get("runtime_s"),
     }
-    del dn, de, hor, ref_n, ref_e
+    del dn, de, hor
+    release_mapped()
     # heading
     m["max_heading_error_deg"] = None
-    if "solution/heading_rad" in trace and ref["heading"] is not None:
+    if "solution/heading_rad" in trace and ref.has_heading:
         hs = trace["solution/heading_rad"]
-        inside = (hs.t_ns >= t[0]) & (hs.t_ns <= t[-1])
-        th = hs.t_ns[inside]
-        hv = hs.values[inside]
-        del inside
-        if isinstance(ref["heading"], tuple):
-            h_t, h_v = ref["heading"]
-        else:
-            h_t, h_v = rt, ref["heading"]
-        if len(th) and len(h_t) > 1:
-            if not (unwrapped and not isinstance(ref["heading"], tuple)):
-                h_v = np.unwrap(h_v)         # what _interp_angle unwraps, once
-            # over pieces of the epochs (np.interp's and wrap_pi's values are each epoch's own: the same bits)
-            err = np.empty(len(th))
-            for a in range(0, len(th), NED_PIECE_ROWS):
-                b = a + NED_PIECE_ROWS
-                err[a:b] = wrap_pi(hv[a:b] - _interp_angle(th[a:b], h_t, h_v, True))
-            m["max_heading_error_deg"] = float(np.max(np.abs(err)) / DEG)
-            trace.add("error/heading_rad", keep(th), keep(err), "rad", role="error")
-            del err
-        del th, hv
-        release_mapped()
+        inside = _span(hs.t_ns, int(t[0]), int(t[-1]))
+        err = _errors_over(trace, "error/heading_rad", hs.t_ns[inside], hs.values[inside],
+                           lambda q, v: wrap_pi(v - wrap_pi(ref.heading(q))), "rad", store)
+        if err is not None:
+            m["max_heading_error_deg"] = _max_abs(err) / DEG
+        del err
     # speed
     m["speed_error_sd_mps"] = m["speed_error_max_mps"] = m["dvl_speed_error_sd_mps"] = None
-    if ref["speed"] is not None:
-        sp_t = ref.get("speed_t", rt)
+    if ref.has_speed:
+        lo, hi = ref.speed_span()
+        lo = max(outage_start_ns, lo)
         if "solution/speed_mps" in trace:
             ss = trace["solution/speed_mps"]
-            k = (ss.t_ns >= max(outage_start_ns, sp_t[0])) & (ss.t_ns <= sp_t[-1])
-            if k.any():
-                err = ss.values[k] - np.interp(ss.t_ns[k], sp_t, ref["speed"])
+            k = _span(ss.t_ns, lo, hi)
+            err = _errors_over(trace, "error/speed_mps", ss.t_ns[k], ss.values[k], lambda q, v: v - ref.speed(q),
+                               "m/s", store)
+            if err is not None:
                 m["speed_error_sd_mps"] = float(np.std(err))
-                m["speed_error_max_mps"] = float(np.max(np.abs(err)))
-                trace.add("error/speed_mps", keep(ss.t_ns[k]), keep(err), "m/s", role="error")
-                del err
-        dt_, dv_ = dvl_sp if dvl_sp is not None else dvl_speed(trial)
-        k = (dt_ >= max(outage_start_ns, sp_t[0])) & (dt_ <= sp_t[-1])
-        if k.any():
-            err = dv_[k] - np.interp(dt_[k], sp_t, ref["speed"])
-            m["dvl_speed_error_sd_mps"] = float(np.std(err))
-            trace.add("error/dvl_speed_mps", keep(dt_[k]), keep(err), "m/s", role="error")
+                m["speed_error_max_mps"] = _max_abs(err)
             del err
+        dt_, dv_ = dvl_speed(trial)
+        release_mapped()          # what it read of the IMU rows on disk (the block replay's)
+        k = _span(dt_, lo, hi)
+        err = _errors_over(trace, "error/dvl_speed_mps", dt_[k], dv_[k], lambda q, v: v - ref.speed(q), "m/s", store)
+        if err is not None:
+            m["dvl_speed_error_sd_mps"] = float(np.std(err))
+        del err
         release_mapped()
     # roll and pitch
     for axis in ("roll", "pitch"):
         key = f"solution/{axis}_rad"
-        if key in trace and ref[axis] is not None:
+        if key in trace and ref.has[axis]:
             s_ = trace[key]
-            a_t = ref.get("att_t", rt)
-            k = (s_.t_ns >= max(outage_start_ns, a_t[0])) & (s_.t_ns <= a_t[-1])
-            if k.any():
-                err = wrap_pi(s_.values[k] - np.interp(s_.t_ns[k], a_t, ref[axis]))
-                m[f"max_{axis}_error_deg"] = float(np.max(np.abs(err)) / DEG)
-                trace.add(f"error/{axis}_rad", keep(s_.t_ns[k]), keep(err), "rad", role="error")
-                del err
+            lo, hi = ref.angle_span(axis)
+            k = _span(s_.t_ns, max(outage_start_ns, lo), hi)
+            err = _errors_over(trace, f"error/{axis}_rad", s_.t_ns[k], s_.values[k],
+                               lambda q, v, axis=axis: wrap_pi(v - ref.angle(axis, q)), "rad", store)
+            if err is not None:
+                m[f"max_{axis}_error_deg"] = _max_abs(err) / DEG
+            del err
             release_mapped()
     for k, v in trace.summary.items():
         m.setdefault(k, v)

@@ -42,7 +42,7 @@ Method 2's trace rows of the IMU and the evaluation's IMU rows go to spill
 columns, and the finishes and the evaluation read the long arrays piece by
 piece (``nav.spill.map_rows``, ``unwrap_rows``, ``interp_sorted``,
 ``release_mapped``; ``nav.evaluate.bracket_rows``), the evaluation putting its
-error series on disk as it adds them (``evaluate(..., put=store.put)``).
+error series on disk as it adds them (``evaluate(..., store=store)``).
 Method 1's GNSS leg (the trial up to the outage start) is held whole until its
 init. What still grows with the trial is the evaluation's reference at the
 truth's rows and its error sections at the trace rate (docs/nav.md).
@@ -754,7 +754,7 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
             trace.summary["method2_runtime_s"] = wall
         trace = _spilled(trace, store)      # the method's series on disk (past the store's limit), and
         store.release()                     # what its finish read of the arrays there let go
-        metrics[n] = evaluate(trace, trial, t_out, put=store.put)   # its series onto disk as they come
+        metrics[n] = evaluate(trace, trial, t_out, store=store)   # its series onto disk as they come
         metrics[n]["compile_s"] = c
         extra = getattr(modules[n], "evaluate_consistency", None)
         if callable(extra):

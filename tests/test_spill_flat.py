@@ -215,7 +215,7 @@ def test_evaluate_by_pieces_onto_disk_is_the_whole_evaluation(sim_result, monkey
     monkeypatch.setattr(dvl_mount, "RATE_PIECE_ROWS", 50)
     store = Spill(0)
     try:
-        part = E.evaluate(b, trial, t_out, put=store.put)
+        part = E.evaluate(b, trial, t_out, store=store)
         assert part == whole and whole["max_roll_error_deg"] is not None
         assert _on_disk(b["error/horizontal_m"].values) and set(a.series) == set(b.series)
         for k, s in a.series.items():
