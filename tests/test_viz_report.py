@@ -277,3 +277,29 @@ def test_speed_figure_takes_the_speed_filter_error_where_the_position_took_the_d
     kt, err = speed_filter_error(tr)
     np.testing.assert_array_equal(kt, t[::10][5:])           # within the error's epochs (the outage)
     np.testing.assert_allclose(err, -0.02, atol=1e-6)
+
+
+def test_turn_numbers_that_would_overlap_are_left_out(tmp_path):
+    """Nine turns in the first hour of a day: one number in their place (each shown readable), every shading kept;
+    the same turns over their own hour: every number."""
+    from viz import report as R
+
+    t0 = 0
+    spans = [(int((300 + 400 * k) * 1e9), int((360 + 400 * k) * 1e9)) for k in range(9)]
+    for hours, shown in ((24, None), (1, 9)):
+        fig, (ax,) = R._figure()
+        ax.plot([0, hours * 3600 / R._TIME_UNIT[0] * 1e9], [0, 1])
+        R._mark_turns(ax, spans, t0)
+        written = []
+        R._save(fig, tmp_path, f"turns{hours}.png", written)
+        numbers = [t for t in ax.texts if t.get_gid() == R.TURN_NUMBER]
+        assert len(ax.patches) == 9  # every turn shaded
+        if shown is None:
+            assert 1 <= len(numbers) < 9 and numbers[0].get_text() == "1"
+        else:
+            assert len(numbers) == shown
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        renderer = FigureCanvasAgg(fig).get_renderer()
+        boxes = sorted((t.get_window_extent(renderer) for t in numbers), key=lambda b: b.x0)
+        assert all(b.x0 >= a.x1 for a, b in zip(boxes, boxes[1:]))  # none overlapping

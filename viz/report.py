@@ -113,6 +113,7 @@ def _save(fig, out_dir: Path, name: str, written: list[Path], layout: bool = Tru
     path = out_dir / name
     if layout:
         fig.tight_layout()
+    _thin_turn_numbers(fig)
     try:
         fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})  # zlib's fastest: files ~10 % larger
     except OSError as exc:
@@ -225,7 +226,29 @@ def _mark_turns(ax, spans, t0, label=True, numbers=True):
                    label="turn (numbered as on the trajectory)" if (label and i == 0) else None)
         if numbers and len(spans) <= MAX_NUMBERED_TURNS:
             ax.text((a + b - 2 * t0) / (2 * _TIME_UNIT[0]), 0.985, str(i + 1), transform=ax.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=7, color="#666666", clip_on=True)
+                    ha="center", va="top", fontsize=7, color="#666666", clip_on=True, gid=TURN_NUMBER)
+
+
+#: the gid of a turn's number on a time axis (:func:`_thin_turn_numbers`)
+TURN_NUMBER = "turn-number"
+
+
+def _thin_turn_numbers(fig) -> None:
+    """A turn's number left out where it would overlap the one before it on its axes (turns close together on a
+    long time axis: nine turns in the first hour of a 24-hour trial would be one smudge), so that every number
+    shown can be read; the shading of every turn stays."""
+    get = getattr(fig.canvas, "get_renderer", None)   # the report's Agg canvas
+    if get is None:
+        return
+    renderer = get()
+    for ax in fig.axes:
+        last = None
+        for text in sorted((t for t in ax.texts if t.get_gid() == TURN_NUMBER), key=lambda t: t.get_position()[0]):
+            box = text.get_window_extent(renderer)
+            if last is not None and box.x0 < last.x1 + 2.0:
+                text.remove()
+            else:
+                last = box
 
 
 def _outage_line(ax, t0_is_outage: bool):

@@ -56,7 +56,9 @@ def replay_available(path, method_spec: str, outage_start=None, args=None):
     if not available:
         raise ReplayError(f"none of {', '.join(names)} is available in this version of seatrial")
     config = method_configs(args, available)
-    trial, traces, summary = replay(path, available, outage_start=outage_start, config=config)
+    # streamed (flat memory): the report and the recording draw the non-IMU streams and the traces, which the
+    # block replay gives (on disk past a bounded memory, nav.spill), not the IMU's raw samples
+    trial, traces, summary = replay(path, available, outage_start=outage_start, config=config, stream=True)
     from seatrial.commands.replay import say_mounting, say_warnings
 
     say_mounting(trial)
