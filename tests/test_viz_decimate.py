@@ -44,3 +44,27 @@ def test_nan_samples_and_empty_bins_left_out_2d():
 def test_length_mismatch_said():
     with pytest.raises(ValueError, match="3 times but 2 values"):
         envelope(np.arange(3), np.arange(2.0))
+
+
+@pytest.mark.parametrize("seed", [3, 8])
+def test_by_pieces_is_the_whole_binning_bit_for_bit(seed, monkeypatch):
+    """A long series binned piece by piece (each piece ending where a bin ends) gives the whole series' bins:
+    the same times, means, minima and maxima, to the bit; with NaNs, a gap (empty bins) and 2-D values."""
+    import viz.decimate as D
+
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.integers(5_000_000, 15_000_000, 60_000)).astype(np.int64)  # jittered 100 Hz, ns
+    t[30_000:] += 3_600 * 10**9                                                    # an hour without data
+    y = np.c_[rng.normal(0.0, 1.0, t.size), np.cumsum(rng.normal(0.0, 0.1, t.size))]
+    y[rng.integers(0, t.size, 300), 0] = np.nan
+    for values in (y, y[:, 1]):
+        for points in (4000, 997, 1):
+            whole = envelope(t, values, points)
+            for rows in (7, 1_000, 33_333):
+                monkeypatch.setattr(D, "PIECE_ROWS", rows)
+                part = envelope(t, values, points)
+                monkeypatch.undo()
+                assert part.decimated and whole.decimated
+                for a, b in zip(whole[:4], part[:4]):
+                    assert a.shape == b.shape and a.dtype == b.dtype
+                    assert np.array_equal(a.view(np.uint8), b.view(np.uint8))

@@ -9,6 +9,11 @@ excursion at a resolution a person can use.
 
 Series short enough to show as they are (at most ``max_points`` samples) come
 back unchanged, with min = max = the value.
+
+A long series is binned a piece at a time (:data:`PIECE_ROWS` rows, each
+piece ending where a bin ends, so every bin is reduced as the whole series'
+would be: the same values), the pages read of a series on disk let go after
+each piece: a day's series costs a piece's temporaries, not ten copies of it.
 """
 
 from __future__ import annotations
@@ -16,6 +21,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+
+from nav.spill import release_mapped
+
+#: the rows of a piece of a long series binned at a time (its temporaries: about ten arrays of a piece)
+PIECE_ROWS = 1 << 18
 
 
 class Envelope(NamedTuple):
@@ -44,12 +54,38 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> Envelope:
         raise ValueError("envelope: max_points must be at least 1")
     if t.size <= max_points:
         return Envelope(t.astype(np.float64), y, y, y, False)
-    tf = t.astype(np.float64)
-    t0, t1 = tf[0], tf[-1]
+    t0, t1 = float(t[0]), float(t[-1])
     span = t1 - t0
     if not span > 0:
-        return Envelope(tf[:1], np.nanmean(y[:1], axis=0, keepdims=True), y[:1], y[:1], True)
-    idx = np.minimum(((tf - t0) / span * max_points).astype(np.int64), max_points - 1)
+        return Envelope(t[:1].astype(np.float64), np.nanmean(y[:1], axis=0, keepdims=True), y[:1], y[:1], True)
+    n = t.shape[0]
+    if n <= PIECE_ROWS:
+        return _bins(t, y, t0, span, max_points)
+    parts, a = [], 0
+    while a < n:       # pieces that end where a bin ends: each bin's reductions are the whole series' own
+        b = min(a + PIECE_ROWS, n)
+        while b < n:
+            ext = _bin_index(t[b - 1:b + PIECE_ROWS], t0, span, max_points)
+            change = np.flatnonzero(ext[1:] != ext[0])
+            if change.size:
+                b += int(change[0])
+                break
+            b = min(b + PIECE_ROWS, n)
+        parts.append(_bins(t[a:b], y[a:b], t0, span, max_points))
+        a = b
+        release_mapped()   # a series on disk (a streamed replay's): the pages of this piece let go
+    return Envelope(*(np.concatenate([getattr(e, f) for e in parts]) for f in ("t", "mean", "lo", "hi")), True)
+
+
+def _bin_index(t, t0: float, span: float, max_points: int) -> np.ndarray:
+    """The bin of each time (of ``max_points`` equal bins from ``t0`` over ``span``)."""
+    return np.minimum(((np.asarray(t).astype(np.float64) - t0) / span * max_points).astype(np.int64), max_points - 1)
+
+
+def _bins(t, y, t0: float, span: float, max_points: int) -> Envelope:
+    """:func:`envelope`'s bins of the rows ``t``, ``y`` (whole bins: a bin starts at the first row)."""
+    y = np.asarray(y, dtype=np.float64)
+    idx = _bin_index(t, t0, span, max_points)
     # Bin boundaries in sample index: t is increasing, so every bin is one run.
     starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
     two_d = y.ndim == 2

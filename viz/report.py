@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from viz import layout as L
+from nav.spill import release_mapped
 from viz.decimate import envelope
 from viz.errors import NothingToDrawError, VizError
 
@@ -120,6 +121,7 @@ def _save(fig, out_dir: Path, name: str, written: list[Path], layout: bool = Tru
         raise VizError(f"{path}: {exc.strerror or exc}") from None
     finally:
         plt.close(fig)
+        release_mapped()   # the pages the figure read of the traces on disk (a streamed replay's) let go
     written.append(path)
 
 
