@@ -303,3 +303,22 @@ def test_turn_numbers_that_would_overlap_are_left_out(tmp_path):
         renderer = FigureCanvasAgg(fig).get_renderer()
         boxes = sorted((t.get_window_extent(renderer) for t in numbers), key=lambda b: b.x0)
         assert all(b.x0 >= a.x1 for a, b in zip(boxes, boxes[1:]))  # none overlapping
+
+
+def test_distance_run_by_pieces_and_at_its_rows_is_the_whole_sum(run, monkeypatch):
+    """distance_run summed a few rows at a time gives the whole running sum, bit for bit; kept only at the rows
+    around some times it interpolates there as the whole does, and its last row is the whole distance."""
+    from viz import report as R
+
+    trial, traces, summary = run
+    t0 = summary["outage_start_ns"]
+    t, d = R.distance_run(trial, t0)
+    assert d[-1] > 100.0 and np.all(np.diff(d) >= 0)
+    q = np.sort(np.random.default_rng(4).integers(int(t[0]), int(t[-1]), 500))
+    for rows in (7, 1_000):
+        monkeypatch.setattr(R, "DISTANCE_PIECE_ROWS", rows)
+        tp, dp = R.distance_run(trial, t0)
+        assert np.array_equal(tp, t) and np.array_equal(dp.view(np.uint8), d.view(np.uint8))
+        ta, da = R.distance_run(trial, t0, at=[q])
+        assert len(ta) < len(t) and da[-1] == d[-1]
+        assert np.array_equal(np.interp(q.astype(float), ta.astype(float), da), np.interp(q.astype(float), t.astype(float), d))

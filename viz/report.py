@@ -144,22 +144,55 @@ def _reference_latlon(trial):
     return None
 
 
-def distance_run(trial, t0_ns) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t_ns, metres run over ground since t0_ns) along the reference track; None without one."""
+#: the reference rows of a piece of :func:`distance_run`
+DISTANCE_PIECE_ROWS = 1 << 16
+
+
+def distance_run(trial, t0_ns, at: list | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t_ns, metres run over ground since t0_ns) along the reference track; None without one.
+
+    ``at`` (a list of arrays of times, ns): the distance only at the reference rows around those times, and its
+    first and last (:func:`nav.evaluate.bracket_rows`): ``np.interp`` to those times gives what it gives on every
+    row, bit for bit, and ``[-1]`` is the whole distance. The track is summed a piece of rows at a time (the
+    plane coordinates of each point its own, the running sum carried), so that a day of a 100 Hz truth costs a
+    piece's temporaries."""
     from nav.earth import lla_to_ned
+    from nav.evaluate import bracket_rows
 
     ref = _reference_latlon(trial)
     if ref is None or t0_ns is None:
         return None
     _, t, lat, lon = ref
     t = np.asarray(t, dtype=np.int64)
-    keep = (t >= t0_ns) & np.isfinite(lat) & np.isfinite(lon)
-    if keep.sum() < 2:
+    first = int(np.searchsorted(t, t0_ns, "left"))
+    if np.all(t[first:] >= t0_ns):   # sorted: the rows from t0_ns on are one span (views of it)
+        t, lat, lon = t[first:], lat[first:], lon[first:]
+    else:
+        keep = t >= t0_ns
+        t, lat, lon = t[keep], np.asarray(lat)[keep], np.asarray(lon)[keep]
+    finite = np.isfinite(lat) & np.isfinite(lon)
+    if not finite.all():
+        t, lat, lon = t[finite], np.asarray(lat)[finite], np.asarray(lon)[finite]
+    del finite
+    if len(t) < 2:
         return None
-    t, lat, lon = t[keep], np.asarray(lat)[keep], np.asarray(lon)[keep]
-    p = lla_to_ned(lat, lon, np.zeros(lat.shape), float(lat[0]), float(lon[0]), 0.0)
-    step = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
-    return t, np.r_[0.0, np.cumsum(step)]
+    rows = np.arange(len(t)) if at is None else bracket_rows(t, at)
+    d = np.empty(len(rows))
+    lat0, lon0 = float(lat[0]), float(lon[0])
+    prev, carry, k = None, 0.0, 0
+    for a in range(0, len(t), DISTANCE_PIECE_ROWS):
+        b = min(a + DISTANCE_PIECE_ROWS, len(t))
+        la, lo = np.asarray(lat[a:b]), np.asarray(lon[a:b])
+        p = lla_to_ned(la, lo, np.zeros(la.shape), lat0, lon0, 0.0)[:, :2]
+        q = p if prev is None else np.vstack([prev, p])
+        step = np.hypot(np.diff(q[:, 0]), np.diff(q[:, 1]))
+        run = np.cumsum(np.r_[carry, step])          # one running sum, its additions in order
+        run = run if prev is None else run[1:]       # the distance at rows a .. b-1
+        m = int(np.searchsorted(rows, b, "left"))
+        d[k:m] = run[rows[k:m] - a]
+        k, prev, carry = m, p[-1:], float(run[-1])
+        release_mapped()   # a truth on disk (a streamed replay's): the pages of this piece let go
+    return t[rows], d
 
 
 def turns(trial, min_rate_deg_s: float = 0.5, min_length_s: float = 20.0) -> tuple[list[tuple[int, int]], str]:
@@ -275,6 +308,21 @@ def _error_xlim(axes, series, t0):
             ax.set_xlim((lo - pad - t0) / _TIME_UNIT[0], (hi + pad - t0) / _TIME_UNIT[0])
 
 
+#: the rows of a table read a piece at a time (:func:`_table_column`)
+TABLE_PIECE_ROWS = 1 << 16
+
+
+def _table_column(values, j: int) -> np.ndarray:
+    """Column ``j`` of a (N, K) table as float64, read a piece of rows at a time and the pages read of a table on
+    disk let go after each (a column of a row-major table touches every page of it: a day of Method 2's sd
+    table is 100 MB of pages, of which a column is 7 MB)."""
+    out = np.empty(values.shape[0])
+    for a in range(0, values.shape[0], TABLE_PIECE_ROWS):
+        out[a:a + TABLE_PIECE_ROWS] = values[a:a + TABLE_PIECE_ROWS, j]
+        release_mapped()
+    return out
+
+
 def _state_sd(trace, label: str):
     """(t_ns, sd) of one error state by its column label in any ``sd`` table; None if absent.
 
@@ -283,7 +331,7 @@ def _state_sd(trace, label: str):
     """
     for s in trace.series.values():
         if s.role == "sd" and s.labels and label in s.labels and s.t_ns.size:
-            return s.t_ns, np.asarray(s.values[:, s.labels.index(label)], dtype=np.float64)
+            return s.t_ns, _table_column(s.values, s.labels.index(label))
     return None
 
 
@@ -400,7 +448,9 @@ def distance_percentages(trial, traces, t0) -> dict[str, tuple[float, float, flo
 
     {} without a reference track.
     """
-    run = distance_run(trial, t0)
+    series = [s for tr in traces.values() if (s := tr.series.get("error/horizontal_m")) is not None
+              and s.values.ndim == 1 and s.t_ns.size]
+    run = distance_run(trial, t0, at=[s.t_ns for s in series])
     if run is None:
         return {}
     tr_ns, d = run
@@ -424,7 +474,7 @@ def _horizontal(trial, traces, t0, t0_is_outage, spans, paper, out_dir, written)
     have = _error_figure_base(traces, "error/horizontal_m", t0)
     if not have:
         return {}
-    run = distance_run(trial, t0) if t0_is_outage else None
+    run = distance_run(trial, t0, at=[]) if t0_is_outage else None   # its whole distance: the last row
     colors = _colors(traces)
     fig, axes = _figure(2 if run is not None else 1, height=3.4)
     ax = axes[0]
@@ -623,12 +673,12 @@ def _speed_sd(trace):
     if s is not None and s.labels and s.role == "sd":
         for lab in ("vx_mps", "vx"):
             if lab in s.labels:
-                return s.t_ns, np.asarray(s.values[:, s.labels.index(lab)], float)
+                return s.t_ns, _table_column(s.values, s.labels.index(lab))
     sn, se = _state_sd(trace, "dv_n"), _state_sd(trace, "dv_e")
     v = trace.series.get("solution/v_n_mps")
     if sn is None or se is None or v is None or not np.array_equal(sn[0], v.t_ns):
         return None
-    vn, ve = np.asarray(v.values[:, 0], float), np.asarray(v.values[:, 1], float)
+    vn, ve = _table_column(v.values, 0), _table_column(v.values, 1)
     sp = np.hypot(vn, ve)
     with np.errstate(invalid="ignore", divide="ignore"):
         sd = np.where(sp > 0.2, np.hypot(vn * sn[1], ve * se[1]) / sp, np.hypot(sn[1], se[1]))
