@@ -360,6 +360,7 @@ def _trajectory(trial, traces, outage_ns, spans, paper, out_dir, written) -> Non
 
     def ne(lat, lon):
         lat, lon = np.asarray(lat, float), np.asarray(lon, float)
+        release_mapped()   # a thinned track of a truth on disk still touched every page of it: let go
         p = lla_to_ned(lat, lon, np.zeros(np.shape(lat)), lat0, lon0, 0.0)
         return p[..., 0], p[..., 1]
 
