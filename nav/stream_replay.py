@@ -44,8 +44,10 @@ piece (``nav.spill.map_rows``, ``unwrap_rows``, ``interp_sorted``,
 ``release_mapped``; ``nav.evaluate.bracket_rows``), the evaluation putting its
 error series on disk as it adds them (``evaluate(..., store=store)``).
 Method 1's GNSS leg (the trial up to the outage start) is held whole until its
-init. What still grows with the trial is the evaluation's reference at the
-truth's rows and its error sections at the trace rate (docs/nav.md).
+init. The evaluation goes by pieces of each series' epochs, the truth read
+at the rows around each piece only (``nav.evaluate``); what still grows with
+the trial is the stepping's heap (about 1 MB an hour) and the one column the
+evaluation's sd and percentile copy (docs/nav.md).
 
 Returns None (the caller loads the trial whole) when the trial cannot be
 replayed this way: a method without init/step, a file whose rows come too
