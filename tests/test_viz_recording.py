@@ -314,3 +314,21 @@ def test_dzupt_updates_sit_on_the_bias_they_update():
     assert titles["heading bias (deg/s) with each DZUPT update"] == ["/method1/heading/bias_rad_s",
                                                                       "/method1/dzupt/bias_rad_s/epochs"]
     assert titles["heading (deg/s)"] == ["/method1/heading/yaw_rate_rad_s"]  # the rate on its own axis
+
+
+def test_table_columns_by_pieces_are_the_whole_table_scaled(monkeypatch):
+    """A recording's K-column series read a group of columns and a piece of rows at a time: the values of the
+    whole table times its units' scales, bit for bit (what the plan sent before)."""
+    import numpy as np
+
+    from viz import recording as R
+
+    rng = np.random.default_rng(21)
+    table = rng.normal(size=(5_003, 7))
+    scale = np.array([1.0, 57.29577951308232, 1e3, 1.0, 0.5, 3.6, 180.0 / np.pi])
+    whole = table * scale
+    for rows in (7, 1_000, 1 << 16):
+        monkeypatch.setattr(R, "TABLE_PIECE_ROWS", rows)
+        for cols in ([0], [1, 2, 3], [6, 4]):
+            got = R._table_columns(table, cols, scale)
+            assert np.array_equal(got.view(np.uint8), np.ascontiguousarray(whole[:, cols]).view(np.uint8))

@@ -588,22 +588,40 @@ def _plan_line(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> No
     plots.view(group, key, path, name)
 
 
+#: the rows of a table read a piece at a time (:func:`_table_columns`)
+TABLE_PIECE_ROWS = 1 << 16
+
+
+def _table_columns(values, cols: list[int], scale: np.ndarray) -> np.ndarray:
+    """Columns ``cols`` of a (N, K...) table as float64, each times its ``scale`` (one value a column of the
+    table), read a piece of rows at a time and the pages read of a table on disk let go after each: the same
+    values as the whole table scaled, without it in memory (a day of Method 2's 21-column covariance
+    diagonal at 10 Hz is 145 MB, of which a group of three columns is 21 MB)."""
+    a = np.asarray(values).reshape(values.shape[0], -1)
+    out = np.empty((a.shape[0], len(cols)))
+    for i in range(0, a.shape[0], TABLE_PIECE_ROWS):
+        out[i:i + TABLE_PIECE_ROWS] = np.asarray(a[i:i + TABLE_PIECE_ROWS][:, cols], dtype=np.float64) * scale[cols]
+        release_mapped()
+    return out
+
+
 def _plan_columns(plan, plots, group, name, path, rest, s, band, max_rate_hz) -> None:
     """A K-column series: one entity per unit (and label prefix when wide), or per column with its sd band."""
     b = L.SD_BOUND
-    v = np.asarray(s.values, dtype=np.float64).reshape(s.values.shape[0], -1)
-    labels = list(s.labels) if s.labels else [f"{j}" for j in range(v.shape[1])]
+    width = int(np.prod(s.values.shape[1:], dtype=np.int64))
+    labels = list(s.labels) if s.labels else [f"{j}" for j in range(width)]
     units = [L.series_unit(s.unit, rest) if s.unit.strip() else L.series_unit("", lab) for lab in labels]
     if not s.unit.strip() and all(u[0] == "" for u in units):
         units = [L.series_unit("", rest)] * len(labels)
-    v = v * np.array([u[1] for u in units])
+    scale = np.array([u[1] for u in units], dtype=np.float64)
     truth = s.role == "truth"
     if band is not None:
-        sd = band[0].reshape(v.shape) * np.array([u[1] for u in units])
         for j, lab in enumerate(labels):
             cj = L.palette(j)
             sub = f"{path}/{L.entity_part(lab)}"
-            _lines(plan, sub, s.t_ns, np.column_stack([v[:, j], v[:, j] + b * sd[:, j], v[:, j] - b * sd[:, j]]),
+            vj = _table_columns(s.values, [j], scale)[:, 0]
+            sdj = _table_columns(band[0], [j], scale)[:, 0]
+            _lines(plan, sub, s.t_ns, np.column_stack([vj, vj + b * sdj, vj - b * sdj]),
                    [L.series_label(f"{L.strip_unit_suffix(rest)} {lab}", units[j][0]),
                     f"{L.strip_unit_suffix(lab)} +{b:g} sd", f"{L.strip_unit_suffix(lab)} -{b:g} sd"],
                    [cj, _dim(cj), _dim(cj)], widths=[1.5, 1.0, 1.0], max_rate_hz=max_rate_hz)
@@ -613,7 +631,7 @@ def _plan_columns(plan, plots, group, name, path, rest, s, band, max_rate_hz) ->
     keys: dict[str, list[int]] = {}
     for j, lab in enumerate(labels):
         key = _key(units[j][0], s)
-        if v.shape[1] > SPLIT_COLUMNS and "_" in lab:
+        if width > SPLIT_COLUMNS and "_" in lab:
             key = f"{units[j][0]}|{s.panel or ''}|{lab.split('_', 1)[0]}"
         keys.setdefault(key, []).append(j)
     for key, cols in keys.items():
@@ -625,7 +643,7 @@ def _plan_columns(plan, plots, group, name, path, rest, s, band, max_rate_hz) ->
         # a column's name says which series it is of: "innovation direction (deg)", not "direction (deg)"
         base = L.strip_unit_suffix(rest).replace("_", " ")
         colors = [L.REFERENCE_LINE_COLOR if truth else plots.color_in(group, vkey) for _ in cols]
-        _lines(plan, sub, s.t_ns, v[:, cols],
+        _lines(plan, sub, s.t_ns, _table_columns(s.values, cols, scale),
                [L.series_label(f"{base} {L.strip_unit_suffix(labels[j])}", units[j][0]) + (" (reference)" if truth else "")
                 for j in cols],
                colors, widths=[1.0] * len(cols) if truth else None, max_rate_hz=max_rate_hz)
