@@ -41,9 +41,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import importlib
 import os
 import re
+import threading
 import time
 from collections.abc import Iterable, Mapping
 
@@ -194,18 +196,42 @@ def finite_inputs(trial: Trial) -> Trial:
 
 @contextlib.contextmanager
 def _machine_code_time():
-    """Seconds numba spent compiling or loading machine code from its cache while the block ran.
+    """Seconds numba spent compiling or loading machine code from its cache for this thread while the block ran.
 
-    Both happen under numba's compiler lock, whose start and end are events of
-    numba's public event API (``numba:compiler_lock``); a TimingListener
-    counts the outermost acquisitions only. Yields a function returning the
-    seconds so far (0.0 when nothing was compiled or loaded).
+    Both happen under numba's compiler lock, whose start (before the lock is
+    taken: the wait for it counts) and end are events of numba's public event
+    API (``numba:compiler_lock``); a TimingListener counts the outermost
+    acquisitions only, and only those of the thread that entered the block
+    (the methods of a replay step in threads of their own, the reader loads
+    its decoder in another: nav.stream_replay). Yields a function returning
+    the seconds so far (0.0 when nothing was compiled or loaded).
     """
     from numba.core import event
 
-    listener = event.TimingListener()
+    listener = _thread_timing_listener()()
     with event.install_listener("numba:compiler_lock", listener):
         yield lambda: listener.duration if listener.done else 0.0
+
+
+@functools.cache
+def _thread_timing_listener():
+    """numba's TimingListener counting the events of the thread that made it only (the class)."""
+    from numba.core import event
+
+    class ThreadTimingListener(event.TimingListener):
+        def __init__(self):
+            super().__init__()
+            self.thread = threading.get_ident()
+
+        def on_start(self, e):
+            if threading.get_ident() == self.thread:
+                super().on_start(e)
+
+        def on_end(self, e):
+            if threading.get_ident() == self.thread:
+                super().on_end(e)
+
+    return ThreadTimingListener
 
 
 def wait_for_warm_up(module) -> float:

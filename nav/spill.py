@@ -26,6 +26,9 @@ takes back when memory is short, even unreleased.
 
 ``limit_bytes=None``: nothing is written (a column is one growing array in memory, ``put`` gives the array
 itself); ``limit_bytes=0``: every row goes to disk (the tests' forced spill).
+
+Threads: several threads may use one store, each with columns of its own (a column is one thread's); the
+store's file names and its lists of mappings are changed under a lock.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import mmap
 import os
 import shutil
 import tempfile
+import threading
 import weakref
 
 import numpy as np
@@ -73,6 +77,9 @@ def _malloc_trim():
 _TRIM = _malloc_trim()
 #: every mapping made, of every store (:func:`release_mapped`: the arrays over them outlive their store)
 _ALL_MAPS: list = []
+#: held while a store names a file or a list of mappings changes: the methods of a block replay step in threads of
+#: their own, each with columns of the one store (nav.stream_replay)
+_LOCK = threading.RLock()
 
 
 def trim_heap() -> None:
@@ -99,11 +106,12 @@ class Spill:
         self._finalizer = None
 
     def _path(self) -> str:
-        if self.folder is None:
-            self.folder = tempfile.mkdtemp(prefix="seatrial-spill-", dir=self.parent)
-            self._finalizer = weakref.finalize(self, shutil.rmtree, self.folder, True)
-        self.count += 1
-        return os.path.join(self.folder, f"{self.count:06d}.bin")
+        with _LOCK:
+            if self.folder is None:
+                self.folder = tempfile.mkdtemp(prefix="seatrial-spill-", dir=self.parent)
+                self._finalizer = weakref.finalize(self, shutil.rmtree, self.folder, True)
+            self.count += 1
+            return os.path.join(self.folder, f"{self.count:06d}.bin")
 
     def _map(self, path: str, dtype: np.dtype, shape: tuple) -> np.ndarray:
         """The rows in ``path`` as a read-only array over a mapping of it; the file unlinked."""
@@ -117,8 +125,9 @@ class Spill:
             os.remove(path)
         except OSError:        # a system that keeps a mapped file: removed with the folder
             pass
-        self.maps.append(weakref.ref(mm))
-        _ALL_MAPS.append(self.maps[-1])
+        with _LOCK:
+            self.maps.append(weakref.ref(mm))
+            _ALL_MAPS.append(self.maps[-1])
         a = np.frombuffer(mm, dtype=dtype, count=n).reshape(shape)
         return a
 
@@ -136,7 +145,8 @@ class Spill:
             np.ascontiguousarray(a).tofile(path)
         except OSError as exc:
             raise _failed(exc, path or self.parent or tempfile.gettempdir()) from exc
-        self.bytes_written += a.nbytes
+        with _LOCK:
+            self.bytes_written += a.nbytes
         return self._map(path, a.dtype, a.shape)
 
     def column(self) -> Column:
@@ -148,7 +158,8 @@ class Spill:
         ``trim`` False: not the heap)."""
         if trim:
             trim_heap()
-        self.maps = _drop_pages(self.maps)
+        with _LOCK:
+            self.maps = _drop_pages(self.maps)
 
     def close(self) -> None:
         """The folder removed; the arrays handed out stay valid (their files are unlinked, their mappings kept)."""
@@ -162,7 +173,8 @@ def release_mapped() -> None:
     trim, whatever store made it, closed or not): for code that reads long arrays it was handed, which may be
     on disk, not knowing the store (:mod:`nav.evaluate` reading a day of truth a piece at a time, the
     recording of a streamed replay). Nothing when no array on disk is alive."""
-    _ALL_MAPS[:] = _drop_pages(_ALL_MAPS)
+    with _LOCK:
+        _ALL_MAPS[:] = _drop_pages(_ALL_MAPS)
 
 
 def _drop_pages(refs: list) -> list:
@@ -288,7 +300,8 @@ class Column:
         except OSError as exc:
             raise _failed(exc, self.path or self.store.parent or tempfile.gettempdir()) from exc
         self.on_disk += len(rows)
-        self.store.bytes_written += rows.nbytes
+        with _LOCK:
+            self.store.bytes_written += rows.nbytes
 
     def add(self, rows) -> None:
         if self.done:

@@ -57,6 +57,8 @@ the blocks they would have changed.
 from __future__ import annotations
 
 import inspect
+import queue
+import threading
 import time
 import warnings
 
@@ -587,6 +589,117 @@ class _Method1:
 
 _STEPPERS = {"method1": _Method1, "method2": _Method2}
 
+#: step the methods in threads of their own (Method 1 in the caller's, each other in one of its own), False: one
+#: after the other in the caller's thread; the results are the same, bit for bit (tests/test_stream_replay.py):
+#: each method's state is its own, and its steps run in the order the blocks come
+THREADS = True
+#: blocks a method's thread may be behind the reader (each waiting block is memory)
+LANE_BLOCKS = 2
+
+
+class _Lane:
+    """One method's steps, each a callable, run in the order given: in the caller's thread (``threaded`` False:
+    :meth:`submit` runs it) or in a thread of its own (the compiled loops release the GIL: the two methods and
+    the reader use both cores).
+
+    A step of a lane's thread that raises ends the lane (its later steps are skipped), the exception kept with
+    the step's number (:meth:`failure`), so that the caller raises what one thread running every step in
+    number order would have raised first (:meth:`Lanes.close`)."""
+
+    def __init__(self, name: str, threaded: bool):
+        self.name = name
+        self.error: tuple[int, BaseException] | None = None
+        self.cancel: float = float("inf")       # steps numbered above this are skipped
+        self.queue: queue.Queue | None = None
+        self.thread = None
+        if threaded:
+            self.queue = queue.Queue(maxsize=LANE_BLOCKS)
+            self.thread = threading.Thread(target=self._work, name=f"seatrial-{name}", daemon=True)
+            self.thread.start()
+
+    def submit(self, seq: int, fn) -> None:
+        if self.thread is None:
+            fn()                                 # raises in the caller
+        else:
+            self.queue.put((seq, fn))
+
+    def _work(self) -> None:
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            seq, fn = item
+            if self.error is not None or seq > self.cancel:
+                continue
+            try:
+                fn()
+            except BaseException as exc:  # noqa: BLE001 - raised by the caller (Lanes.close)
+                self.error = (seq, exc)
+
+    def close(self, cancel_after: float = float("inf"), wait: bool = True) -> None:
+        """No more steps: the ones numbered up to ``cancel_after`` run, the thread ends (waited for if ``wait``)."""
+        if self.thread is None:
+            return
+        self.cancel = cancel_after
+        self.queue.put(None)
+        if wait:
+            self.thread.join()
+        self.thread = None
+
+    def failure(self, before: float) -> BaseException | None:
+        """The exception of this lane's step numbered below ``before``, if one raised."""
+        return self.error[1] if self.error is not None and self.error[0] < before else None
+
+
+class Lanes:
+    """The methods' lanes (:class:`_Lane`): Method 1's in the caller's thread, each other method's in a thread
+    of its own when :data:`THREADS`. Steps are numbered as one thread would run them: ``seq`` (a block's
+    number) times the number of methods plus the method's place in ``names``."""
+
+    def __init__(self, names):
+        self.names = list(names)
+        self.lanes = {n: _Lane(n, THREADS and n != "method1") for n in self.names}
+        self.failed_at: float = float("inf")    # the step of the caller's thread that raised
+
+    def submit(self, seq: int, steps: dict) -> None:
+        """``steps[name]()`` for each method, numbered ``seq``; a lane's earlier failure raised first."""
+        self._raise_failed(seq * len(self.names))
+        inline = []
+        for i, n in enumerate(self.names):
+            number = seq * len(self.names) + i
+            if self.lanes[n].thread is None:
+                inline.append((number, steps[n]))
+            else:
+                self.lanes[n].submit(number, steps[n])
+        for number, fn in inline:
+            try:
+                fn()
+            except BaseException:
+                self.failed_at = number
+                raise
+
+    def _raise_failed(self, before: float) -> None:
+        for lane in self.lanes.values():
+            if lane.thread is not None and lane.error is not None and lane.error[0] < before:
+                self.close()
+                raise lane.error[1]
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Every lane's thread ended, after its steps (numbered before a failed step of the caller's thread);
+        the exception of the step numbered first among those that raised is raised (``error`` the caller's,
+        if any: raised when no lane's step came before it)."""
+        interrupted = error is not None and not isinstance(error, Exception)
+        for lane in self.lanes.values():
+            lane.close(cancel_after=self.failed_at, wait=not interrupted)   # Ctrl-C: not waited for
+        if interrupted:
+            return
+        failed = [(lane.error[0], lane.error[1]) for lane in self.lanes.values()
+                  if lane.failure(self.failed_at) is not None]
+        if failed:
+            first = min(failed, key=lambda f: f[0])[1]
+            if first is not error:
+                raise first
+
 
 def _read_ahead(reader: TrialBlocks, prepare):
     """``(prepare(block), info, annotations)`` of each block of ``reader``, the next block read by a thread while
@@ -659,21 +772,37 @@ def _replay_blocks(path, names, outage_start, config):
     # a background compile (seatrial demo) is waited for first: compile time, as the warm-up
     compile_s = {n: wait_for_warm_up(modules[n]) for n in names}
     warm = dict(compile_s)
-    if "method2" in names:
+    store = Spill(SPILL_BYTES)
+    runners = {n: _STEPPERS[n](config.get(n), store) for n in names}
+    lanes = Lanes(names)
+    try:
+        out = _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, store, lanes)
+    except BaseException as exc:
+        lanes.close(exc)        # a method's thread's earlier failure is raised instead, as one thread would have
+        raise
+    finally:
+        store.close()           # the folder; the arrays on disk stay valid (their files unlinked, mapped)
+    return out
+
+
+def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, store, lanes):
+    from nav.evaluate import evaluate
+
+    def warm_up():              # Method 2's machine code loaded in its lane, while the first blocks are read
         w = modules["method2"].warm_up()
         compile_s["method2"] += w
         warm["method2"] += w
-    store = Spill(SPILL_BYTES)
-    runners = {n: _STEPPERS[n](config.get(n), store) for n in names}
-    try:
-        return _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, store)
-    finally:
-        store.close()           # the folder; the arrays on disk stay valid (their files unlinked, mapped)
 
+    def feed(n, seen, final):
+        r = runners[n]
+        with _machine_code_time() as numba_s:
+            t0 = time.perf_counter()
+            r.feed(seen, t_out, final)
+            r.seconds += time.perf_counter() - t0
+        compile_s[n] += numba_s()
 
-def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, store):
-    from nav.evaluate import evaluate
-
+    if "method2" in names:
+        lanes.submit(-1, {n: (warm_up if n == "method2" else (lambda: None)) for n in names})
     reader = TrialBlocks(path, batch_bytes=BLOCK_BYTES)
     finite = _Finite()
     eval_imu = None
@@ -681,15 +810,13 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
     start_ns = end_ns = t_out = None
     info0 = None
     pending = None          # one block is held back: the methods must know which block is the last
+    seq = 0
 
     def run(block, final):
+        nonlocal seq
         seen = _blind(block, t_out)
-        for n, r in runners.items():
-            with _machine_code_time() as numba_s:
-                t0 = time.perf_counter()
-                r.feed(seen, t_out, final)
-                r.seconds += time.perf_counter() - t0
-            compile_s[n] += numba_s()
+        lanes.submit(seq, {n: (lambda n=n: feed(n, seen, final)) for n in names})
+        seq += 1
 
     for block, info_now, annotations_now in _read_ahead(reader, lambda raw: finite(calibration.apply(raw))):
         if t_out is None:
@@ -721,6 +848,7 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
         hint = ": give --outage-start" if outage_start is None else ""
         raise ReplayError(f"{what} {_iso(t_out)} is outside the trial ({_iso(start_ns)} to {_iso(end_ns)}){hint}")
     run(pending, True)
+    lanes.close()               # every method's last step done (a lane's failure raised here)
     finite.finish(reader.path)
     del pending
     store.release()             # the heap the blocks freed given back before the finishes (nav.spill.trim_heap:

@@ -139,3 +139,65 @@ def test_results_on_disk_are_the_results_in_memory(rotated_set, monkeypatch):
         assert set(trial_m.streams[g]) == set(trial_d.streams[g]), g
         for c in trial_m.streams[g]:
             assert np.array_equal(trial_m.streams[g][c], trial_d.streams[g][c]), (g, c)
+
+
+def test_methods_in_threads_give_the_one_thread_results(rotated_set, monkeypatch):
+    """The methods stepped in threads of their own (nav.stream_replay.THREADS) give, bit for bit, what stepping
+    them one after the other in one thread gives: every metric, series and event."""
+    monkeypatch.setattr(S, "BLOCK_BYTES", 512 * 1024)                 # many blocks: the threads overlap often
+    threads = []
+    feed = S._Method2.feed
+    monkeypatch.setattr(S._Method2, "feed", lambda self, *a, **k: (threads.append(__import__("threading").current_thread().name),
+                                                                   feed(self, *a, **k))[1])
+    monkeypatch.setattr(S, "THREADS", False)
+    _, traces_1, one = replay(rotated_set, "both", stream=True)
+    assert set(threads) == {"MainThread"}
+    threads.clear()
+    monkeypatch.setattr(S, "THREADS", True)
+    _, traces_2, two = replay(rotated_set, "both", stream=True)
+    assert len(threads) > 10 and set(threads) == {"seatrial-method2"}   # Method 2 did step in its own thread
+    assert two["outage_start_ns"] == one["outage_start_ns"] and two["reference"] == one["reference"]
+    for name in ("method1", "method2"):
+        _exactly_equal(one["methods"][name], two["methods"][name])
+        a, b = traces_1[name], traces_2[name]
+        assert set(a.series) == set(b.series), name
+        for key in a.series:
+            assert np.array_equal(a[key].t_ns, b[key].t_ns), (name, key)
+            assert a[key].values.dtype == b[key].values.dtype, (name, key)
+            assert np.array_equal(a[key].values, b[key].values, equal_nan=a[key].values.dtype.kind == "f"), (name, key)
+        assert [(e.t_ns, e.kind, e.text, e.level) for e in a.events] == [(e.t_ns, e.kind, e.text, e.level) for e in b.events]
+
+
+@pytest.mark.parametrize("first", ["method1", "method2"])
+def test_a_failing_method_in_threads_raises_what_one_thread_raises(rotated_set, monkeypatch, first):
+    """Both methods failing on later blocks: the error of the step one thread would have run first is raised
+    (Method 1's on the block where it fails first, Method 2's when it failed on an earlier block), threads or not."""
+    monkeypatch.setattr(S, "BLOCK_BYTES", 512 * 1024)
+    fails_at = {"method1": 6, "method2": 6}
+    fails_at["method2" if first == "method1" else "method1"] = 9
+
+    feeds = {"method1": S._Method1.feed, "method2": S._Method2.feed}
+
+    def failing(name):
+        feed = feeds[name]
+        count = {"n": 0}
+
+        def f(self, *a, **k):
+            count["n"] += 1
+            if count["n"] == fails_at[name]:
+                raise RuntimeError(f"{name} failed at block {count['n']}")
+            return feed(self, *a, **k)
+        return f, count
+
+    got = {}
+    for threads in (False, True):
+        monkeypatch.setattr(S, "THREADS", threads)
+        f1, c1 = failing("method1")
+        f2, c2 = failing("method2")
+        monkeypatch.setattr(S._Method1, "feed", f1)
+        monkeypatch.setattr(S._Method2, "feed", f2)
+        with pytest.raises(RuntimeError) as err:
+            replay(rotated_set, "both", stream=True)
+        got[threads] = str(err.value)
+        assert c1["n"] >= fails_at["method1"] or c2["n"] >= fails_at["method2"]
+    assert got[False] == got[True] == f"{first} failed at block 6"

@@ -187,7 +187,7 @@ def gated_update(P, nu, H, R, gate, reopen_n, n_rej, v, dx, n_est):
     return status, nis, S, 0, applied
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_block(imu, st, sched, noise, aids, ev, out):
     """Advance the filter over one block; see the module docstring. Returns nothing: st and out are written."""
     nav = st.nav
