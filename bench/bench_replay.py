@@ -12,8 +12,11 @@ PATH defaults to the 70-minute default trial simulated into a temporary file
   timers around its phases: Python imports, numba's start-up (its typing and
   target contexts, paid once per process by the first compiled function),
   loading machine code from numba's cache (count and time), compiling (cache
-  misses), the file load less the above, each method's run less the above,
-  and the rest (calibration, evaluation, the table);
+  misses), ``replay()`` (the file read over blocks, the methods stepped,
+  their finishes and evaluation; numba's start-up and loads included), and
+  the rest (the table); then, inside ``replay()``, each phase's CPU by
+  thread (the reader and Method 2 run in threads of their own beside
+  Method 1: nav.stream_replay) and its wall span;
 * the ``runtime_s`` each method reports.
 
 --cold points NUMBA_CACHE_DIR at an empty directory first, so the first run
@@ -95,29 +98,68 @@ def outer(fn, key):
         finally:
             add(key, t0, (numba_time[0] - n0[0], numba_time[1] - n0[1]))
     return wrapper
-R.load = outer(R.load, "load")
-_load_method = R.load_method
-def load_method(name):
-    m = _load_method(name)
-    class Timed:
-        def run(self, *a, **k):
-            tr = outer(m.run, name)(*a, **k)
-            methods[name] = tr.summary  # read at the end: the runner's runtime_s and compile_s
-            return tr
-        def __getattr__(self, k):
-            return getattr(m, k)
-    return Timed()
-R.load_method = load_method
-for k in ("numba_startup", "cache_load", "compile", "load"):
+import nav.stream_replay as S, nav.dataset as D, nav.evaluate as E, nav.method2 as M2, threading
+thread_cpu = {}  # label -> {thread name: cpu s}: where each thread's CPU went (the methods step in threads of their own)
+spans = {}       # label -> [first start, last end] wall (s from T0)
+def phase(owner, name, label):
+    fn = getattr(owner, name)
+    def wrapper(*a, **k):
+        w0, c0 = time.perf_counter(), time.thread_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            w1, c1 = time.perf_counter(), time.thread_time()
+            by = thread_cpu.setdefault(label, {})
+            th = threading.current_thread().name
+            by[th] = by.get(th, 0.0) + c1 - c0
+            sp = spans.setdefault(label, [w0 - T0[0], w1 - T0[0]])
+            sp[1] = w1 - T0[0]
+    setattr(owner, name, wrapper)
+phase(S._Method1, "feed", "method1 steps"); phase(S._Method2, "feed", "method2 steps")
+phase(M2, "warm_up", "method2 warm-up (numba start-up, its cache loads)")
+phase(S._Method1, "finish", "method1 finish"); phase(S._Method2, "finish", "method2 finish")
+phase(E, "evaluate", "evaluation"); phase(M2, "evaluate_consistency", "method2 NEES")
+_iter = D.TrialBlocks.__iter__
+def blocks(self):  # the reader's thread: reading, decompressing, decoding (calibration in _read_ahead's prepare)
+    it = _iter(self)
+    while True:
+        w0, c0 = time.perf_counter(), time.thread_time()
+        try:
+            b = next(it)
+        except StopIteration:
+            return
+        finally:
+            w1, c1 = time.perf_counter(), time.thread_time()
+            by = thread_cpu.setdefault("reader (read, check, decompress, decode)", {})
+            th = threading.current_thread().name
+            by[th] = by.get(th, 0.0) + c1 - c0
+            sp = spans.setdefault("reader (read, check, decompress, decode)", [w0 - T0[0], w1 - T0[0]])
+            sp[1] = w1 - T0[0]
+        yield b
+D.TrialBlocks.__iter__ = blocks
+_replay = R.replay
+def replay(*a, **k):
+    t0 = clock()
+    try:
+        out = _replay(*a, **k)
+        methods.update({n: {"runtime_s": m.get("runtime_s"), "compile_s": m.get("compile_s")}
+                        for n, m in out[2]["methods"].items()})
+        return out
+    finally:
+        add("replay", t0)
+R.replay = replay
+import seatrial.commands.replay as C
+C.replay = replay
+for k in ("numba_startup", "cache_load", "compile", "replay"):
     timers.setdefault(k, (0.0, 0.0))
 sys.stdout = open(os.devnull, "w")
 sys.argv = ["seatrial", *sys.argv[1:]]
 rc = cli.main()  # as the entry point calls it
 sys.stdout = sys.__stdout__
 add("total", T0)
-methods = {k: {"runtime_s": v.get("runtime_s"), "compile_s": v.get("compile_s")} for k, v in methods.items()}
 with open(os.environ["BENCH_REPLAY_OUT"], "w") as f:
-    json.dump({"timers": timers, "n": n, "compiled": compiled, "methods": methods, "rc": rc}, f)
+    json.dump({"timers": timers, "n": n, "compiled": compiled, "methods": methods, "rc": rc, "thread_cpu": thread_cpu,
+               "spans": spans}, f)
 """
 
 
@@ -197,14 +239,18 @@ def main() -> int:
             ("imports", "imports (cli, nav.replay, methods)"),
             ("numba_startup", "numba start-up (its contexts)"),
             ("cache_load", f"numba cache loads ({b['n']['cache_load']} functions)"),
-            ("compile", f"numba compiles ({len(b['compiled'])} functions)"),
-            ("load", "file load, less numba")]]
-        rows += [(f"{name} run, less numba", *t[name]) for name in b["methods"]]
-        named = [k for k in t if k != "total"]
-        rows.append(("the rest (calibration, evaluation, table)", t["total"][0] - sum(t[k][0] for k in named),
-                     t["total"][1] - sum(t[k][1] for k in named)))
+            ("compile", f"numba compiles ({len(b['compiled'])} functions)")]]
+        rows.append(("replay() (load, methods, evaluation), all numba in", *t["replay"]))
+        rows.append(("the rest (output: the table)", t["total"][0] - t["imports"][0] - t["replay"][0],
+                     t["total"][1] - t["imports"][1] - t["replay"][1]))
         for label, w, c in rows:
-            print(f"  {label:<44} {w:6.2f} s {c:6.2f} s")
+            print(f"  {label:<52} {w:6.2f} s {c:6.2f} s")
+        print("  inside replay(), each phase's CPU by thread (s; the reader and Method 2 run in threads of their own,")
+        print("  numba's start-up and loads included where they happen) and its wall span (s from the start):")
+        for label, by in b["thread_cpu"].items():
+            lo, hi = b["spans"][label]
+            threads = ", ".join(f"{th} {c:.2f}" for th, c in sorted(by.items()))
+            print(f"    {label:<52} {sum(by.values()):5.2f} s cpu ({threads}); {lo:5.2f} to {hi:5.2f} s")
         if b["compiled"]:
             print("  slowest compiles (cpu s, callees included; indented: compiled as a callee):")
             for name, c, d in sorted(b["compiled"], key=lambda x: -x[1])[:12]:

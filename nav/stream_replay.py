@@ -801,8 +801,6 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
             r.seconds += time.perf_counter() - t0
         compile_s[n] += numba_s()
 
-    if "method2" in names:
-        lanes.submit(-1, {n: (warm_up if n == "method2" else (lambda: None)) for n in names})
     reader = TrialBlocks(path, batch_bytes=BLOCK_BYTES)
     finite = _Finite()
     eval_imu = None
@@ -820,6 +818,10 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
 
     for block, info_now, annotations_now in _read_ahead(reader, lambda raw: finite(calibration.apply(raw))):
         if t_out is None:
+            # Method 2's warm-up once the first block is read: numba's start-up (which the reader's decoder needs
+            # first) done by then, so its own loads and its run overlap the next blocks' read, not the first's
+            if "method2" in names:
+                lanes.submit(-1, {n: (warm_up if n == "method2" else (lambda: None)) for n in names})
             info0 = info_now
             start_ns = _first_t(block)
             t_out = _outage(info_now, annotations_now, outage_start, start_ns)
