@@ -25,10 +25,12 @@ import datetime as _dt
 import json
 import os
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from schemas.dataset import DatasetReader
-from schemas.rewrite import RewriteResult, rewrite
+
+if TYPE_CHECKING:  # the writer's modules only where a card is written (reading a trial never needs them)
+    from schemas.rewrite import RewriteResult
 
 CARD_METADATA = "seatrial.card"
 CARD_VERSION = 1
@@ -181,6 +183,8 @@ def write_card(path: str | os.PathLike, card: dict) -> RewriteResult:
     """Store the card in the dataset (atomically; every other record unchanged)."""
     record = {k: json.dumps(v, sort_keys=True) for k, v in card.items() if k != "card_version"}
     record["card_version"] = json.dumps(CARD_VERSION)
+    from schemas.rewrite import rewrite
+
     return rewrite(path, metadata={CARD_METADATA: record})
 
 

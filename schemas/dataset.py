@@ -36,7 +36,7 @@ from itertools import chain
 from array import array
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import zstandard
@@ -47,10 +47,11 @@ from mcap.records import (
     Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message,
     MessageIndex, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset,
 )
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import build_file_descriptor_set
 
 from schemas.messages import MESSAGE_TYPES, SCHEMA_VERSION, GnssFix, LocationFix
+
+if TYPE_CHECKING:  # the writer's modules are imported by DatasetWriter (reading never needs them: 25-40 ms)
+    from mcap.writer import Writer
 
 DATASET_METADATA = "seatrial.dataset"
 #: metadata record ``seatrial recover`` leaves in its output: what it skipped, lost and could not verify
@@ -245,6 +246,8 @@ class DatasetWriter:
             self.path = getattr(output, "name", None)
             self._stream = output
             self._owns_stream = False
+        from mcap.writer import CompressionType, Writer
+
         self._writer = Writer(
             self._stream,
             chunk_size=chunk_bytes,
@@ -274,6 +277,8 @@ class DatasetWriter:
         name = message_class.DESCRIPTOR.full_name
         sid = self._schema_ids.get(name)
         if sid is None:
+            from mcap_protobuf.schema import build_file_descriptor_set
+
             fds = build_file_descriptor_set(message_class)
             sid = self._writer.register_schema(name=name, encoding="protobuf", data=fds.SerializeToString())
             self._schema_ids[name] = sid
