@@ -850,7 +850,6 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
         hint = ": give --outage-start" if outage_start is None else ""
         raise ReplayError(f"{what} {_iso(t_out)} is outside the trial ({_iso(start_ns)} to {_iso(end_ns)}){hint}")
     run(pending, True)
-    lanes.close()               # every method's last step done (a lane's failure raised here)
     finite.finish(reader.path)
     del pending
     store.release()             # the heap the blocks freed given back before the finishes (nav.spill.trim_heap:
@@ -864,8 +863,9 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
     trial = Trial(streams=streams, info=info, annotations=list(reader.annotations), config_toml=reader.config_toml,
                   path=reader.path, card=reader.card, members=reader.members)
     seen = _blind(trial, t_out)
-    traces, metrics, reference = {}, {}, None
-    for n in names:
+    traces, metrics = {}, {}
+
+    def finish(n):
         r = runners[n]
         with _machine_code_time() as numba_s:
             t0 = time.perf_counter()
@@ -891,10 +891,24 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
             piecewise = "after_piece" in inspect.signature(extra).parameters
             metrics[n].update(extra(trace, trial, t_out, after_piece=store.release) if piecewise else
                               extra(trace, trial, t_out))
-        reference = metrics[n].get("reference", reference)
         traces[n] = _spilled(trace, store)  # and the evaluation's
         del trace
         store.release()
+
+    # the methods of the caller's thread are finished and evaluated while the others take their last steps
+    # (a method's finish needs its own steps only; one evaluation at a time); a lane's failure is raised first
+    later = [n for n in names if lanes.lanes[n].thread is not None]
+    for n in names:
+        if n not in later:
+            finish(n)
+    lanes.close()               # every method's last step done (a lane's failure raised here)
+    for n in later:
+        finish(n)
+    metrics = {n: metrics[n] for n in names}
+    traces = {n: traces[n] for n in names}
+    reference = None
+    for n in names:
+        reference = metrics[n].get("reference", reference)
     outage_s = max((m.get("outage_s") or 0.0) for m in metrics.values()) if metrics else (end_ns - t_out) * 1e-9
     summary = {"dataset": str(trial.path), "outage_start_ns": int(t_out), "outage_s": outage_s, "reference": reference,
                "methods": metrics}
