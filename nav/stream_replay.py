@@ -769,14 +769,13 @@ def replay_blocks(path, methods=("method1",), outage_start=None, config=None):
 
 def _replay_blocks(path, names, outage_start, config):
     modules = {n: load_method(n) for n in names}
+    # a background compile (seatrial demo) is waited for first: compile time, as the warm-up
+    compile_s = {n: wait_for_warm_up(modules[n]) for n in names}
+    warm = dict(compile_s)
     store = Spill(SPILL_BYTES)
     runners = {n: _STEPPERS[n](config.get(n), store) for n in names}
     lanes = Lanes(names)
     try:
-        # a background compile (seatrial demo) is waited for first: compile time, as the warm-up; a method of a
-        # thread of its own waits in it (its warm-up), so that the reader and Method 1 compile or load meanwhile
-        compile_s = {n: (wait_for_warm_up(modules[n]) if lanes.lanes[n].thread is None else 0.0) for n in names}
-        warm = dict(compile_s)
         out = _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, store, lanes)
     except BaseException as exc:
         lanes.close(exc)        # a method's thread's earlier failure is raised instead, as one thread would have
@@ -790,7 +789,7 @@ def _run_blocks(path, names, outage_start, modules, compile_s, warm, runners, st
     from nav.evaluate import evaluate
 
     def warm_up():              # Method 2's machine code loaded in its lane, while the first blocks are read
-        w = wait_for_warm_up(modules["method2"]) + modules["method2"].warm_up()
+        w = modules["method2"].warm_up()
         compile_s["method2"] += w
         warm["method2"] += w
 
