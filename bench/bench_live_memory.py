@@ -91,7 +91,7 @@ def structures(nav) -> dict:
     if m1 is not None and m1.state is not None:
         out["m1/state"] = array_bytes(m1.state, set(seen)) * mb
     if nav.guard is not None:
-        out["monitor"] = array_bytes(nav.guard, set(seen)) * mb
+        out["monitor"] = array_bytes({k: v for k, v in vars(nav.guard).items() if k != "nav"}, set(seen)) * mb
     return out
 
 

@@ -64,6 +64,7 @@ stopped; the other goes on, and so does the recording.
 from __future__ import annotations
 
 import copy
+import math
 import time
 from collections import namedtuple
 
@@ -92,6 +93,9 @@ CATCH_UP_S = 0.05
 JOIN_STEPS = 256
 #: the channel of a method's provisional rows (methods whose final rows lag: Method 1's wait for the next DVL ping)
 PROVISIONAL = {"method1": "/nav/method1/provisional"}
+#: the data time kept beyond what the methods read (s): the default ``retain_s`` is ``keep_s`` + Method 1's
+#: ``gnss_leg_s`` + this (a cut up to a minute further back than ``keep_s`` still calibrates Method 1 as replay does)
+RETAIN_MARGIN_S = 60.0
 _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
 
 
@@ -122,12 +126,44 @@ class _Column:
 
 
 class _Store:
-    """The streams received so far as the arrays ``nav.dataset.load`` makes of the file."""
+    """The streams received so far as the arrays ``nav.dataset.load`` makes of the file, less the rows let go.
+
+    :meth:`forget_before` lets go a stream's first rows (the live run's bounded memory, :class:`LiveNav`'s
+    ``retain_s``): :attr:`base` counts them, so that a row number counted from the recording's first row
+    (a runner's row counters) is ``base + `` its index in :meth:`stream`.
+    """
 
     def __init__(self):
         self.pending: dict[str, list] = {}           # topic -> [(bytes, publish_ns, log_ns)]
         self.cols: dict[str, dict[str, _Column]] = {}
         self.late = 0                                # rows that arrived before rows already processed
+        self.base: dict[str, int] = {}               # group -> rows let go from its start
+        self.forgot_before_ns: int | None = None     # rows before this time were let go (the kept are whole from it)
+
+    def row0(self, group: str) -> int:
+        """The row number (from the recording's first row) of the first row kept of ``group``."""
+        return self.base.get(group, 0)
+
+    def forget_before(self, t_ns: int, need: dict | None = None, least: float = 0.25) -> None:
+        """Let go the rows before ``t_ns`` of every stream, but none from a row number ``need`` gives for its stream
+        on (group -> the first row a runner still reads), and of a stream only once they are at least ``least`` of
+        its rows kept (the arrays are copied: a few times per ``retain_s``, not at each poll). The kept rows go to
+        new arrays: the views handed out before (a worker thread's snapshot) keep the old ones, unchanged."""
+        need = need or {}
+        for group, have in self.cols.items():
+            c_t = have["t_ns"]
+            rows = int(np.searchsorted(c_t.a, t_ns, side="left"))
+            if group in need:
+                rows = min(rows, max(0, int(need[group]) - self.row0(group)))
+            if rows <= 0 or rows < least * c_t.n:
+                continue
+            kept = c_t.n - rows
+            for c in have.values():
+                buf = np.empty((max(1024, kept + kept // 2),) + c.buf.shape[1:], c.buf.dtype)
+                buf[:kept] = c.buf[rows:c.n]
+                c.buf, c.n = buf, kept
+            self.base[group] = self.row0(group) + rows
+            self.forgot_before_ns = int(t_ns) if self.forgot_before_ns is None else max(self.forgot_before_ns, int(t_ns))
 
     def add(self, topic: str, message, log_time_ns: int) -> None:
         publish = int(getattr(message, "time_ns", 0) or log_time_ns)
@@ -211,8 +247,8 @@ class _Method2:
         cfg.validate()
         self.config = cfg
         self.state = None
-        self.fed: dict[str, int] = {}       # group -> store rows fed
-        self.imu_row = 0                    # store IMU rows fed
+        self.fed: dict[str, int] = {}       # group -> store rows fed (row numbers from the recording's first: _Store.row0)
+        self.imu_row = 0                    # store IMU rows fed (the same)
         self.checkpoints: list = []         # (data time ns of the last sample, state copy, fed, imu_row, joined)
         self.joined: dict = {}              # state list -> how many of its first entries are joined runs
         self.checkpoint_ns = int(checkpoint_ns)   # data time between checkpoints
@@ -220,6 +256,7 @@ class _Method2:
         self.next_checkpoint_ns = None
         self.last_try_ns = None
         self.waiting = "no data yet"        # why there is no state yet
+        self.notes: list[str] = []          # what could not be done as replay does it (LiveNav.notes)
 
     # ---- state copies
 
@@ -293,7 +330,18 @@ class _Method2:
         """Whether a (non-final) :meth:`advance` to the horizon has IMU rows left to step (a re-run in pieces)."""
         if self.state is None:
             return False
-        return self.imu_row < _horizon_end(store.stream("imu"), horizon_ns)
+        return self.imu_row < store.row0("imu") + _horizon_end(store.stream("imu"), horizon_ns)
+
+    def need(self) -> dict:
+        """Per stream the first store row (from the recording's first) this runner may still read: its rows fed and
+        its checkpoints' (a rewind re-reads from there), less the one before (the gyrocompass's decimation)."""
+        if self.state is None:
+            return {}
+        marks = [(self.fed, self.imu_row)] + [(fed, row) for _, _, fed, row, _ in self.checkpoints]
+        need = {"imu": min(row for _, row in marks)}
+        for g in ("gnss_fix", "gnss_vel", "dvl") + (("heading",) if self.config.heading_aid == "gyrocompass" else ()):
+            need[g] = max(0, min(fed.get(g, 0) for fed, _ in marks) - 1)
+        return need
 
     def advance(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False):
         """Step up to the horizon, at most ``CATCH_UP_NS`` of data (unless final); returns the Outputs of the steps
@@ -309,6 +357,11 @@ class _Method2:
             from nav.method2.config import Method2Error
 
             trial = store.trial(info, annotations)
+            if store.forgot_before_ns is not None and not getattr(self, "noted_init", False):
+                self.noted_init = True
+                self.notes.append(f"live navigation: method2 (re)initialised on the rows kept from "
+                                  f"{_utc(store.forgot_before_ns)} (the earlier rows were let go: retain_s); replay "
+                                  f"of the files, which initialises from their start, differs from here")
             try:
                 st = runner.init(self.config, trial, cut_ns, live=True, horizon_ns=None if final else horizon_ns)
             except Method2Error as exc:
@@ -324,32 +377,42 @@ class _Method2:
             self.state = st
             t0, t_al = st.inp.t0, float(st.inp.imu_t[st.al.i0])
             # what init holds: the rows at or before the alignment sample; the IMU up to it
-            self.fed = {g: _ns_after(store.stream(g).t_ns, t0, t_al)
+            self.fed = {g: store.row0(g) + _ns_after(store.stream(g).t_ns, t0, t_al)
                         for g in ("gnss_fix", "gnss_vel", "dvl", "heading")}
             imu = store.stream("imu")
             good = np.isfinite(imu["omega_ib_b"]).all(axis=1) & np.isfinite(imu["f_ib_b"]).all(axis=1)
-            self.imu_row = int(np.searchsorted(np.cumsum(good), st.al.i0 + 1)) + 1
+            self.imu_row = store.row0("imu") + int(np.searchsorted(np.cumsum(good), st.al.i0 + 1)) + 1
         st = self.state
         st.outage_start_ns = cut_ns
         imu = store.stream("imu")
         t0 = st.inp.t0
+        r0 = store.row0("imu")
+        row = self.imu_row - r0                 # the first row to step, in the kept rows
+        if row < 0:
+            raise RuntimeError(f"method2: IMU rows it has not stepped were let go ({-row} rows)")
         end = len(imu) if final else _horizon_end(imu, horizon_ns)
-        if not final and end > self.imu_row:    # a catch-up (after a rewind) in pieces (LiveNav._poll: CATCH_UP_S)
-            end = min(end, int(np.searchsorted(imu.t_ns, imu.t_ns[self.imu_row] + CATCH_UP_NS, side="left")) + 1)
-        if end <= self.imu_row:
+        if not final and end > row:    # a catch-up (after a rewind) in pieces (LiveNav._poll: CATCH_UP_S)
+            end = min(end, int(np.searchsorted(imu.t_ns, imu.t_ns[row] + CATCH_UP_NS, side="left")) + 1)
+        if end <= row:
             return []
-        rows = slice(self.imu_row, end)
+        rows = slice(row, end)
         w, f = np.asarray(imu["omega_ib_b"][rows], float), np.asarray(imu["f_ib_b"][rows], float)
         good = np.isfinite(w).all(axis=1) & np.isfinite(f).all(axis=1)
         t = ((imu.t_ns[rows] - t0).astype(float) * 1e-9)[good]
-        self.imu_row = end
+        self.imu_row = r0 + end
         if not len(t):
             return []
         block = ImuBlock(t, np.ascontiguousarray(w[good]), np.ascontiguousarray(f[good]), st.next_sample, final)
         meas = self._measurements(store, t0, float(t[-1]), cut_ns)
         st, out = runner.step(st, runner.Block(block, meas))
         self.state = st
-        self._join(st)
+        if store.forgot_before_ns is not None:
+            # rows were let go: the final trace (which reads the whole trial) is replay's; the outputs, given out
+            # as the solution rows, are not kept (the last complementary row stays: the next step starts from it)
+            st.outputs, st.block_events, st.cf_parts = [], [], [st.cf_parts[-1][-1:].copy()]
+            self.joined = {}
+        else:
+            self._join(st)
         return [out]
 
     def _join(self, st) -> None:
@@ -380,11 +443,11 @@ class _Method2:
         cfg = self.config
         got = {}
         for g in ("gnss_fix", "gnss_vel", "dvl"):
-            s = store.stream(g)
-            a = self.fed.get(g, 0)
+            s, r0 = store.stream(g), store.row0(g)
+            a = max(0, self.fed.get(g, 0) - r0)
             b = max(a, _ns_after(s.t_ns, t0, t_end_s))
             part = s.slice(slice(a, b))
-            self.fed[g] = b
+            self.fed[g] = r0 + b
             if g != "dvl" and cut_ns is not None and len(part):
                 part = part.between(None, cut_ns)
             got[g] = part
@@ -403,10 +466,10 @@ class _Method2:
         none = np.zeros(0), np.zeros(0)
         if self.config.heading_aid != "gyrocompass":
             return none
-        s = store.stream("heading")
-        a = self.fed.get("heading", 0)
+        s, r0 = store.stream("heading"), store.row0("heading")
+        a = max(0, self.fed.get("heading", 0) - r0)
         b = max(a, _ns_after(s.t_ns, t0, t_end_s))
-        self.fed["heading"] = b
+        self.fed["heading"] = r0 + b
         if b == a:
             return none
         lo = max(0, a - 1)
@@ -442,6 +505,8 @@ class _Method2:
 
         if self.state is None:
             return None
+        if store.forgot_before_ns is not None:
+            return None          # the trial is no longer whole (LiveNav's retain_s): its trace is replay's
         self.state.trial = store.trial(info, annotations)
         return runner.finish(self.state)
 
@@ -481,6 +546,8 @@ class _Method1:
         self.job = None             # the start running in a worker thread: a _Start
         self.starts_in_thread = 0   # workers started
         self.start_wall_s = 0.0     # the workers' wall time, in all (s)
+        self.notes: list[str] = []  # what could not be done as replay does it (LiveNav.notes)
+        self.leg_s = float(method1._config(config)["gnss_leg_s"])
 
     def starting(self) -> bool:
         """Whether the start is running in its worker thread."""
@@ -516,6 +583,11 @@ class _Method1:
             if not final and horizon_ns < cut_ns:
                 return []
             leg = store.trial(info, annotations, gnss_before_ns=cut_ns)
+            lost = store.forgot_before_ns
+            if lost is not None and (self.leg_s <= 0 or lost > cut_ns - int(self.leg_s * 1e9)):
+                self.notes.append(f"live navigation: method1 calibrates on the GNSS leg kept, from {_utc(lost)}, not "
+                                  f"on its last gnss_leg_s before the outage start at {_utc(cut_ns)} (the earlier rows "
+                                  f"were let go: retain_s); replay of the files differs")
             if self.background and not final:
                 self.t_out = cut_ns
                 self._submit(_snapshot(leg, end), cut_ns, end, first=True)
@@ -635,6 +707,12 @@ class LiveNav:
     checkpoint_s : data time between Method 2's checkpoints (s)
     keep_s : how far back a cut may reach through the checkpoints (s); further back Method 2 re-runs from its start
     on_block : callable(LiveBlock) for a monitor, or None
+    retain_s : data time the store keeps behind the horizon (s), the rows before let go (memory stays flat over a
+        recording of days, issue 19); None: what the methods can still need, ``keep_s`` + Method 1's
+        ``gnss_leg_s`` (when it runs) + :data:`RETAIN_MARGIN_S` (everything when ``gnss_leg_s`` is 0: the whole
+        leg); ``math.inf``: everything. Rows a runner has not stepped, or a kept checkpoint re-reads, are kept
+        whatever the setting. Once rows were let go, Method 2's final trace is not built (:meth:`finish`: it reads
+        the whole trial; it is replay's) and what cannot be done as replay does it is said in :attr:`notes`
     background_start : Method 1's start (its initialisation on the GNSS leg, whose cost grows with the leg) in a
         worker thread while the polls go on (``record --nav`` sets it; :class:`_Method1`); False: within the poll
         that reaches the outage start (a feed faster than real time then sees the same rows at the same polls)
@@ -642,7 +720,8 @@ class LiveNav:
 
     def __init__(self, methods, info: dict | None = None, config: dict | None = None, *,
                  gnss_until=None, holdback_s: float = 0.2, checkpoint_s: float = 10.0,
-                 keep_s: float = 300.0, on_block=None, background_start: bool = False):
+                 keep_s: float = 300.0, on_block=None, background_start: bool = False,
+                 retain_s: float | None = None):
         from nav.replay import ReplayError, method_names
 
         try:
@@ -660,6 +739,13 @@ class LiveNav:
         self.runners = {n: _RUNNERS[n](config.get(n), background=background_start,
                                        checkpoint_ns=int(checkpoint_s * 1e9), keep_ns=int(keep_s * 1e9))
                         for n in names}
+        if retain_s is None:
+            leg_s = self.runners["method1"].leg_s if "method1" in self.runners else 0.0
+            retain_s = math.inf if "method1" in self.runners and leg_s <= 0 else keep_s + leg_s + RETAIN_MARGIN_S
+        if not retain_s >= 0:
+            raise LiveNavError("retain_s must be >= 0")
+        self.retain_ns = None if math.isinf(retain_s) else int(retain_s * 1e9)
+        self.notes: list[str] = []         # what could not be done as replay does it (rows let go), each said once
         self.cut_ns = None
         self._until = gnss_until
         if gnss_until is not None and not isinstance(gnss_until, (int, np.integer)):
@@ -771,9 +857,32 @@ class LiveNav:
                 continue
             out += self._given(name, msgs)
             out += self._given_provisional(name, prov)
+        self._let_go(horizon)
         out = [("/annotations", a) for a in self._new_annotations] + out
         self._new_annotations = []
         return out
+
+    def _let_go(self, horizon_ns: int) -> None:
+        """Let go the store's rows older than ``retain_s`` behind the horizon that no runner still reads; gather
+        the runners' notes."""
+        for r in self.runners.values():
+            while r.notes:
+                self.notes.append(r.notes.pop(0))
+        if self.retain_ns is None:
+            return
+        t_from = horizon_ns - self.retain_ns
+        need: dict = {}
+        for name, r in self.runners.items():
+            if name in self.errors:
+                continue
+            if name == "method1":      # it reads by time: from the rows it has stepped (or its worker will have)
+                for t in (r.fed_ns, None if r.job is None else r.job.end_ns):
+                    if t is not None:
+                        t_from = min(t_from, int(t))
+                continue
+            for g, row in r.need().items():
+                need[g] = min(need.get(g, row), row)
+        self.store.forget_before(t_from, need)
 
     def _given(self, name: str, msgs: list) -> list:
         """The rows after the last one given out (a rewind re-runs rows already given: not given again)."""
@@ -937,6 +1046,12 @@ def _annotation(a: Annotation):
     return Ann(a.start_ns, a.end_ns, a.label, a.text)
 
 
+def _utc(t_ns: int) -> str:
+    from schemas.annotations import utc
+
+    return utc(int(t_ns))
+
+
 def _as_read(info: dict) -> dict:
     """The metadata as the reader gives it back (values JSON-encoded by the writer, decoded by the reader)."""
     from schemas.dataset import _meta_value, decode_metadata_values
@@ -944,4 +1059,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["CATCH_UP_NS", "CATCH_UP_S", "GROUPS", "JOIN_STEPS", "PROVISIONAL", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]
+__all__ = ["CATCH_UP_NS", "CATCH_UP_S", "GROUPS", "JOIN_STEPS", "PROVISIONAL", "RETAIN_MARGIN_S", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]

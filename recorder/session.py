@@ -26,6 +26,7 @@ noted in the diagnostics and changes nothing. Both are injectable for tests.
 
 from __future__ import annotations
 
+import array
 import queue
 import sys
 import threading
@@ -156,7 +157,9 @@ class Recorder:
         #: live navigation: the methods' errors said so far, the lag of each poll behind the newest IMU sample (ns)
         self._nav_said: set[str] = set()
         self._guard_said = 0
-        self.nav_lags: list[int] = []
+        self._notes_said = 0      # nav.notes said so far (what live navigation could not do as replay does)
+        # (an array of int64, 8 bytes a poll: a list held a Python int each, 20 a second, 1.7 million a day)
+        self.nav_lags = array.array("q")
         if nav is not None and config.output.nmea is not None:
             from recorder.nmea_out import NmeaOutput
 
@@ -210,6 +213,11 @@ class Recorder:
             text = f"GNSS integrity monitor stopped: {nav.monitor_error} (navigation and recording go on)"
             self.processor.note(text, now)
             self._alert(text)
+        notes = getattr(nav, "notes", [])
+        for line in notes[self._notes_said:]:
+            self.processor.note(line, now)
+            self._alert(line)
+        self._notes_said = len(notes)
         for name, err in nav.errors.items():
             if name not in self._nav_said:
                 self._nav_said.add(name)

@@ -219,6 +219,7 @@ def _nav_summary(nav, rec) -> str:
         parts.append(f"{nav.store.late} rows arrived after the horizon passed them (replay may differ there)")
     for name, err in nav.errors.items():
         parts.append(f"{name} stopped: {err}")
+    parts += getattr(nav, "notes", [])
     for name, r in nav.runners.items():
         if name not in nav.errors and r.state is None:
             parts.append(f"{name}: no solution ({getattr(r, 'waiting', '') or 'no outage start: Method 1 dead-reckons from one'})")
