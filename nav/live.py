@@ -93,8 +93,10 @@ CATCH_UP_S = 0.05
 JOIN_STEPS = 256
 #: the channel of a method's provisional rows (methods whose final rows lag: Method 1's wait for the next DVL ping)
 PROVISIONAL = {"method1": "/nav/method1/provisional"}
-#: the data time kept beyond what the methods read (s): the default ``retain_s`` is ``keep_s`` + Method 1's
-#: ``gnss_leg_s`` + this (a cut up to a minute further back than ``keep_s`` still calibrates Method 1 as replay does)
+#: the default ``retain_s`` is ``keep_s`` + Method 1's ``gnss_leg_s`` (at least RETAIN_LEG_S) + RETAIN_MARGIN_S:
+#: Method 1 calibrates on the leg replay reads after a cut up to a minute further back than ``keep_s``, and a
+#: recording shorter than about an hour keeps every row (its final traces, :meth:`LiveNav.finish`, are whole)
+RETAIN_LEG_S = 3600.0
 RETAIN_MARGIN_S = 60.0
 _TOPIC_GROUP = {s.topic: s.group for s in STREAM_TABLE if s.group in GROUPS}
 
@@ -592,7 +594,7 @@ class _Method1:
                 self.t_out = cut_ns
                 self._submit(_snapshot(leg, end), cut_ns, end, first=True)
                 return outs
-            self.state = method1.init(self.config, leg, cut_ns)
+            self.state = _method1_init(self.config, leg, cut_ns)
             self.fed_ns, self.t_out = cut_ns, cut_ns
         if self.fed_ns is None:
             return outs
@@ -623,7 +625,7 @@ class _Method1:
         def work():
             t = time.perf_counter()
             try:
-                st = method1.init(self.config, trial, start_ns) if first else job.state
+                st = _method1_init(self.config, trial, start_ns) if first else job.state
                 st, out = method1.step(st, method1.after(trial, start_ns, end_ns))
                 job.state, job.out = st, out
             except Exception as exc:  # noqa: BLE001 - said by the poll that collects it
@@ -673,6 +675,19 @@ class _Method1:
         return getattr(self, "trace", None)
 
 
+def _method1_init(config, leg: Trial, cut_ns: int):
+    """:func:`nav.method1.init`, its state's results (the trace's rows) then on disk past a bounded memory and its
+    running sums' heads let go as the block replay holds them (:func:`nav.method1.state.spill_results`,
+    :class:`nav.spill.Spill`: ``$TMPDIR``): an outage of days does not grow the process (issue 19)."""
+    from nav import method1
+    from nav.method1.state import spill_results
+    from nav.spill import Spill
+
+    state = method1.init(config, leg, cut_ns)
+    spill_results(state, Spill())
+    return state
+
+
 class _Start:
     """Method 1's start in a worker thread (:meth:`_Method1._submit`)."""
 
@@ -708,9 +723,9 @@ class LiveNav:
     keep_s : how far back a cut may reach through the checkpoints (s); further back Method 2 re-runs from its start
     on_block : callable(LiveBlock) for a monitor, or None
     retain_s : data time the store keeps behind the horizon (s), the rows before let go (memory stays flat over a
-        recording of days, issue 19); None: what the methods can still need, ``keep_s`` + Method 1's
-        ``gnss_leg_s`` (when it runs) + :data:`RETAIN_MARGIN_S` (everything when ``gnss_leg_s`` is 0: the whole
-        leg); ``math.inf``: everything. Rows a runner has not stepped, or a kept checkpoint re-reads, are kept
+        recording of days, issue 19); None: ``keep_s`` + Method 1's ``gnss_leg_s`` (at least
+        :data:`RETAIN_LEG_S`, an hour) + :data:`RETAIN_MARGIN_S`: what the methods can still need (everything
+        when Method 1 runs with ``gnss_leg_s`` 0: the whole leg); ``math.inf``: everything. Rows a runner has not stepped, or a kept checkpoint re-reads, are kept
         whatever the setting. Once rows were let go, Method 2's final trace is not built (:meth:`finish`: it reads
         the whole trial; it is replay's) and what cannot be done as replay does it is said in :attr:`notes`
     background_start : Method 1's start (its initialisation on the GNSS leg, whose cost grows with the leg) in a
@@ -741,7 +756,8 @@ class LiveNav:
                         for n in names}
         if retain_s is None:
             leg_s = self.runners["method1"].leg_s if "method1" in self.runners else 0.0
-            retain_s = math.inf if "method1" in self.runners and leg_s <= 0 else keep_s + leg_s + RETAIN_MARGIN_S
+            retain_s = (math.inf if "method1" in self.runners and leg_s <= 0
+                        else keep_s + max(leg_s, RETAIN_LEG_S) + RETAIN_MARGIN_S)
         if not retain_s >= 0:
             raise LiveNavError("retain_s must be >= 0")
         self.retain_ns = None if math.isinf(retain_s) else int(retain_s * 1e9)
@@ -1059,4 +1075,4 @@ def _as_read(info: dict) -> dict:
     return decode_metadata_values({k: _meta_value(v) for k, v in info.items()})
 
 
-__all__ = ["CATCH_UP_NS", "CATCH_UP_S", "GROUPS", "JOIN_STEPS", "PROVISIONAL", "RETAIN_MARGIN_S", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]
+__all__ = ["CATCH_UP_NS", "CATCH_UP_S", "GROUPS", "JOIN_STEPS", "PROVISIONAL", "RETAIN_LEG_S", "RETAIN_MARGIN_S", "LiveBlock", "LiveNav", "LiveNavError", "freeze_setup", "warm_up"]
