@@ -17,8 +17,10 @@ After each hour of data it prints the process's resident memory (RSS,
 ``/proc/self/status``) and the bytes held by each structure: the live store
 (per stream, the arrays' capacity), Method 2's live state (its outputs and
 event rows, the complementary rows, the aids' growing buffers, the
-checkpoints), Method 1's state and the integrity monitor (numpy arrays
-reachable from them, each buffer counted once), with the CPU and wall time.
+checkpoints), Method 1's state (and what it wrote to disk) and the
+integrity monitor (numpy arrays reachable from them, each buffer counted
+once; the monitor's histories are Python deques, not counted), with the CPU
+and wall time.
 One process, one core: run it alone.
 """
 
@@ -90,6 +92,9 @@ def structures(nav) -> dict:
     m1 = nav.runners.get("method1")
     if m1 is not None and m1.state is not None:
         out["m1/state"] = array_bytes(m1.state, set(seen)) * mb
+        spill = getattr(m1.state, "store", None)
+        if spill is not None:
+            out["m1/on disk"] = spill.bytes_written * mb
     if nav.guard is not None:
         out["monitor"] = array_bytes({k: v for k, v in vars(nav.guard).items() if k != "nav"}, set(seen)) * mb
     return out
@@ -135,7 +140,7 @@ def main() -> int:
     c0, w0 = time.process_time(), time.perf_counter()
     n_messages = 0
     print("hours fed | RSS MB | store MB (imu) | m2 outputs+events / cf / aids+times / state / checkpoints MB "
-          "| m1 state MB | monitor MB | CPU s | wall s")
+          "| m1 state MB | monitor MB (its numpy arrays) | CPU s | wall s")
 
     def report(h: float) -> None:
         gc.collect()
@@ -144,6 +149,8 @@ def main() -> int:
               f"{s['m2/state']:.1f} / {s['m2/checkpoints']:.1f} ({s['m2/checkpoint count']})"
               if "m2/state" in s else "-")
         m1 = f"{s['m1/state']:.1f}" if "m1/state" in s else "-"
+        if "m1/on disk" in s:
+            m1 += f" ({s['m1/on disk']:.1f} on disk)"
         mon = f"{s['monitor']:.1f}" if "monitor" in s else "-"
         print(f"{h:5.2f} | {rss_mb():6.0f} | {s['store']:.1f} ({s['store/imu']:.1f}) | {m2} | {m1} | {mon} | "
               f"{time.process_time() - c0:.0f} | {time.perf_counter() - w0:.0f}", flush=True)

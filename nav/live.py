@@ -59,6 +59,16 @@ Solution rows already given out are not given again: the corrected past is in
 
 A method that fails is said once (:attr:`errors`, :attr:`failures`) and
 stopped; the other goes on, and so does the recording.
+
+Memory stays flat over a recording of days (issue 19): the store lets go the
+rows more than ``retain_s`` behind the horizon (by default ``keep_s`` + Method
+1's ``gnss_leg_s``, at least an hour, + a minute) that no runner still reads,
+its row numbers counted from the recording's first row (:meth:`_Store.row0`);
+once it has, Method 2 keeps no outputs (they were given out) and builds no
+final trace (replay's, on the recorded files), and Method 1's results go to
+disk past a bounded memory (:func:`nav.method1.state.spill_results`). What
+cannot then be done as replay does it (a cut further back than the rows
+kept) is said once in :attr:`notes`.
 """
 
 from __future__ import annotations
@@ -725,8 +735,8 @@ class LiveNav:
     retain_s : data time the store keeps behind the horizon (s), the rows before let go (memory stays flat over a
         recording of days, issue 19); None: ``keep_s`` + Method 1's ``gnss_leg_s`` (at least
         :data:`RETAIN_LEG_S`, an hour) + :data:`RETAIN_MARGIN_S`: what the methods can still need (everything
-        when Method 1 runs with ``gnss_leg_s`` 0: the whole leg); ``math.inf``: everything. Rows a runner has not stepped, or a kept checkpoint re-reads, are kept
-        whatever the setting. Once rows were let go, Method 2's final trace is not built (:meth:`finish`: it reads
+        when Method 1 runs with ``gnss_leg_s`` 0: the whole leg); ``math.inf``: everything. Rows a runner has
+        not stepped, or a kept checkpoint re-reads, are kept whatever the setting. Once rows were let go, Method 2's final trace is not built (:meth:`finish`: it reads
         the whole trial; it is replay's) and what cannot be done as replay does it is said in :attr:`notes`
     background_start : Method 1's start (its initialisation on the GNSS leg, whose cost grows with the leg) in a
         worker thread while the polls go on (``record --nav`` sets it; :class:`_Method1`); False: within the poll
