@@ -269,6 +269,7 @@ class _Method2:
         self.last_try_ns = None
         self.waiting = "no data yet"        # why there is no state yet
         self.notes: list[str] = []          # what could not be done as replay does it (LiveNav.notes)
+        self.noted_init = False             # the (re)initialisation on the rows kept said (once)
 
     # ---- state copies
 
@@ -344,6 +345,10 @@ class _Method2:
             return False
         return self.imu_row < store.row0("imu") + _horizon_end(store.stream("imu"), horizon_ns)
 
+    def keep_from_ns(self) -> int | None:
+        """Method 2 reads by row number (:meth:`need`), not by time: None."""
+        return None
+
     def need(self) -> dict:
         """Per stream the first store row (from the recording's first) this runner may still read: its rows fed and
         its checkpoints' (a rewind re-reads from there), less the one before (the gyrocompass's decimation)."""
@@ -369,7 +374,7 @@ class _Method2:
             from nav.method2.config import Method2Error
 
             trial = store.trial(info, annotations)
-            if store.forgot_before_ns is not None and not getattr(self, "noted_init", False):
+            if store.forgot_before_ns is not None and not self.noted_init:
                 self.noted_init = True
                 self.notes.append(f"live navigation: method2 (re)initialised on the rows kept from "
                                   f"{_utc(store.forgot_before_ns)} (the earlier rows were let go: retain_s); replay "
@@ -549,7 +554,7 @@ class _Method1:
     def __init__(self, config: dict | None, *, background: bool = False, **_):
         from nav import method1
 
-        method1._config(config)     # a bad key is said now, not at the outage
+        cfg = method1._config(config)     # a bad key is said now, not at the outage
         self.config = config
         self.background = background
         self.state = None
@@ -559,7 +564,7 @@ class _Method1:
         self.starts_in_thread = 0   # workers started
         self.start_wall_s = 0.0     # the workers' wall time, in all (s)
         self.notes: list[str] = []  # what could not be done as replay does it (LiveNav.notes)
-        self.leg_s = float(method1._config(config)["gnss_leg_s"])
+        self.leg_s = float(cfg["gnss_leg_s"])
 
     def starting(self) -> bool:
         """Whether the start is running in its worker thread."""
@@ -572,6 +577,16 @@ class _Method1:
     def taken_ns(self) -> int | None:
         """The data time stepped to (ns), None before it runs."""
         return None if self.fed_ns is None else int(self.fed_ns - 1)
+
+    def keep_from_ns(self) -> int | None:
+        """The earliest data time it still reads (it reads by time): the rows it has stepped to, or its worker's
+        start will have; None when neither."""
+        marks = [t for t in (self.fed_ns, None if self.job is None else self.job.end_ns) if t is not None]
+        return min(marks) if marks else None
+
+    def need(self) -> dict:
+        """Method 1 reads by time (:meth:`keep_from_ns`), not by row number: {}."""
+        return {}
 
     def run(self, store: _Store, info, annotations, horizon_ns: int, cut_ns, final: bool = False) -> list:
         """One poll's steps (:meth:`advance`; its start may be in a worker thread)."""
@@ -901,11 +916,9 @@ class LiveNav:
         for name, r in self.runners.items():
             if name in self.errors:
                 continue
-            if name == "method1":      # it reads by time: from the rows it has stepped (or its worker will have)
-                for t in (r.fed_ns, None if r.job is None else r.job.end_ns):
-                    if t is not None:
-                        t_from = min(t_from, int(t))
-                continue
+            t = r.keep_from_ns()
+            if t is not None:
+                t_from = min(t_from, int(t))
             for g, row in r.need().items():
                 need[g] = min(need.get(g, row), row)
         self.store.forget_before(t_from, need)

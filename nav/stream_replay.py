@@ -682,9 +682,10 @@ class Lanes:
 
     def _raise_failed(self, before: float) -> None:
         for lane in self.lanes.values():
-            if lane.thread is not None and lane.error is not None and lane.error[0] < before:
+            error = lane.failure(before)        # only a lane's thread keeps an error (an inline step raises)
+            if error is not None:
                 self.close()
-                raise lane.error[1]
+                raise error
 
     def close(self, error: BaseException | None = None) -> None:
         """Every lane's thread ended, after its steps (numbered before a failed step of the caller's thread);
